@@ -1,0 +1,5 @@
+//! Benchmarks (divan): `cargo bench --bench curve`.
+
+fn main() {
+    divan::main();
+}

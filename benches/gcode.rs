@@ -1,0 +1,5 @@
+//! Benchmarks (divan): `cargo bench --bench gcode`.
+
+fn main() {
+    divan::main();
+}

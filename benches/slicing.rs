@@ -1,0 +1,5 @@
+//! Benchmarks (divan): `cargo bench --bench slicing`.
+
+fn main() {
+    divan::main();
+}

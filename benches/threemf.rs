@@ -1,0 +1,5 @@
+//! Benchmarks (divan): `cargo bench --bench threemf`.
+
+fn main() {
+    divan::main();
+}

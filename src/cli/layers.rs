@@ -1,0 +1,81 @@
+//! `varilayer layers MODEL`: print the layer stack.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::ValueEnum;
+use varilayer::numbers::fixed;
+
+use super::stack_args::{load_mesh, StackArgs};
+
+/// Output format of `layers`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// Aligned columns.
+    Table,
+    /// `top,height` per line.
+    Csv,
+    /// One JSON object.
+    Json,
+}
+
+/// Arguments of `layers`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model: STL (binary or ASCII) or OBJ.
+    pub model: PathBuf,
+    #[command(flatten)]
+    pub stack: StackArgs,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+}
+
+/// Runs `layers`.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let mesh = load_mesh(&a.model)?;
+    let params = a.stack.params(None)?;
+    let stack = a.stack.stack(&mesh, &params)?;
+    let heights = stack.heights();
+    let (lo, hi) = stack.min_max_height();
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    match a.format {
+        Format::Table => {
+            writeln!(out, "{:>6} {:>10} {:>8}", "layer", "top_mm", "height")?;
+            for (i, (t, h)) in stack.tops.iter().zip(&heights).enumerate() {
+                writeln!(out, "{:>6} {:>10} {:>8}", i + 1, fixed(*t, 4), fixed(*h, 4))?;
+            }
+            writeln!(
+                out,
+                "{} layers, object height {} mm, layer height {}..{} mm (first layer {})",
+                stack.len(),
+                fixed(stack.top(), 4),
+                fixed(lo, 4),
+                fixed(hi, 4),
+                fixed(heights[0], 4)
+            )?;
+        }
+        Format::Csv => {
+            writeln!(out, "top_mm,height_mm")?;
+            for (t, h) in stack.tops.iter().zip(&heights) {
+                writeln!(out, "{},{}", fixed(*t, 6), fixed(*h, 6))?;
+            }
+        }
+        Format::Json => {
+            let round = |x: f64| (x * 1e6).round() / 1e6;
+            let v = serde_json::json!({
+                "layers": stack.tops.iter().zip(&heights)
+                    .map(|(t, h)| serde_json::json!({"top": round(*t), "height": round(*h)}))
+                    .collect::<Vec<_>>(),
+                "count": stack.len(),
+                "object_height": round(stack.top()),
+                "min_height": round(lo),
+                "max_height": round(hi),
+            });
+            writeln!(out, "{v}")?;
+        }
+    }
+    out.flush()?;
+    Ok(ExitCode::SUCCESS)
+}

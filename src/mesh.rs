@@ -1,0 +1,516 @@
+//! Triangle meshes and the readers for STL (binary and ASCII) and Wavefront OBJ.
+//!
+//! A [`Mesh`] is a triangle soup in f64: adaptive slicing only needs each facet's
+//! z-extent, normal and area, so no vertex indexing is built (indexing is what
+//! makes `stl_io::read_stl` slow, see below).
+//!
+//! Why not `stl_io`: measured on this project's test data and on generated
+//! files (`tests/integration/mesh_io.rs::stl_io_misreads`), `stl_io` 0.11
+//! rejects a binary STL whose 80-byte header starts with `solid ` ("stream did
+//! not contain valid UTF-8"), detects an ASCII file that begins with a bare
+//! `solid` line as binary, and reads f32 only. Our reader decides binary vs.
+//! ASCII by the size rule `84 + 50·n` first and only then by the `solid` keyword.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use glam::DVec3;
+
+/// A triangle soup with f64 coordinates in millimetres.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    /// The facets, each as three vertices in file order.
+    pub triangles: Vec<[DVec3; 3]>,
+}
+
+/// Axis-aligned bounds of a mesh.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounds {
+    /// Smallest coordinate on each axis.
+    pub min: DVec3,
+    /// Largest coordinate on each axis.
+    pub max: DVec3,
+}
+
+impl Mesh {
+    /// Number of facets.
+    pub fn len(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// True when the mesh has no facets.
+    pub fn is_empty(&self) -> bool {
+        self.triangles.is_empty()
+    }
+
+    /// Bounds over all vertices, `None` for an empty mesh.
+    pub fn bounds(&self) -> Option<Bounds> {
+        let first = self.triangles.first()?[0];
+        let mut b = Bounds {
+            min: first,
+            max: first,
+        };
+        for t in &self.triangles {
+            for v in t {
+                b.min = b.min.min(*v);
+                b.max = b.max.max(*v);
+            }
+        }
+        Some(b)
+    }
+
+    /// Height of the mesh along z (0 for an empty mesh).
+    pub fn height(&self) -> f64 {
+        self.bounds().map_or(0.0, |b| b.max.z - b.min.z)
+    }
+
+    /// Moves the mesh so its lowest vertex sits at z = 0: the frame every
+    /// layer stack and slicer profile is expressed in.
+    pub fn drop_to_bed(&mut self) {
+        if let Some(b) = self.bounds() {
+            let dz = DVec3::new(0.0, 0.0, b.min.z);
+            for t in &mut self.triangles {
+                for v in t.iter_mut() {
+                    *v -= dz;
+                }
+            }
+        }
+    }
+
+    /// Checks that the mesh can be sliced: at least one facet, finite
+    /// coordinates and a positive height.
+    pub fn validate(&self) -> Result<(), MeshProblem> {
+        if self.triangles.is_empty() {
+            return Err(MeshProblem::Empty);
+        }
+        for (i, t) in self.triangles.iter().enumerate() {
+            if t.iter().any(|v| !v.is_finite()) {
+                return Err(MeshProblem::NonFinite { facet: i });
+            }
+        }
+        if self.height() <= 1e-9 {
+            return Err(MeshProblem::ZeroHeight);
+        }
+        Ok(())
+    }
+}
+
+/// What makes a mesh unusable for slicing (see [`Mesh::validate`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum MeshProblem {
+    /// No facets at all.
+    Empty,
+    /// A vertex of this facet (0-based) is NaN or infinite.
+    NonFinite {
+        /// 0-based facet index.
+        facet: usize,
+    },
+    /// All vertices lie in one horizontal plane.
+    ZeroHeight,
+}
+
+impl fmt::Display for MeshProblem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            MeshProblem::Empty => write!(f, "the mesh has no facets; export the model again"),
+            MeshProblem::NonFinite { facet } => write!(
+                f,
+                "facet {} has a NaN or infinite coordinate; repair the mesh (e.g. in the slicer's 'Fix model')",
+                facet + 1
+            ),
+            MeshProblem::ZeroHeight => write!(
+                f,
+                "the mesh has zero height (all vertices at one z); nothing to slice"
+            ),
+        }
+    }
+}
+
+/// An error reading a mesh file, with the file and the place in it.
+#[derive(Debug, thiserror::Error)]
+pub enum MeshError {
+    /// The file could not be opened or read.
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file's content is not a valid mesh; `place` says where (line, byte, facet).
+    #[error("{path}: {place}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// Where in the file, e.g. `line 12` or `byte 84`.
+        place: String,
+        /// What is wrong and what to do.
+        message: String,
+    },
+    /// The mesh was read but cannot be sliced.
+    #[error("{path}: {problem}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        problem: MeshProblem,
+    },
+}
+
+/// Formats the mesh file types this module reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeshFormat {
+    /// Binary STL (size 84 + 50·n).
+    BinaryStl,
+    /// ASCII STL (`solid … facet … vertex …`).
+    AsciiStl,
+    /// Wavefront OBJ.
+    Obj,
+}
+
+/// Reads an STL or OBJ file (chosen by content, not by name), validates it and
+/// drops it to the bed (lowest vertex at z = 0).
+pub fn read_mesh(path: &Path) -> Result<Mesh, MeshError> {
+    let bytes = std::fs::read(path).map_err(|source| MeshError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut mesh = parse_mesh(&bytes, path)?;
+    mesh.validate().map_err(|problem| MeshError::Invalid {
+        path: path.to_path_buf(),
+        problem,
+    })?;
+    mesh.drop_to_bed();
+    Ok(mesh)
+}
+
+/// Parses mesh bytes; `path` is only used in error messages and to recognise
+/// `.obj` when the content is ambiguous.
+pub fn parse_mesh(bytes: &[u8], path: &Path) -> Result<Mesh, MeshError> {
+    let err = |place: String, message: String| MeshError::Parse {
+        path: path.to_path_buf(),
+        place,
+        message,
+    };
+    match detect_format(bytes, path) {
+        Some(MeshFormat::BinaryStl) => parse_binary_stl(bytes).map_err(|(p, m)| err(p, m)),
+        Some(MeshFormat::AsciiStl) => parse_ascii_stl(bytes).map_err(|(p, m)| err(p, m)),
+        Some(MeshFormat::Obj) => parse_obj(bytes).map_err(|(p, m)| err(p, m)),
+        None if bytes.is_empty() => Err(err(
+            "byte 0".into(),
+            "the file is empty; export the model again".into(),
+        )),
+        None if bytes.len() >= 84 => {
+            let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as u64;
+            Err(err(
+                "byte 80".into(),
+                format!(
+                    "binary STL header says {n} facets ({} bytes) but the file has {} bytes; the file is truncated or not an STL",
+                    84 + 50 * n,
+                    bytes.len()
+                ),
+            ))
+        }
+        None => Err(err(
+            "byte 0".into(),
+            format!(
+                "{} bytes is neither a binary STL (at least 84 bytes), an ASCII STL nor an OBJ",
+                bytes.len()
+            ),
+        )),
+    }
+}
+
+/// Decides the format from content: the binary size rule wins over a `solid`
+/// header, because many exporters write `solid` into binary headers.
+pub fn detect_format(bytes: &[u8], path: &Path) -> Option<MeshFormat> {
+    if bytes.len() >= 84 {
+        let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as u64;
+        if bytes.len() as u64 == 84 + 50 * n {
+            return Some(MeshFormat::BinaryStl);
+        }
+    }
+    let head = &bytes[..bytes.len().min(4096)];
+    let text = String::from_utf8_lossy(head);
+    let trimmed = text.trim_start();
+    if trimmed.len() >= 5 && trimmed[..5].eq_ignore_ascii_case("solid") {
+        let lower = text.to_ascii_lowercase();
+        if lower.contains("facet") || lower.contains("endsolid") || bytes.len() < 84 {
+            return Some(MeshFormat::AsciiStl);
+        }
+    }
+    let is_obj_name = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("obj"));
+    let looks_obj = text
+        .lines()
+        .any(|l| l.starts_with("v ") || l.starts_with("f ") || l.starts_with("v\t"));
+    if is_obj_name || (looks_obj && !bytes.is_empty()) {
+        return Some(MeshFormat::Obj);
+    }
+    None
+}
+
+type ParseResult = Result<Mesh, (String, String)>;
+
+fn parse_binary_stl(bytes: &[u8]) -> ParseResult {
+    let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as usize;
+    let mut triangles = Vec::with_capacity(n);
+    for (i, rec) in bytes[84..].chunks_exact(50).enumerate() {
+        let f = |o: usize| f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]) as f64;
+        // Bytes 0..12 hold the stored normal, which exporters often get wrong:
+        // normals are recomputed from the vertices in `surface`.
+        let v = |k: usize| DVec3::new(f(12 + 12 * k), f(16 + 12 * k), f(20 + 12 * k));
+        let t = [v(0), v(1), v(2)];
+        if t.iter().any(|p| !p.is_finite()) {
+            return Err((
+                format!("facet {} (byte {})", i + 1, 84 + 50 * i),
+                "a vertex coordinate is NaN or infinite; repair the mesh".into(),
+            ));
+        }
+        triangles.push(t);
+    }
+    Ok(Mesh { triangles })
+}
+
+fn parse_ascii_stl(bytes: &[u8]) -> ParseResult {
+    let text = String::from_utf8_lossy(bytes);
+    let mut triangles = Vec::new();
+    let mut pending: Vec<DVec3> = Vec::with_capacity(3);
+    let mut facet_line = 0usize;
+    for (ln, line) in text.lines().enumerate() {
+        let lineno = ln + 1;
+        let mut tok = line.split_ascii_whitespace();
+        let Some(first) = tok.next() else { continue };
+        if first.eq_ignore_ascii_case("facet") {
+            if !pending.is_empty() {
+                return Err((
+                    format!("line {lineno}"),
+                    format!(
+                        "facet starting at line {facet_line} has {} vertices, expected 3",
+                        pending.len()
+                    ),
+                ));
+            }
+            facet_line = lineno;
+        } else if first.eq_ignore_ascii_case("vertex") {
+            let mut c = [0.0f64; 3];
+            for slot in &mut c {
+                let Some(s) = tok.next() else {
+                    return Err((
+                        format!("line {lineno}"),
+                        "a vertex needs three coordinates".into(),
+                    ));
+                };
+                let v: f64 = s.parse().map_err(|_| {
+                    (
+                        format!("line {lineno}"),
+                        format!("vertex coordinate {s:?} is not a number"),
+                    )
+                })?;
+                if !v.is_finite() {
+                    return Err((
+                        format!("line {lineno}"),
+                        format!("vertex coordinate {s} is not finite; repair the mesh"),
+                    ));
+                }
+                *slot = v;
+            }
+            pending.push(DVec3::from_array(c));
+            if pending.len() > 3 {
+                return Err((
+                    format!("line {lineno}"),
+                    format!("facet starting at line {facet_line} has more than 3 vertices"),
+                ));
+            }
+        } else if first.eq_ignore_ascii_case("endloop") || first.eq_ignore_ascii_case("endfacet") {
+            if pending.len() == 3 {
+                triangles.push([pending[0], pending[1], pending[2]]);
+                pending.clear();
+            } else if !pending.is_empty() {
+                return Err((
+                    format!("line {lineno}"),
+                    format!(
+                        "facet starting at line {facet_line} has {} vertices, expected 3",
+                        pending.len()
+                    ),
+                ));
+            }
+        }
+        // Other tokens (`solid NAME`, `normal …` with odd values, `outer loop`,
+        // `endsolid vcg`) carry nothing slicing needs; they are skipped.
+    }
+    if !pending.is_empty() {
+        return Err((
+            format!("line {facet_line}"),
+            "the last facet is incomplete: the file is truncated".into(),
+        ));
+    }
+    Ok(Mesh { triangles })
+}
+
+fn parse_obj(bytes: &[u8]) -> ParseResult {
+    let text = String::from_utf8_lossy(bytes);
+    let mut verts: Vec<DVec3> = Vec::new();
+    let mut triangles = Vec::new();
+    let mut idx: Vec<usize> = Vec::new();
+    for (ln, line) in text.lines().enumerate() {
+        let lineno = ln + 1;
+        let mut tok = line.split_ascii_whitespace();
+        match tok.next() {
+            Some("v") => {
+                let mut c = [0.0f64; 3];
+                for slot in &mut c {
+                    let s = tok.next().ok_or_else(|| {
+                        (
+                            format!("line {lineno}"),
+                            "a vertex needs three coordinates".to_string(),
+                        )
+                    })?;
+                    *slot = s.parse().map_err(|_| {
+                        (
+                            format!("line {lineno}"),
+                            format!("vertex coordinate {s:?} is not a number"),
+                        )
+                    })?;
+                    if !slot.is_finite() {
+                        return Err((
+                            format!("line {lineno}"),
+                            format!("vertex coordinate {s} is not finite; repair the mesh"),
+                        ));
+                    }
+                }
+                verts.push(DVec3::from_array(c));
+            }
+            Some("f") => {
+                idx.clear();
+                for t in tok {
+                    let s = t.split('/').next().unwrap_or("");
+                    let i: i64 = s.parse().map_err(|_| {
+                        (
+                            format!("line {lineno}"),
+                            format!("face index {t:?} is not an integer"),
+                        )
+                    })?;
+                    // OBJ indices are 1-based; negative ones count back from the last vertex.
+                    let resolved = if i > 0 { i - 1 } else { verts.len() as i64 + i };
+                    if i == 0 || resolved < 0 || resolved >= verts.len() as i64 {
+                        return Err((
+                            format!("line {lineno}"),
+                            format!(
+                                "face index {i} is out of range ({} vertices so far)",
+                                verts.len()
+                            ),
+                        ));
+                    }
+                    idx.push(resolved as usize);
+                }
+                if idx.len() < 3 {
+                    return Err((
+                        format!("line {lineno}"),
+                        "a face needs at least three vertices".into(),
+                    ));
+                }
+                // Fan triangulation: exact for the convex polygons OBJ exporters write.
+                for k in 1..idx.len() - 1 {
+                    triangles.push([verts[idx[0]], verts[idx[k]], verts[idx[k + 1]]]);
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(Mesh { triangles })
+}
+
+/// Writes a binary STL (used for generated fixtures and the bundled example).
+pub fn write_binary_stl(mesh: &Mesh, header: &str) -> Vec<u8> {
+    let mut out = Vec::with_capacity(84 + 50 * mesh.len());
+    let mut h = [0u8; 80];
+    let hb = header.as_bytes();
+    h[..hb.len().min(80)].copy_from_slice(&hb[..hb.len().min(80)]);
+    out.extend_from_slice(&h);
+    out.extend_from_slice(&(mesh.len() as u32).to_le_bytes());
+    for t in &mesh.triangles {
+        let n = (t[1] - t[0]).cross(t[2] - t[0]).normalize_or_zero();
+        for v in std::iter::once(&n).chain(t.iter()) {
+            for c in v.to_array() {
+                out.extend_from_slice(&(c as f32).to_le_bytes());
+            }
+        }
+        out.extend_from_slice(&[0, 0]);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tetra() -> Mesh {
+        let a = DVec3::new(0.0, 0.0, 0.0);
+        let b = DVec3::new(1.0, 0.0, 0.0);
+        let c = DVec3::new(0.0, 1.0, 0.0);
+        let d = DVec3::new(0.0, 0.0, 1.0);
+        Mesh {
+            triangles: vec![[a, c, b], [a, b, d], [b, c, d], [c, a, d]],
+        }
+    }
+
+    #[test]
+    fn binary_with_solid_header_reads_as_binary() {
+        let bytes = write_binary_stl(&tetra(), "solid exported by a CAD tool");
+        let m = parse_mesh(&bytes, Path::new("x.stl")).unwrap();
+        assert_eq!(m.len(), 4);
+        assert_eq!(
+            detect_format(&bytes, Path::new("x.stl")),
+            Some(MeshFormat::BinaryStl)
+        );
+    }
+
+    #[test]
+    fn ascii_bare_solid_crlf() {
+        let s = "solid\r\n facet normal 0 0 0\r\n  outer loop\r\n   vertex 0 0 0\r\n   vertex 1 0 0\r\n   vertex 0 1 1\r\n  endloop\r\n endfacet\r\nendsolid\r\n";
+        let m = parse_mesh(s.as_bytes(), Path::new("a.stl")).unwrap();
+        assert_eq!(m.len(), 1);
+        assert_eq!(m.triangles[0][2], DVec3::new(0.0, 1.0, 1.0));
+    }
+
+    #[test]
+    fn truncated_binary_is_an_error_naming_the_byte() {
+        let mut bytes = write_binary_stl(&tetra(), "");
+        bytes.truncate(bytes.len() - 7);
+        let e = parse_mesh(&bytes, Path::new("t.stl"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("byte 80") && e.contains("4 facets"), "{e}");
+    }
+
+    #[test]
+    fn obj_polygons_fan_and_negative_indices() {
+        let s = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 2\nf 1 2 3 4\nf -1 -2 -3\n";
+        let m = parse_mesh(s.as_bytes(), Path::new("q.obj")).unwrap();
+        assert_eq!(m.len(), 3);
+    }
+
+    #[test]
+    fn obj_index_out_of_range() {
+        let s = "v 0 0 0\nv 1 0 0\nf 1 2 9\n";
+        let e = parse_mesh(s.as_bytes(), Path::new("q.obj"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 3") && e.contains("out of range"), "{e}");
+    }
+
+    #[test]
+    fn validate_rejects_flat_and_nan() {
+        let mut m = tetra();
+        for t in &mut m.triangles {
+            for v in t.iter_mut() {
+                v.z = 0.0;
+            }
+        }
+        assert_eq!(m.validate(), Err(MeshProblem::ZeroHeight));
+        m.triangles[1][0].x = f64::NAN;
+        assert_eq!(m.validate(), Err(MeshProblem::NonFinite { facet: 1 }));
+    }
+}

@@ -1,0 +1,133 @@
+//! The layer stack: the tops of the layers from the bed up, and the checks every
+//! stack must pass (monotone, within limits, ends at the object's top, respects
+//! the metric's bound).
+
+use serde::Serialize;
+
+use crate::metric::{HeightLimits, Metric};
+use crate::surface::Surface;
+
+/// Facets overlapping a layer by at most this much only touch it (10 nm).
+pub const TOUCH_EPS: f64 = 1e-5;
+
+/// A stack of layers, given by their tops; the first layer starts at z = 0.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct LayerStack {
+    /// Layer tops, strictly increasing, mm. The last one is the object's top.
+    pub tops: Vec<f64>,
+}
+
+impl LayerStack {
+    /// Builds a stack from layer tops.
+    pub fn from_tops(tops: Vec<f64>) -> Self {
+        LayerStack { tops }
+    }
+
+    /// Builds a stack from layer heights.
+    pub fn from_heights(heights: &[f64]) -> Self {
+        let mut z = 0.0;
+        LayerStack {
+            tops: heights
+                .iter()
+                .map(|h| {
+                    z += h;
+                    z
+                })
+                .collect(),
+        }
+    }
+
+    /// Number of layers.
+    pub fn len(&self) -> usize {
+        self.tops.len()
+    }
+
+    /// True for a stack without layers.
+    pub fn is_empty(&self) -> bool {
+        self.tops.is_empty()
+    }
+
+    /// Top of the last layer (0 for an empty stack).
+    pub fn top(&self) -> f64 {
+        self.tops.last().copied().unwrap_or(0.0)
+    }
+
+    /// `(bottom, top)` of each layer.
+    pub fn layers(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        self.tops.iter().scan(0.0, |bottom, &top| {
+            let b = *bottom;
+            *bottom = top;
+            Some((b, top))
+        })
+    }
+
+    /// Height of each layer.
+    pub fn heights(&self) -> Vec<f64> {
+        self.layers().map(|(b, t)| t - b).collect()
+    }
+
+    /// Smallest and largest layer height, ignoring the first layer when there
+    /// are others (the first layer has its own fixed height).
+    pub fn min_max_height(&self) -> (f64, f64) {
+        let h = self.heights();
+        let rest = if h.len() > 1 { &h[1..] } else { &h[..] };
+        rest.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        })
+    }
+}
+
+/// Facet-layer pairs where a layer is thicker than the facet allows.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Violations {
+    /// Number of offending facet-layer pairs.
+    pub pairs: usize,
+    /// Largest ratio layer height / allowed height (1 when there are none).
+    pub worst_ratio: f64,
+}
+
+/// The height a facet allows: the metric's limit clamped to the printer's range
+/// (a limit below `h_min` allows `h_min`, as a thinner layer cannot be printed).
+pub fn allowed_height(metric: &Metric, limits: &HeightLimits, n_z: f64) -> f64 {
+    limits.clamp(metric.limit(n_z, limits))
+}
+
+/// Counts bound violations of a stack (first layer exempt) with a sweep over
+/// the z-sorted facets; `tests` hold an independent brute-force check.
+pub fn violations(
+    surface: &Surface,
+    stack: &LayerStack,
+    metric: &Metric,
+    limits: &HeightLimits,
+) -> Violations {
+    let mut v = Violations {
+        pairs: 0,
+        worst_ratio: 1.0,
+    };
+    let facets = &surface.facets;
+    let allowed: Vec<f64> = facets
+        .iter()
+        .map(|f| allowed_height(metric, limits, f.n_z))
+        .collect();
+    let mut active: Vec<usize> = Vec::new();
+    let mut next = 0;
+    for (i, (b, t)) in stack.layers().enumerate() {
+        while next < facets.len() && facets[next].z_min < t - TOUCH_EPS {
+            active.push(next);
+            next += 1;
+        }
+        active.retain(|&k| facets[k].z_max > b + TOUCH_EPS);
+        if i == 0 {
+            continue;
+        }
+        let h = t - b;
+        for &k in &active {
+            let ratio = h / allowed[k];
+            if ratio > 1.0 + 1e-9 {
+                v.pairs += 1;
+                v.worst_ratio = v.worst_ratio.max(ratio);
+            }
+        }
+    }
+    v
+}

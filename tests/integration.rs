@@ -1,0 +1,9 @@
+//! All integration tests in one binary (one link on a 2-core CI box), one
+//! module per area.
+
+mod util;
+
+mod core;
+mod curve;
+mod gcode;
+mod threemf;

@@ -1,0 +1,45 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The shared test data folder, or `None` (with a printed reason) when absent.
+pub fn testdata(rel: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/testdata")
+        .join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} is absent", p.display());
+        None
+    }
+}
+
+/// The built `varilayer` binary.
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_varilayer"))
+}
+
+/// Finds a slicer executable; skips (None) with a reason, or panics when
+/// `VARILAYER_REQUIRE_SLICERS=1`.
+pub fn slicer(name: &str) -> Option<PathBuf> {
+    let found = std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join(name))
+            .find(|p| p.is_file())
+    });
+    if found.is_none() {
+        if std::env::var("VARILAYER_REQUIRE_SLICERS").as_deref() == Ok("1") {
+            panic!("{name} is required (VARILAYER_REQUIRE_SLICERS=1) but not on PATH");
+        }
+        eprintln!("skipping: {name} is not installed");
+    }
+    found
+}
+
+/// A fresh temporary directory.
+pub fn tempdir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temp dir")
+}
