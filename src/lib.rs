@@ -29,6 +29,8 @@ pub mod shapes;
 mod slicing;
 mod stack;
 mod surface;
+// 3MF projects (issue 3): read slicer projects, write layer-height profiles.
+mod threemf;
 
 pub use mesh::{
     detect_format, parse_mesh, read_mesh, write_binary_stl, Bounds, Mesh, MeshError, MeshFormat,
@@ -39,3 +41,10 @@ pub use recipe::{Edit, Recipe};
 pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
 pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
 pub use surface::{Facet, Surface};
+pub use threemf::{
+    format_profile_text, load_model, parse_profile_text, profile_from_stack, read_project,
+    read_project_with, slicer_layers, slicer_warnings, write_new_project_from_mesh, write_project,
+    write_project_with, ExistingProfile, Limits, ObjectProfile, ProfileLine, Project,
+    ProjectObject, Settings, SlicerKind, SlicerLimits, SlicerModel, SlicerTarget, ThreeMfError,
+    WriteOptions, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
+};

@@ -1,6 +1,8 @@
 //! Subcommands, one file each; shared stack options in `stack_args`.
 
+mod apply;
 mod layers;
+mod show;
 mod stack_args;
 
 use std::process::ExitCode;
@@ -19,12 +21,18 @@ pub struct Cli {
 enum Cmd {
     /// Compute the layer stack of a model and print each layer's top and height.
     Layers(layers::Args),
+    /// Write a variable layer-height profile per object into a 3MF project (or a new project from a mesh).
+    Apply(apply::Args),
+    /// Show a 3MF project's objects, heights, existing profiles, source slicer and settings.
+    Show(show::Args),
 }
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Layers(a) => layers::run(a),
+        Cmd::Apply(a) => apply::run(a),
+        Cmd::Show(a) => show::run(a),
     }
 }
 

@@ -1,0 +1,223 @@
+//! `varilayer apply INPUT [-o OUT]`: write a variable layer-height profile per
+//! object into a 3MF project (or make a new project from a mesh).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+use clap::ValueEnum;
+use varilayer::numbers::fixed;
+use varilayer::{
+    profile_from_stack, read_project, slicer_layers, slicer_warnings, write_new_project_from_mesh,
+    write_project_with, LayerStack, ObjectProfile, Recipe, SliceParams, SlicerModel, SlicerTarget,
+    WriteOptions,
+};
+
+use super::stack_args::StackArgs;
+
+/// Which slicer's profile file to write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SlicerArg {
+    /// PrusaSlicer and SuperSlicer: Metadata/Slic3r_PE_layer_heights_profile.txt.
+    Prusa,
+    /// OrcaSlicer and BambuStudio: Metadata/layer_heights_profile.txt.
+    Orca,
+    /// Both files.
+    Both,
+}
+
+/// Arguments of `apply`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A 3MF project (PrusaSlicer, SuperSlicer, OrcaSlicer, BambuStudio, other), or an STL/OBJ mesh to make a new PrusaSlicer project from.
+    pub input: PathBuf,
+    /// Output file. Default: the 3MF is rewritten in place (through a temporary file and a rename); a mesh gives MESH.3mf.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    #[command(flatten)]
+    pub stack: StackArgs,
+    /// Only this object (1-based index in the slicer's list, or its name); repeatable. Default: every object.
+    #[arg(long = "object", value_name = "N|NAME")]
+    pub objects: Vec<String>,
+    /// The profile file to write. Default: the one the slicer that wrote the project reads.
+    #[arg(long, value_enum)]
+    pub slicer: Option<SlicerArg>,
+    /// Overwrite an existing profile entry that is malformed (otherwise that is an error).
+    #[arg(long)]
+    pub replace_malformed: bool,
+}
+
+/// The recipe stored with a profile: how to recompute it.
+fn recipe(args: &StackArgs, params: &SliceParams) -> anyhow::Result<Recipe> {
+    Ok(Recipe {
+        metric: match args.uniform {
+            Some(_) => None,
+            None => Some(args.metric()?),
+        },
+        uniform: args.uniform,
+        params: *params,
+        smoothing: 0.0,
+        keep_bound: false,
+        z_step: None,
+        edits: Vec::new(),
+    })
+}
+
+fn summary(index: usize, name: &str, stack: &LayerStack) -> String {
+    let (lo, hi) = stack.min_max_height();
+    format!(
+        "object {index} ({name}): {} mm, {} layers, {}..{} mm",
+        fixed(stack.top(), 3),
+        stack.len(),
+        fixed(lo.min(hi), 3),
+        fixed(hi, 3)
+    )
+}
+
+fn is_zip(path: &Path) -> bool {
+    let mut magic = [0u8; 2];
+    std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
+        .is_ok()
+        && &magic == b"PK"
+}
+
+/// Runs `apply`.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if !is_zip(&a.input) && a.input.exists() {
+        return from_mesh(a);
+    }
+    let project = read_project(&a.input)?;
+    for n in &project.notes {
+        eprintln!("varilayer: note: {n}");
+    }
+    let target = match a.slicer {
+        Some(SlicerArg::Prusa) => SlicerTarget::Prusa,
+        Some(SlicerArg::Orca) => SlicerTarget::Orca,
+        Some(SlicerArg::Both) => SlicerTarget::Both,
+        None => project.default_target(),
+    };
+    let chosen: Vec<_> = if a.objects.is_empty() {
+        project.objects.iter().collect()
+    } else {
+        let mut v = Vec::new();
+        for sel in &a.objects {
+            let found = project.select(sel);
+            if found.is_empty() {
+                bail!(
+                    "{}: no object {sel:?}; the objects are: {}",
+                    a.input.display(),
+                    project
+                        .objects
+                        .iter()
+                        .map(|o| format!("{} {:?}", o.index, o.name))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+            }
+            v.extend(found);
+        }
+        v
+    };
+    if chosen.is_empty() {
+        bail!(
+            "{}: the project has no object with a mesh",
+            a.input.display()
+        );
+    }
+    let params = a.stack.params(project.settings.slice_params())?;
+    let limits = project.slicer_limits();
+    let mut profiles = Vec::new();
+    for obj in chosen {
+        let stack = a.stack.stack(&obj.mesh, &params)?;
+        let points = profile_from_stack(&stack);
+        for w in slicer_warnings(&project, obj, &stack) {
+            eprintln!("varilayer: warning: {w}");
+        }
+        // Replay the slicer's profile-to-layers step as a last check.
+        let model = SlicerModel {
+            first_layer: Some(limits.map_or(params.first_layer, |l| l.first_layer)),
+            min_layer_height: limits.map_or(params.limits.min, |l| l.min),
+            object_height: obj.height,
+        };
+        let replay = slicer_layers(&points, &model);
+        let worst = replay
+            .iter()
+            .zip(&stack.tops)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        if replay.len() != stack.len() || worst > 1e-3 {
+            eprintln!(
+                "varilayer: warning: object {} ({}): the slicer will make {} layers from this profile, not {} (largest shift {} mm)",
+                obj.index,
+                obj.name,
+                replay.len(),
+                stack.len(),
+                fixed(worst, 4)
+            );
+        }
+        println!("{}", summary(obj.index, &obj.name, &stack));
+        profiles.push(ObjectProfile {
+            index: obj.index,
+            points,
+            recipe: Some(recipe(&a.stack, &params)?),
+        });
+    }
+    let output = a.output.clone().unwrap_or_else(|| a.input.clone());
+    write_project_with(
+        &a.input,
+        &output,
+        &profiles,
+        target,
+        WriteOptions {
+            replace_malformed: a.replace_malformed,
+        },
+    )?;
+    let entries = match target {
+        SlicerTarget::Prusa => varilayer::PRUSA_PROFILE.to_string(),
+        SlicerTarget::Orca => varilayer::ORCA_PROFILE.to_string(),
+        SlicerTarget::Both => format!(
+            "{} and {}",
+            varilayer::PRUSA_PROFILE,
+            varilayer::ORCA_PROFILE
+        ),
+    };
+    println!("wrote {} ({entries})", output.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
+    if !a.objects.is_empty() {
+        bail!(
+            "--object applies to 3MF projects; {} is a mesh",
+            a.input.display()
+        );
+    }
+    if matches!(a.slicer, Some(SlicerArg::Orca)) {
+        bail!("a project made from a mesh is a PrusaSlicer project; --slicer orca needs an Orca/Bambu 3MF as input");
+    }
+    let mesh = varilayer::read_mesh(&a.input).context("reading the model")?;
+    let params = a.stack.params(None)?;
+    let stack = a.stack.stack(&mesh, &params)?;
+    let points = profile_from_stack(&stack);
+    let name = a
+        .input
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "object".into());
+    let output = a
+        .output
+        .clone()
+        .unwrap_or_else(|| a.input.with_extension("3mf"));
+    if output == a.input {
+        bail!(
+            "the output {} would overwrite the mesh; give -o OUT.3mf",
+            output.display()
+        );
+    }
+    let r = recipe(&a.stack, &params)?;
+    write_new_project_from_mesh(&mesh, &name, &output, &points, &params, Some(&r))?;
+    println!("{}", summary(1, &name, &stack));
+    println!("wrote {} ({})", output.display(), varilayer::PRUSA_PROFILE);
+    Ok(ExitCode::SUCCESS)
+}

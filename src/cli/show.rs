@@ -1,0 +1,128 @@
+//! `varilayer show PROJECT`: the objects of a 3MF project as the slicer sees
+//! them, their heights, existing profiles and recipes, the source slicer and
+//! the settings found.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use varilayer::numbers::{fixed, trimmed};
+use varilayer::read_project;
+
+/// Arguments of `show`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The 3MF project.
+    pub project: PathBuf,
+}
+
+fn profile_summary(p: &[(f64, f64)]) -> String {
+    let (lo, hi) = p.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &(_, h)| {
+        (lo.min(h), hi.max(h))
+    });
+    format!(
+        "{} points, z 0..{}, h {}..{}",
+        p.len(),
+        trimmed(p.last().map_or(0.0, |x| x.0), 4),
+        trimmed(lo, 4),
+        trimmed(hi, 4)
+    )
+}
+
+/// Runs `show`.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let p = read_project(&a.project)?;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    writeln!(out, "project: {}", a.project.display())?;
+    writeln!(
+        out,
+        "slicer: {}{}",
+        p.slicer.label(),
+        p.application
+            .as_deref()
+            .map(|x| format!(" (Application {x})"))
+            .unwrap_or_default()
+    )?;
+    match &p.settings.source {
+        Some(src) => {
+            writeln!(out, "settings: {src}")?;
+            for key in [
+                "layer_height",
+                "first_layer_height",
+                "initial_layer_print_height",
+                "min_layer_height",
+                "max_layer_height",
+                "nozzle_diameter",
+                "variable_layer_height",
+                "z_step",
+                "raft_layers",
+            ] {
+                if let Some(v) = p.settings.get(key) {
+                    writeln!(out, "  {key} = {v}")?;
+                }
+            }
+            if let Some(l) = p.slicer_limits() {
+                writeln!(
+                    out,
+                    "  -> layers {}..{} mm, first layer {} mm, default {} mm",
+                    trimmed(l.min, 4),
+                    trimmed(l.max, 4),
+                    trimmed(l.first_layer, 4),
+                    trimmed(l.layer_height, 4)
+                )?;
+            }
+        }
+        None => writeln!(
+            out,
+            "settings: none in the project (varilayer's defaults apply)"
+        )?,
+    }
+    writeln!(out, "objects: {}", p.objects.len())?;
+    for o in &p.objects {
+        writeln!(
+            out,
+            "  {} {:?}: id {}, height {} mm, {} facets, {} instance{}",
+            o.index,
+            o.name,
+            o.resource_id,
+            fixed(o.height, 4),
+            o.mesh.len(),
+            o.instances,
+            if o.instances == 1 { "" } else { "s" }
+        )?;
+        match &o.profile {
+            Some(pr) => {
+                let stale = pr.last().is_some_and(|l| (l.0 - o.height).abs() > 1e-3);
+                writeln!(
+                    out,
+                    "    profile: {}{}",
+                    profile_summary(pr),
+                    if stale {
+                        " (ends away from the object top: the slicer ignores it)"
+                    } else {
+                        ""
+                    }
+                )?;
+            }
+            None => writeln!(out, "    profile: none")?,
+        }
+        if let Some(r) = &o.recipe {
+            writeln!(out, "    recipe: {}", serde_json::to_string(r)?)?;
+        }
+    }
+    for e in &p.profiles {
+        match &e.lines {
+            Ok(lines) => writeln!(out, "profile entry {}: {} line(s)", e.entry, lines.len())?,
+            Err(err) => writeln!(
+                out,
+                "profile entry {}: MALFORMED at line {}: {}",
+                e.entry, err.line, err.message
+            )?,
+        }
+    }
+    for n in &p.notes {
+        writeln!(out, "note: {n}")?;
+    }
+    out.flush()?;
+    Ok(ExitCode::SUCCESS)
+}
