@@ -84,7 +84,11 @@ fn is_zip(path: &Path) -> bool {
 
 /// Runs `apply`.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    if !is_zip(&a.input) && a.input.exists() {
+    let named_3mf = a
+        .input
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("3mf"));
+    if !named_3mf && !is_zip(&a.input) {
         return from_mesh(a);
     }
     let project = read_project(&a.input)?;

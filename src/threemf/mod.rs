@@ -691,6 +691,7 @@ pub fn read_project_with(path: &Path, limits: Limits) -> Result<Project, ThreeMf
     })
 }
 
+#[allow(clippy::too_many_arguments)]
 fn finish_object(
     path: &Path,
     entry: &str,
@@ -700,6 +701,8 @@ fn finish_object(
     name: String,
     mut mesh: Mesh,
     instances: usize,
+    check_bed: bool,
+    notes: &mut Vec<String>,
 ) -> Result<Option<ProjectObject>, ThreeMfError> {
     if mesh.is_empty() {
         return Ok(None);
@@ -711,6 +714,15 @@ fn finish_object(
             line,
             message: format!("object {resource_id} ({name}): {problem}"),
         });
+    }
+    if let Some(b) = mesh.bounds() {
+        if check_bed && b.min.z.abs() > 1e-3 {
+            notes.push(format!(
+                "object {index} ({name}) sits {} mm {} the bed in the project; the slicer measures profiles from the bed, varilayer from the object's bottom: place it on the bed in the slicer and save again",
+                fixed(b.min.z.abs(), 3),
+                if b.min.z > 0.0 { "above" } else { "below" }
+            ));
+        }
     }
     mesh.drop_to_bed();
     let height = mesh.height();
@@ -808,6 +820,7 @@ fn prusa_objects(
                 inst.len()
             ));
         }
+        let check_bed = !matches!(slicer, SlicerKind::Other(_));
         if let Some(obj) = finish_object(
             path,
             root_entry,
@@ -817,6 +830,8 @@ fn prusa_objects(
             name,
             mesh,
             inst.len(),
+            check_bed,
+            notes,
         )? {
             out.push(obj);
         }
@@ -888,7 +903,9 @@ fn bambu_objects(
                 "object {index} ({name}) has {count} instances in a file not written by BambuStudio/OrcaSlicer; they split it into separate objects"
             ));
         }
-        if let Some(obj) = finish_object(path, root_entry, line, index, id, name, mesh, count)? {
+        if let Some(obj) = finish_object(
+            path, root_entry, line, index, id, name, mesh, count, true, notes,
+        )? {
             out.push(obj);
         }
     }
