@@ -584,7 +584,9 @@ fn show_lists_objects_settings_and_profiles() {
     assert!(o.status.success(), "{}", stderr(&o));
     let show = run(&["show", p(&out)]);
     assert!(show.status.success(), "{}", stderr(&show));
-    let text = stdout(&show).replace(p(&out), "OUT.3mf");
+    let text = stdout(&show)
+        .replace(p(&out), "OUT.3mf")
+        .replace(env!("CARGO_PKG_VERSION"), "VERSION");
     snap!("threemf_show_tower", text);
 }
 

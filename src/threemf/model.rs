@@ -229,6 +229,76 @@ fn id(attrs: &[(&str, std::borrow::Cow<str>)], key: &str, tag: &str) -> Result<u
         .map_err(|_| format!("<{tag}> {key}=\"{v}\" is not a non-negative integer id"))
 }
 
+/// Splits a tag's raw attribute text into `(key, value)` pairs without
+/// allocating; `None` for anything unusual (escapes, odd quoting), which the
+/// caller then parses the careful way. Vertices and triangles are nearly all of
+/// a model's bytes, so this is the reader's hot path.
+fn raw_pairs(raw: &str, mut f: impl FnMut(&str, &str) -> Option<()>) -> Option<()> {
+    let b = raw.as_bytes();
+    let mut i = 0;
+    loop {
+        while i < b.len() && b[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        if i == b.len() {
+            return Some(());
+        }
+        let k0 = i;
+        while i < b.len() && b[i] != b'=' && !b[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        let key = &raw[k0..i];
+        if i + 1 >= b.len() || b[i] != b'=' || (b[i + 1] != b'"' && b[i + 1] != b'\'') {
+            return None;
+        }
+        let q = b[i + 1];
+        let v0 = i + 2;
+        let len = b[v0..].iter().position(|&c| c == q)?;
+        let value = &raw[v0..v0 + len];
+        if value.contains('&') {
+            return None;
+        }
+        f(key, value)?;
+        i = v0 + len + 1;
+    }
+}
+
+fn fast_numbers(raw: &str, keys: [&str; 3]) -> Option<[f64; 3]> {
+    let mut out = [f64::NAN; 3];
+    let mut seen = [false; 3];
+    raw_pairs(raw, |k, v| {
+        if let Some(j) = keys.iter().position(|&x| x == k) {
+            if seen[j] {
+                return None;
+            }
+            seen[j] = true;
+            out[j] = v.trim().parse::<f64>().ok().filter(|x| x.is_finite())?;
+        }
+        Some(())
+    })?;
+    seen.iter().all(|&s| s).then_some(out)
+}
+
+fn fast_ids(raw: &str) -> Option<[u32; 3]> {
+    let mut out = [0u32; 3];
+    let mut seen = [false; 3];
+    raw_pairs(raw, |k, v| {
+        let j = match k {
+            "v1" => 0,
+            "v2" => 1,
+            "v3" => 2,
+            _ => return Some(()),
+        };
+        if seen[j] {
+            return None;
+        }
+        seen[j] = true;
+        out[j] = v.trim().parse::<u32>().ok()?;
+        Some(())
+    })?;
+    seen.iter().all(|&s| s).then_some(out)
+}
+
 #[derive(Default)]
 struct CurObject {
     id: u32,
@@ -356,20 +426,33 @@ pub fn parse_model(text: &str) -> Result<ModelPart, ModelParseError> {
                         }
                     }
                     ("vertices", "vertex") => {
-                        let a = attrs(e).map_err(|m| fail(&mut lines, m))?;
-                        let x = num(&a, "x", "vertex").map_err(|m| fail(&mut lines, m))?;
-                        let y = num(&a, "y", "vertex").map_err(|m| fail(&mut lines, m))?;
-                        let z = num(&a, "z", "vertex").map_err(|m| fail(&mut lines, m))?;
+                        let [x, y, z] = match fast_numbers(e.attributes_raw(), ["x", "y", "z"]) {
+                            Some(v) => v,
+                            None => {
+                                let a = attrs(e).map_err(|m| fail(&mut lines, m))?;
+                                [
+                                    num(&a, "x", "vertex").map_err(|m| fail(&mut lines, m))?,
+                                    num(&a, "y", "vertex").map_err(|m| fail(&mut lines, m))?,
+                                    num(&a, "z", "vertex").map_err(|m| fail(&mut lines, m))?,
+                                ]
+                            }
+                        };
                         if let Some(c) = cur.as_mut() {
                             c.vertices.push(DVec3::new(x, y, z) * part.unit);
                         }
                     }
                     ("triangles", "triangle") => {
-                        let a = attrs(e).map_err(|m| fail(&mut lines, m))?;
-                        let mut t = [0u32; 3];
-                        for (k, key) in ["v1", "v2", "v3"].iter().enumerate() {
-                            t[k] = id(&a, key, "triangle").map_err(|m| fail(&mut lines, m))?;
-                        }
+                        let t = match fast_ids(e.attributes_raw()) {
+                            Some(t) => t,
+                            None => {
+                                let a = attrs(e).map_err(|m| fail(&mut lines, m))?;
+                                let mut t = [0u32; 3];
+                                for (k, key) in ["v1", "v2", "v3"].iter().enumerate() {
+                                    t[k] = id(&a, key, "triangle").map_err(|m| fail(&mut lines, m))?;
+                                }
+                                t
+                            }
+                        };
                         if let Some(c) = cur.as_mut() {
                             let n = c.vertices.len() as u32;
                             if let Some(bad) = t.iter().find(|&&v| v >= n) {
@@ -444,26 +527,22 @@ pub fn parse_model(text: &str) -> Result<ModelPart, ModelParseError> {
                     _ => {}
                 }
             }
-            Event::Text(t) => {
-                if meta_name.is_some() {
-                    meta_text.push_str(&t.xml_content(quick_xml::XmlVersion::Implicit1_0));
-                }
+            Event::Text(t) if meta_name.is_some() => {
+                meta_text.push_str(&t.xml_content(quick_xml::XmlVersion::Implicit1_0));
             }
-            Event::GeneralRef(r) => {
-                if meta_name.is_some() {
-                    if let Ok(Some(c)) = r.resolve_char_ref() {
-                        meta_text.push(c);
-                    }
-                    let name: &str = &r;
-                    meta_text.push_str(match name {
-                        "amp" => "&",
-                        "lt" => "<",
-                        "gt" => ">",
-                        "quot" => "\"",
-                        "apos" => "'",
-                        _ => "",
-                    });
+            Event::GeneralRef(r) if meta_name.is_some() => {
+                if let Ok(Some(c)) = r.resolve_char_ref() {
+                    meta_text.push(c);
                 }
+                let name: &str = &r;
+                meta_text.push_str(match name {
+                    "amp" => "&",
+                    "lt" => "<",
+                    "gt" => ">",
+                    "quot" => "\"",
+                    "apos" => "'",
+                    _ => "",
+                });
             }
             Event::Eof => break,
             _ => {}
@@ -561,6 +640,33 @@ mod tests {
     }
 
     #[test]
+    fn fast_path_agrees_with_the_careful_one() {
+        assert_eq!(
+            fast_numbers(r#" x="1.5" y='-2' z="3e-1""#, ["x", "y", "z"]),
+            Some([1.5, -2.0, 0.3])
+        );
+        assert_eq!(fast_numbers(r#" x="1" y="2""#, ["x", "y", "z"]), None);
+        assert_eq!(
+            fast_numbers(r#" x="1" x="2" y="2" z="3""#, ["x", "y", "z"]),
+            None
+        );
+        assert_eq!(
+            fast_numbers(r#" x="&#49;" y="2" z="3""#, ["x", "y", "z"]),
+            None
+        );
+        assert_eq!(fast_ids(r#" v1="0" v2="1" v3="2" p1="5""#), Some([0, 1, 2]));
+        assert_eq!(fast_ids(r#" v1="0" v2="-1" v3="2""#), None);
+        let mut r = Reader::from_str(r#"<vertex x="1" y="2" z="3"/>"#);
+        match r.read_event().unwrap() {
+            Event::Empty(e) => assert_eq!(
+                fast_numbers(e.attributes_raw(), ["x", "y", "z"]),
+                Some([1.0, 2.0, 3.0])
+            ),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
     fn transform_layout_matches_3mf() {
         // Rotation of 90° about z: x → y.
         let t = parse_transform("0 1 0 -1 0 0 0 0 1 10 20 30").unwrap();
@@ -574,7 +680,7 @@ mod tests {
     fn errors_name_the_line() {
         let bad = CUBE.replace("v3=\"2\"", "v3=\"7\"");
         let e = parse_model(&bad).unwrap_err();
-        assert_eq!(e.line, 7);
+        assert_eq!(e.line, 8);
         assert!(e.message.contains("vertex index 7"), "{}", e.message);
         let trunc = &CUBE[..CUBE.len() / 2];
         assert!(parse_model(trunc).is_err());

@@ -81,7 +81,7 @@ pub fn parse_profile_text(text: &str) -> Result<Vec<ProfileLine>, ProfileParseEr
                     .ok_or_else(|| err(format!("value {} `{v}` is not a number", k + 1)))
             })
             .collect::<Result<_, _>>()?;
-        if nums.len() <= 4 || nums.len() % 2 != 0 {
+        if nums.len() <= 4 || !nums.len().is_multiple_of(2) {
             return Err(err(format!(
                 "{} values; the slicers need an even number of more than 4 (z;h pairs) and drop this line",
                 nums.len()
