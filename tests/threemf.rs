@@ -319,6 +319,10 @@ fn prusa_reproduces_each_prusaslicer_and_superslicer_project() {
         let out = dir.path().join(name);
         let o = run(&["apply", p(&input), "-o", p(&out)]);
         assert!(o.status.success(), "{name}: {}", stderr(&o));
+        if name.starts_with("superslicer") {
+            // SuperSlicer rounds heights to its printer's z_step (0.005 mm here).
+            assert!(stderr(&o).contains("z_step 0.005"), "{}", stderr(&o));
+        }
         let added = assert_raw_copies(&input, &out, &[PRUSA_PROFILE]);
         assert!(
             added
@@ -743,6 +747,16 @@ fn bad_input_gives_one_line_errors_and_leaves_the_input() {
         &["apply", p(&bomb)],
         &bomb,
         &["3D/3dmodel.model", "zip bomb"],
+    );
+
+    // An unwritable destination: an error, and no damage anywhere.
+    let good = d("good.3mf");
+    cube_project(&good);
+    let nowhere = d("no/such/dir/out.3mf");
+    expect_error(
+        &["apply", p(&good), "-o", p(&nowhere)],
+        &good,
+        &["cannot write", "unchanged"],
     );
 
     let bad_profile = b"object_id=1|0.0;0.2;oops;0.2;10.0;0.2\n";

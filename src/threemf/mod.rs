@@ -139,6 +139,17 @@ pub enum ThreeMfError {
         /// What is wrong and what to do.
         message: String,
     },
+    /// A mesh file (STL/OBJ) given where a model was expected could not be read.
+    #[error(transparent)]
+    Mesh(#[from] crate::MeshError),
+    /// The project holds no object, or more than one where one was needed.
+    #[error("{path}: {message}")]
+    Objects {
+        /// The file.
+        path: PathBuf,
+        /// What was found and what to do.
+        message: String,
+    },
     /// The output could not be written (the input is untouched).
     #[error("{path}: cannot write: {detail}")]
     Write {
@@ -1195,7 +1206,7 @@ fn model_xml(mesh: &Mesh, name: &str) -> String {
 
 /// Reads a model for `layers`: STL and OBJ through [`crate::read_mesh`], a 3MF
 /// with exactly one object as that object (in its first instance's frame).
-pub fn load_model(path: &Path) -> Result<Mesh, Box<dyn std::error::Error + Send + Sync>> {
+pub fn load_model(path: &Path) -> Result<Mesh, ThreeMfError> {
     let mut magic = [0u8; 2];
     let is_zip = std::fs::File::open(path)
         .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
@@ -1205,19 +1216,21 @@ pub fn load_model(path: &Path) -> Result<Mesh, Box<dyn std::error::Error + Send 
         return Ok(crate::read_mesh(path)?);
     }
     let project = read_project(path)?;
-    match project.objects.len() {
-        1 => Ok(project.objects.into_iter().next().expect("one").mesh),
-        0 => Err(format!("{}: the project has no object with a mesh", path.display()).into()),
-        n => Err(format!(
-            "{}: the project has {n} objects ({}); `varilayer apply --object N|NAME` works per object",
-            path.display(),
+    let message = match project.objects.len() {
+        1 => return Ok(project.objects.into_iter().next().expect("one").mesh),
+        0 => "the project has no object with a mesh".to_string(),
+        n => format!(
+            "the project has {n} objects ({}); `varilayer apply --object N|NAME` works per object",
             project
                 .objects
                 .iter()
                 .map(|o| format!("{} {}", o.index, o.name))
                 .collect::<Vec<_>>()
                 .join(", ")
-        )
-        .into()),
-    }
+        ),
+    };
+    Err(ThreeMfError::Objects {
+        path: path.to_path_buf(),
+        message,
+    })
 }
