@@ -636,6 +636,11 @@ fn bad_input_gives_one_line_errors_and_leaves_the_input() {
     let o = run(&["show", p(&d("notzip.3mf"))]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("zip"), "{}", stderr(&o));
+    expect_error(
+        &["apply", p(&d("notzip.3mf"))],
+        &d("notzip.3mf"),
+        &["notzip.3mf", "zip signature"],
+    );
 
     make_zip(&d("nomodel.3mf"), &[("hello.txt", b"hi")]);
     expect_error(

@@ -719,12 +719,12 @@ fn finish_object(
         return Ok(None);
     }
     if let Err(problem) = mesh.validate() {
-        return Err(ThreeMfError::Xml {
-            path: path.to_path_buf(),
-            entry: entry.to_string(),
-            line,
-            message: format!("object {resource_id} ({name}): {problem}"),
-        });
+        // A flat label or a degenerate part: nothing to slice, not fatal.
+        notes.push(format!(
+            "{}: {entry}: line {line}: object {resource_id} ({name}): {problem}; skipped",
+            path.display()
+        ));
+        return Ok(None);
     }
     if let Some(b) = mesh.bounds() {
         if check_bed && b.min.z.abs() > 1e-3 {
@@ -799,6 +799,10 @@ fn prusa_objects(
             continue;
         };
         if o.kind != "model" {
+            notes.push(format!(
+                "{root_entry}: line {}: object {} has type \"{}\"; PrusaSlicer only loads type \"model\", skipped",
+                o.line, o.id, o.kind
+            ));
             continue;
         }
         index += 1;
