@@ -44,7 +44,7 @@ pub use surface::{Facet, Surface};
 pub use threemf::{
     format_profile_text, load_model, parse_model, parse_profile_text, profile_from_stack,
     read_project, read_project_with, slicer_layers, slicer_warnings, write_new_project_from_mesh,
-    write_project, write_project_with, ExistingProfile, Limits, ObjectProfile, Package,
+    write_project, write_project_with, EntryInfo, ExistingProfile, Limits, ObjectProfile, Package,
     ProfileLine, Project, ProjectObject, Settings, SlicerKind, SlicerLimits, SlicerModel,
     SlicerTarget, ThreeMfError, WriteOptions, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
 };

@@ -488,8 +488,12 @@ fn in_place_apply_replaces_the_profile_and_keeps_other_objects_lines() {
         + &object_xml(2, "b", &shapes::cuboid(10.0, 10.0, 4.0));
     let items = "  <item objectid=\"1\"/>\n  <item objectid=\"2\"/>\n";
     make_project(&path, &model_xml(&objects, items), &[]);
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
     let o = run(&["apply", p(&path), "--uniform", "0.2"]);
     assert!(o.status.success(), "{}", stderr(&o));
+    let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600, "in-place rewrite keeps the permissions");
     let o = run(&["apply", p(&path), "--object", "2", "--uniform", "0.1"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let lines = parse_profile_text(&entry_text(&path, PRUSA_PROFILE).unwrap()).unwrap();

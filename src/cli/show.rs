@@ -34,6 +34,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let p = read_project(&a.project)?;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     writeln!(out, "project: {}", a.project.display())?;
+    let unpacked: u64 = p.entries.iter().map(|e| e.size).sum();
+    writeln!(
+        out,
+        "archive: {} entries, {} bytes unpacked ({} bytes of model XML)",
+        p.entries.iter().filter(|e| !e.is_dir).count(),
+        unpacked,
+        p.model_xml_bytes
+    )?;
     writeln!(
         out,
         "slicer: {}{}",

@@ -34,7 +34,7 @@ use crate::numbers::{fixed, trimmed};
 use crate::{LayerStack, Mesh, Recipe, SliceParams};
 
 pub use model::{parse_model, Content, ModelParseError, ModelPart};
-pub use package::{Limits, Package};
+pub use package::{EntryInfo, Limits, Package};
 pub use profile::{
     format_profile_text, parse_profile_text, profile_from_stack, slicer_layers, ProfileLine,
     ProfileParseError, SlicerModel,
@@ -267,6 +267,8 @@ pub struct Project {
     pub notes: Vec<String>,
     /// Bytes of model XML parsed (all parts).
     pub model_xml_bytes: usize,
+    /// The archive's entries in order.
+    pub entries: Vec<EntryInfo>,
 }
 
 impl Project {
@@ -699,6 +701,7 @@ pub fn read_project_with(path: &Path, limits: Limits) -> Result<Project, ThreeMf
         profiles,
         notes,
         model_xml_bytes,
+        entries: pkg.entries().to_vec(),
     })
 }
 

@@ -191,6 +191,11 @@ impl Package {
         &self.path
     }
 
+    /// Entries in archive order.
+    pub fn entries(&self) -> &[EntryInfo] {
+        &self.entries
+    }
+
     /// The stored name of the entry matching `name` (case-insensitive, `\` or `/`).
     pub fn find(&self, name: &str) -> Option<&str> {
         self.by_name
@@ -384,11 +389,22 @@ fn atomic_write(
         }
     }
     let (tmp_path, mut file) = tmp.ok_or("cannot find a free temporary file name")?;
+    // Rewriting in place keeps the file's permissions.
+    if let Ok(meta) = std::fs::metadata(output) {
+        let _ = file.set_permissions(meta.permissions());
+    }
     let result = fill(&mut file)
         .and_then(|()| file.sync_all().map_err(Into::into))
         .and_then(|()| {
             drop(file);
             std::fs::rename(&tmp_path, output).map_err(Into::into)
+        })
+        .map(|()| {
+            // Make the rename itself durable (best effort: not every
+            // filesystem lets a directory be synced).
+            if let Ok(d) = File::open(&dir) {
+                let _ = d.sync_all();
+            }
         });
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp_path);
