@@ -596,6 +596,14 @@ fn show_lists_objects_settings_and_profiles() {
         .replace(p(&out), "OUT.3mf")
         .replace(env!("CARGO_PKG_VERSION"), "VERSION");
     snap!("threemf_show_tower", text);
+    let js = run(&["show", "--json", p(&out)]);
+    let v: serde_json::Value = serde_json::from_slice(&js.stdout).expect("show --json prints JSON");
+    assert_eq!(v["objects"][0]["index"], 1);
+    let prof = v["objects"][0]["profile"].as_array().unwrap();
+    assert_eq!(
+        prof.last().unwrap()[0].as_f64().unwrap(),
+        v["objects"][0]["height"].as_f64().unwrap()
+    );
 }
 
 #[test]
@@ -619,7 +627,11 @@ fn expect_error(args: &[&str], input: &Path, needles: &[&str]) {
     let o = run(args);
     let e = stderr(&o);
     assert!(!o.status.success(), "{args:?} succeeded");
-    assert_eq!(e.trim_end().lines().count(), 1, "one line: {e}");
+    let errors: Vec<&str> = e
+        .lines()
+        .filter(|l| !l.starts_with("varilayer: warning:") && !l.starts_with("varilayer: note:"))
+        .collect();
+    assert_eq!(errors.len(), 1, "one error line: {e}");
     for n in needles {
         assert!(e.contains(n), "{args:?}: missing {n:?} in {e}");
     }

@@ -131,6 +131,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     let params = a.stack.params(project.settings.slice_params())?;
     let limits = project.slicer_limits();
+    if limits.is_none() {
+        eprintln!(
+            "varilayer: warning: the project carries no print settings, so the slicer prints the first layer of whatever print profile is selected when it is opened; the profile assumes {} mm (PrusaSlicer's own default is 0.35 mm; set it with --first-layer)",
+            fixed(params.first_layer, 3)
+        );
+    }
     let mut profiles = Vec::new();
     for obj in chosen {
         let stack = a.stack.stack(&obj.mesh, &params)?;

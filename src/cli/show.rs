@@ -14,6 +14,37 @@ use varilayer::read_project;
 pub struct Args {
     /// The 3MF project.
     pub project: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn json(p: &varilayer::Project) -> serde_json::Value {
+    let r = |x: f64| (x * 1e6).round() / 1e6;
+    serde_json::json!({
+        "project": p.path,
+        "slicer": p.slicer.label(),
+        "application": p.application,
+        "settings": { "source": p.settings.source, "values": p.settings.values },
+        "limits": p.slicer_limits().map(|l| serde_json::json!({
+            "min": r(l.min), "max": r(l.max), "first_layer": r(l.first_layer), "layer_height": r(l.layer_height)
+        })),
+        "objects": p.objects.iter().map(|o| serde_json::json!({
+            "index": o.index,
+            "name": o.name,
+            "resource_id": o.resource_id,
+            "height": r(o.height),
+            "facets": o.mesh.len(),
+            "instances": o.instances,
+            "profile": o.profile.as_ref().map(|pr| pr.iter().map(|(z, h)| [r(*z), r(*h)]).collect::<Vec<_>>()),
+            "recipe": o.recipe,
+        })).collect::<Vec<_>>(),
+        "profile_entries": p.profiles.iter().map(|e| match &e.lines {
+            Ok(l) => serde_json::json!({"entry": e.entry, "lines": l.len()}),
+            Err(err) => serde_json::json!({"entry": e.entry, "error": {"line": err.line, "message": err.message}}),
+        }).collect::<Vec<_>>(),
+        "notes": p.notes,
+    })
 }
 
 fn profile_summary(p: &[(f64, f64)]) -> String {
@@ -33,6 +64,11 @@ fn profile_summary(p: &[(f64, f64)]) -> String {
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let p = read_project(&a.project)?;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    if a.json {
+        writeln!(out, "{}", json(&p))?;
+        out.flush()?;
+        return Ok(ExitCode::SUCCESS);
+    }
     writeln!(out, "project: {}", a.project.display())?;
     let unpacked: u64 = p.entries.iter().map(|e| e.size).sum();
     writeln!(
