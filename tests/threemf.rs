@@ -840,7 +840,11 @@ fn small_archive() -> Vec<u8> {
 }
 
 proptest::proptest! {
-    #![proptest_config(proptest::prelude::ProptestConfig { cases: 300, ..Default::default() })]
+    // 300 cases by default; PROPTEST_CASES=N for a longer fuzzing run.
+    #![proptest_config(proptest::prelude::ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(300),
+        ..Default::default()
+    })]
 
     #[test]
     fn mutated_archives_never_panic(flips in proptest::collection::vec((0usize..4000, 0u8..=255), 1..8), cut in 0usize..4000) {
