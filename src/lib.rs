@@ -41,6 +41,7 @@ pub use recipe::{Edit, Recipe};
 pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
 pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
 pub use surface::{Facet, Surface};
+// 3MF projects (issue 3).
 pub use threemf::{
     format_profile_text, load_model, parse_model, parse_profile_text, profile_from_stack,
     read_project, read_project_with, slicer_layers, slicer_warnings, write_new_project_from_mesh,
