@@ -1,5 +1,63 @@
-//! Benchmarks (divan): `cargo bench --bench slicing`.
+//! Adaptive slicing from an in-memory mesh (surface analysis + the sweep of
+//! section V): `cargo bench --bench slicing`. Targets: 3DBenchy ≤ 10 ms,
+//! cost linear in facets (1M and 10M facets).
+
+use std::sync::LazyLock;
+
+use divan::Bencher;
+use varilayer::{adaptive_stack, shapes, HeightLimits, Mesh, Metric, SliceParams, Surface};
+
+#[path = "../tests/benchy_mesh.rs"]
+mod benchy_mesh;
+
+const P: SliceParams = SliceParams {
+    limits: HeightLimits { min: 0.1, max: 0.3 },
+    first_layer: 0.2,
+};
+const Q: Metric = Metric::Volumetric { quality: 0.5 };
+
+static BENCHY: LazyLock<Option<Mesh>> = LazyLock::new(benchy_mesh::benchy);
+/// A sphere of ~1M facets (500 rings × 1000 segments).
+static M1: LazyLock<Mesh> = LazyLock::new(|| shapes::sphere(25.0, 500, 1000));
+/// A sphere of ~10M facets.
+static M10: LazyLock<Mesh> = LazyLock::new(|| shapes::sphere(25.0, 1581, 3162));
 
 fn main() {
     divan::main();
+}
+
+fn stack(mesh: &Mesh) -> usize {
+    let s = Surface::new(mesh);
+    adaptive_stack(&s, &Q, &P).len()
+}
+
+#[divan::bench]
+fn benchy_stack(b: Bencher) {
+    let Some(mesh) = BENCHY.as_ref() else { return };
+    b.bench(|| stack(divan::black_box(mesh)));
+}
+
+#[divan::bench]
+fn benchy_surface_only(b: Bencher) {
+    let Some(mesh) = BENCHY.as_ref() else { return };
+    b.bench(|| Surface::new(divan::black_box(mesh)).facets.len());
+}
+
+#[divan::bench]
+fn benchy_sweep_only(b: Bencher) {
+    let Some(mesh) = BENCHY.as_ref() else { return };
+    let s = Surface::new(mesh);
+    b.bench(|| adaptive_stack(divan::black_box(&s), &Q, &P).len());
+}
+
+#[divan::bench(sample_count = 10)]
+fn sphere_1m(b: Bencher) {
+    let m = &*M1;
+    b.bench(|| stack(divan::black_box(m)));
+}
+
+#[divan::bench(sample_count = 3, sample_size = 1)]
+fn sphere_10m(b: Bencher) {
+    let m = &*M10;
+    b.bench(|| stack(divan::black_box(m)));
 }

@@ -146,3 +146,8 @@ pub fn subdivide(mesh: &Mesh, levels: u32) -> Mesh {
     }
     Mesh { triangles: tris }
 }
+
+/// A 10 mm cube (12 facets), the smallest closed fixture.
+pub fn cube_for_tests() -> Mesh {
+    cuboid(10.0, 10.0, 10.0)
+}

@@ -113,10 +113,10 @@ fn sweep(height: f64, facets: &[Facet], allowed: &[f64], params: &SliceParams) -
             tops.push(height);
             break;
         }
-        if remaining - h < h_min {
+        if remaining - h < h_min - TOUCH_EPS {
             // Leave a printable remainder: a thinner layer never breaks the bound.
             let shorter = remaining - h_min;
-            if shorter >= h_min {
+            if shorter >= h_min - TOUCH_EPS {
                 h = shorter;
             } else {
                 return finish_at_top(tops, height, facets, allowed, params);
@@ -125,14 +125,25 @@ fn sweep(height: f64, facets: &[Facet], allowed: &[f64], params: &SliceParams) -
         z += h;
         tops.push(z);
     }
+    // The loop stops within 10 nm of the top; the stack ends exactly there.
+    if let Some(last) = tops.last_mut() {
+        *last = height;
+    }
     LayerStack::from_tops(tops)
 }
 
-/// Ends a stack whose remainder below the top cannot be one printable layer:
-/// drops the last layers one by one (never the first) and spreads the freed
-/// span evenly over the fewest layers that stay within `[h_min, h_max]` and
-/// respect every facet's bound. Falls back to the thinnest spread if no span
-/// works (only possible when the bound itself forces sub-`h_min` layers).
+/// Ends a stack whose uncovered remainder `[z, top]` (z = the last top) is not
+/// one printable layer the bound allows. In order of preference:
+/// 1. the remainder as one layer, if it is at least `h_min` and allowed;
+/// 2. the last layer stretched to the top, if that is allowed and ≤ `h_max`;
+/// 3. a walk back from the top in steps of `h_min`: the last layers become
+///    exactly `h_min` thick (always allowed) and the old layer in which the walk
+///    stops is cut short, so it stays a subset of itself (still allowed). This
+///    adds about one layer.
+///
+/// Only when the bound itself forces every layer to `h_min` (Q = 0) and the
+/// height is no multiple of it does no stack satisfy both the limits and the
+/// bound; then the excess is spread over the last 50 layers (≤ 2 % each).
 fn finish_at_top(
     mut tops: Vec<f64>,
     height: f64,
@@ -146,40 +157,230 @@ fn finish_at_top(
     } = params.limits;
     let ok = |a: f64, b: f64| -> bool {
         let h = b - a;
-        facets.iter().zip(allowed).all(|(f, &c)| {
-            let overlaps = f.z_min < b - TOUCH_EPS && f.z_max > a + TOUCH_EPS;
-            !overlaps || h <= c + 1e-12
-        })
+        h >= h_min - TOUCH_EPS
+            && h <= h_max + 1e-12
+            && facets.iter().zip(allowed).all(|(f, &c)| {
+                let overlaps = f.z_min < b - TOUCH_EPS && f.z_max > a + TOUCH_EPS;
+                !overlaps || h <= c + 1e-12
+            })
     };
-    let spread = |tops: &[f64], base: f64, m: usize| -> Vec<f64> {
-        let h = (height - base) / m as f64;
-        let mut t = tops.to_vec();
-        t.extend((1..m).map(|i| base + h * i as f64));
-        t.push(height);
-        t
+    let z = *tops.last().expect("the first layer is always there");
+    if ok(z, height) {
+        tops.push(height);
+        return LayerStack::from_tops(tops);
+    }
+    if tops.len() >= 2 && ok(tops[tops.len() - 2], height) {
+        *tops.last_mut().unwrap() = height;
+        return LayerStack::from_tops(tops);
+    }
+    let steps_at_top = |tops: &mut Vec<f64>, p: f64, m: usize| {
+        tops.push(p);
+        tops.extend((1..m).map(|i| height - (m - i) as f64 * h_min));
+        tops.push(height);
     };
-    let mut fallback: Option<Vec<f64>> = None;
-    loop {
-        let base = *tops.last().expect("the first layer is never dropped");
-        let span = height - base;
-        let m_lo = ((span / h_max) - 1e-9).ceil().max(1.0) as usize;
-        let m_hi = ((span / h_min) + 1e-9).floor() as usize;
-        for m in m_lo..=m_hi {
-            let h = span / m as f64;
-            if (0..m).all(|i| ok(base + h * i as f64, base + h * (i + 1) as f64)) {
-                return LayerStack::from_tops(spread(&tops, base, m));
+    for m in 1.. {
+        let p = height - m as f64 * h_min;
+        if p >= z {
+            if p - z >= h_min - TOUCH_EPS && ok(z, p) {
+                steps_at_top(&mut tops, p, m);
+                return LayerStack::from_tops(tops);
             }
+            continue;
         }
-        if m_hi >= m_lo && fallback.is_none() {
-            fallback = Some(spread(&tops, base, m_hi));
-        }
-        if tops.len() == 1 {
+        // The old layer (index j) that contains p; never the first layer.
+        let j = tops.partition_point(|t| *t < p);
+        if j == 0 {
             break;
         }
-        tops.pop();
+        if p - tops[j - 1] >= h_min - TOUCH_EPS {
+            tops.truncate(j);
+            steps_at_top(&mut tops, p, m);
+            return LayerStack::from_tops(tops);
+        }
     }
-    LayerStack::from_tops(fallback.unwrap_or_else(|| {
-        tops.push(height);
-        tops
-    }))
+    // Spread over the last k layers, choosing the layer count so the heights
+    // stay inside the printer's limits where any count can.
+    let k = (tops.len() - 1).min(50);
+    let base = tops[tops.len() - 1 - k];
+    tops.truncate(tops.len() - k);
+    let span = height - base;
+    let m_lo = ((span / h_max) - 1e-9).ceil().max(1.0) as usize;
+    let m_hi = ((span / h_min) + 1e-9).floor().max(1.0) as usize;
+    let m = k.max(1).clamp(m_lo.min(m_hi), m_hi);
+    let h = span / m as f64;
+    tops.extend((1..m).map(|i| base + h * i as f64));
+    tops.push(height);
+    LayerStack::from_tops(tops)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shapes;
+    use crate::stack::violations;
+
+    const P: SliceParams = SliceParams {
+        limits: HeightLimits { min: 0.1, max: 0.3 },
+        first_layer: 0.2,
+    };
+    const Q5: Metric = Metric::Volumetric { quality: 0.5 };
+
+    fn check_invariants(stack: &LayerStack, height: f64, p: &SliceParams) {
+        assert!(
+            (stack.top() - height).abs() < 1e-9,
+            "top {} vs {height}",
+            stack.top()
+        );
+        let h = stack.heights();
+        assert!((h[0] - p.first_layer.min(height)).abs() < 1e-12);
+        for (i, x) in h.iter().enumerate().skip(1) {
+            assert!(
+                *x >= p.limits.min - 1e-9 && *x <= p.limits.max + 1e-9,
+                "layer {i} height {x}"
+            );
+        }
+    }
+
+    #[test]
+    fn vertical_prism_is_all_h_max() {
+        // Walls have n_z = 0: at Q = 0.5 they allow Δ/C_r > h_max.
+        let mesh = shapes::prism(5.0, 20.3, 32);
+        let s = Surface::new(&mesh);
+        let st = adaptive_stack(&s, &Q5, &P);
+        check_invariants(&st, 20.3, &P);
+        for h in &st.heights()[1..] {
+            assert!((h - 0.3).abs() < 1e-9, "{h}");
+        }
+        assert_eq!(st.len(), 1 + 67);
+    }
+
+    #[test]
+    fn horizontal_step_inside_a_layer_gets_the_n_z_1_bound() {
+        // A box on a wider box: the step's horizontal face (n_z = 1) sits at
+        // z = 5.05. Either a layer ends exactly there (it reproduces the face),
+        // or the layer containing it is no thicker than the n_z = 1 limit.
+        let lower = shapes::cuboid(20.0, 20.0, 5.05);
+        let mut upper = shapes::cuboid(10.0, 10.0, 5.0);
+        for t in &mut upper.triangles {
+            for v in t.iter_mut() {
+                v.z += 5.05;
+            }
+        }
+        let mesh = shapes::merge(&[lower, upper]);
+        let s = Surface::new(&mesh);
+        let st = adaptive_stack(&s, &Q5, &P);
+        check_invariants(&st, 10.05, &P);
+        let bound = Q5.limit(1.0, &P.limits);
+        let zs = 5.05;
+        let on_boundary = st.tops.iter().any(|t| (t - zs).abs() < 1e-9);
+        let containing = st.layers().find(|(b, t)| *b < zs && *t > zs);
+        assert!(
+            on_boundary || containing.is_some_and(|(b, t)| t - b <= bound + 1e-12),
+            "{:?}",
+            containing
+        );
+        assert_eq!(violations(&s, &st, &Q5, &P.limits).pairs, 0);
+    }
+
+    #[test]
+    fn cone_flank_follows_eq4_exactly() {
+        for &angle in &[10.0, 30.0, 45.0, 60.0, 80.0] {
+            let height = 15.0;
+            let mesh = shapes::cone(angle, height, 48);
+            let s = Surface::new(&mesh);
+            // All flank facets share one |n_z| (the faceted cone's exact value).
+            let flank_nz = s
+                .facets
+                .iter()
+                .filter(|f| f.z_max > f.z_min)
+                .map(|f| f.n_z)
+                .fold(0.0f64, f64::max);
+            let expect = P.limits.clamp(Q5.limit(flank_nz, &P.limits));
+            let st = adaptive_stack(&s, &Q5, &P);
+            check_invariants(&st, height, &P);
+            let hs = st.heights();
+            // Every layer but the first and the last two (top adjustment) is the eq. 4 height.
+            for (i, h) in hs.iter().enumerate().take(hs.len() - 2).skip(1) {
+                assert!(
+                    (h - expect).abs() < 1e-12,
+                    "angle {angle}: layer {i} = {h}, eq. 4 gives {expect}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn sphere_heights_follow_latitude_at_shrinking_tolerance() {
+        // Analytic: at height z on a sphere of radius R, |n_z| = |z − R| / R;
+        // a layer [b, t] is as thick as its worst point allows.
+        let r = 10.0;
+        let analytic = |b: f64, t: f64| {
+            let nz = ((b - r).abs().max((t - r).abs()) / r).min(1.0);
+            P.limits.clamp(Q5.limit(nz, &P.limits))
+        };
+        let mut prev_err = f64::INFINITY;
+        for &rings in &[16usize, 64, 256] {
+            let s = Surface::new(&shapes::sphere(r, rings, 4 * rings));
+            let st = adaptive_stack(&s, &Q5, &P);
+            check_invariants(&st, 2.0 * r, &P);
+            let n = st.len();
+            let err = st
+                .layers()
+                .enumerate()
+                .filter(|(i, _)| *i > 0 && *i + 2 < n)
+                .map(|(_, (b, t))| ((t - b) - analytic(b, t)).abs())
+                .fold(0.0f64, f64::max);
+            let tol = 3.0 * std::f64::consts::PI * r / rings as f64 * 0.01;
+            assert!(err < tol, "rings {rings}: max error {err} ≥ {tol}");
+            assert!(err < prev_err);
+            prev_err = err;
+        }
+    }
+
+    #[test]
+    fn fig6_layer_ends_at_the_shallow_facets_bottom() {
+        // Steep flank below z = 3.45, shallow shoulder above. Below, layers
+        // are 0.3 (bottoms 0.2, 0.5, …, 3.2); the layer from 3.2 would be 0.3
+        // but the shoulder allows only ~0.17, which would end the layer at
+        // ~3.37, below the shoulder: the layer ends at the shoulder (3.45).
+        let mesh = shapes::fig6_tower(3.45, 0.8, 64);
+        let s = Surface::new(&mesh);
+        let st = adaptive_stack(&s, &Q5, &P);
+        assert!(
+            st.tops.iter().any(|t| (t - 3.45).abs() < 1e-9),
+            "{:?}",
+            &st.tops[..14]
+        );
+        let i = st
+            .tops
+            .iter()
+            .position(|t| (t - 3.45).abs() < 1e-9)
+            .unwrap();
+        assert!((st.tops[i - 1] - 3.2).abs() < 1e-9);
+        assert_eq!(violations(&s, &st, &Q5, &P.limits).pairs, 0);
+    }
+
+    #[test]
+    fn uniform_ends_at_the_top() {
+        let st = uniform_stack(10.05, 0.2, &P);
+        check_invariants(&st, 10.05, &P);
+        // 0.2 + 49 × 0.2 = 10.0 leaves 0.05 < h_min: the tail is re-spread.
+        assert!(st
+            .heights()
+            .iter()
+            .skip(1)
+            .all(|h| *h <= 0.2 + 1e-12 && *h >= 0.1 - 1e-12));
+        let st = uniform_stack(10.0, 0.2, &P);
+        assert_eq!(st.len(), 50);
+    }
+
+    #[test]
+    fn tiny_objects() {
+        let st = uniform_stack(0.15, 0.2, &P);
+        assert_eq!(st.tops, vec![0.15]);
+        let st = uniform_stack(0.25, 0.2, &P);
+        assert_eq!(st.tops, vec![0.25]);
+        let st = uniform_stack(0.3, 0.2, &P);
+        assert_eq!(st.len(), 2);
+    }
 }

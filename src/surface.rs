@@ -30,50 +30,35 @@ pub struct Surface {
 }
 
 impl Surface {
-    /// Analyses a mesh. Cost: one pass over the facets plus a sort.
+    /// Analyses a mesh. Cost: one pass over the facets plus a sort; above
+    /// 100k facets the two halves are analysed and sorted on two threads and
+    /// merged (the order is a total order, so the result does not depend on
+    /// the split).
     pub fn new(mesh: &Mesh) -> Surface {
-        let mut facets = Vec::with_capacity(mesh.len());
-        let mut degenerate = 0;
-        let mut top = f64::NEG_INFINITY;
-        let mut bottom = f64::INFINITY;
-        for t in &mesh.triangles {
-            let [a, b, c] = *t;
-            let z_min = a.z.min(b.z).min(c.z);
-            let z_max = a.z.max(b.z).max(c.z);
-            top = top.max(z_max);
-            bottom = bottom.min(z_min);
-            let n = (b - a).cross(c - a);
-            let len = n.length();
-            // Relative threshold: a sliver far from the origin still has a
-            // meaningful normal as long as its cross product is not rounding noise.
-            let scale = (b - a).length_squared().max((c - a).length_squared());
-            if !(len > 1e-12 * scale) || len == 0.0 {
-                degenerate += 1;
-                continue;
-            }
-            facets.push(Facet {
-                z_min,
-                z_max,
-                n_z: (n.z / len).abs(),
-                area: 0.5 * len,
+        let tris = &mesh.triangles;
+        let (bottom, top) = tris
+            .iter()
+            .flatten()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v.z), hi.max(v.z))
             });
+        if !bottom.is_finite() {
+            return Surface::default();
         }
-        facets.sort_unstable_by(|p, q| {
-            p.z_min
-                .total_cmp(&q.z_min)
-                .then(p.z_max.total_cmp(&q.z_max))
-        });
-        // The stack is computed in the mesh's own frame with z = 0 at its
-        // lowest vertex, whatever the file's origin.
-        if bottom.is_finite() && bottom != 0.0 {
-            for f in &mut facets {
-                f.z_min -= bottom;
-                f.z_max -= bottom;
-            }
-        }
+        let (facets, degenerate) = if tris.len() > 100_000 {
+            let (a, b) = tris.split_at(tris.len() / 2);
+            let ((fa, da), (fb, db)) = std::thread::scope(|sc| {
+                let h = sc.spawn(|| analyse_sorted(a, bottom));
+                let rb = analyse_sorted(b, bottom);
+                (h.join().expect("analysis thread"), rb)
+            });
+            (merge_sorted(fa, fb), da + db)
+        } else {
+            analyse_sorted(tris, bottom)
+        };
         Surface {
             facets,
-            height: if top.is_finite() { top - bottom } else { 0.0 },
+            height: top - bottom,
             degenerate,
         }
     }
@@ -82,6 +67,58 @@ impl Surface {
     pub fn area(&self) -> f64 {
         self.facets.iter().map(|f| f.area).sum()
     }
+}
+
+/// Facets of `tris` relative to `bottom` (so z = 0 is the mesh's lowest
+/// vertex, whatever the file's origin), zero-area ones dropped, sorted.
+fn analyse_sorted(tris: &[[glam::DVec3; 3]], bottom: f64) -> (Vec<Facet>, usize) {
+    let mut facets = Vec::with_capacity(tris.len());
+    let mut degenerate = 0;
+    for &[a, b, c] in tris {
+        let n = (b - a).cross(c - a);
+        let len = n.length();
+        // Relative threshold: a sliver far from the origin still has a
+        // meaningful normal as long as its cross product is not rounding noise.
+        let scale = (b - a).length_squared().max((c - a).length_squared());
+        if len.is_nan() || len <= 1e-12 * scale || len == 0.0 {
+            degenerate += 1;
+            continue;
+        }
+        facets.push(Facet {
+            z_min: a.z.min(b.z).min(c.z) - bottom,
+            z_max: a.z.max(b.z).max(c.z) - bottom,
+            n_z: (n.z / len).abs(),
+            area: 0.5 * len,
+        });
+    }
+    facets.sort_unstable_by(order);
+    (facets, degenerate)
+}
+
+/// The total order facets are sorted in: by `z_min`, then the other fields.
+fn order(p: &Facet, q: &Facet) -> std::cmp::Ordering {
+    p.z_min
+        .total_cmp(&q.z_min)
+        .then(p.z_max.total_cmp(&q.z_max))
+        .then(p.n_z.total_cmp(&q.n_z))
+        .then(p.area.total_cmp(&q.area))
+}
+
+fn merge_sorted(a: Vec<Facet>, b: Vec<Facet>) -> Vec<Facet> {
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        if order(&a[i], &b[j]).is_le() {
+            out.push(a[i]);
+            i += 1;
+        } else {
+            out.push(b[j]);
+            j += 1;
+        }
+    }
+    out.extend_from_slice(&a[i..]);
+    out.extend_from_slice(&b[j..]);
+    out
 }
 
 #[cfg(test)]
@@ -113,5 +150,15 @@ mod tests {
         assert!((s.facets[0].n_z - 0.5f64.sqrt()).abs() < 1e-15);
         assert!((s.facets[0].area - 0.5 * 2f64.sqrt()).abs() < 1e-15);
         assert_eq!(s.height, 2.0);
+    }
+
+    #[test]
+    fn two_thread_split_equals_one_pass() {
+        let mesh = crate::shapes::sphere(5.0, 200, 300);
+        assert!(mesh.len() > 100_000);
+        let s = Surface::new(&mesh);
+        let (one, deg) = analyse_sorted(&mesh.triangles, 0.0);
+        assert_eq!(s.facets, one);
+        assert_eq!(s.degenerate, deg);
     }
 }

@@ -43,3 +43,7 @@ pub fn slicer(name: &str) -> Option<PathBuf> {
 pub fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("temp dir")
 }
+
+#[path = "benchy_mesh.rs"]
+mod benchy_mesh;
+pub use benchy_mesh::*;
