@@ -61,3 +61,25 @@ fn sphere_10m(b: Bencher) {
     let m = &*M10;
     b.bench(|| stack(divan::black_box(m)));
 }
+
+static GANTRY: LazyLock<Option<Vec<u8>>> = LazyLock::new(|| {
+    std::fs::read(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/testdata/stl/prusaslicer_xl_gantry.stl"),
+    )
+    .ok()
+});
+
+/// Reading a 4 MB binary STL (80k facets): varilayer's reader…
+#[divan::bench]
+fn read_stl_varilayer(b: Bencher) {
+    let Some(bytes) = GANTRY.as_ref() else { return };
+    b.bench(|| varilayer::parse_mesh(bytes, std::path::Path::new("g.stl")).map(|m| m.len()));
+}
+
+/// …and `stl_io::read_stl` on the same bytes (the baseline the issue names).
+#[divan::bench]
+fn read_stl_stl_io(b: Bencher) {
+    let Some(bytes) = GANTRY.as_ref() else { return };
+    b.bench(|| stl_io::read_stl(&mut std::io::Cursor::new(bytes)).map(|m| m.faces.len()));
+}
