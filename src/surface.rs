@@ -100,7 +100,7 @@ fn analyse_sorted(tris: &[[glam::DVec3; 3]], bottom: f64, span: f64) -> (Vec<Fac
 /// sort of the whole array cost 4× more instructions on 3DBenchy.
 fn bucket_sort(facets: Vec<Facet>, span: f64) -> Vec<Facet> {
     let n = facets.len();
-    if n < 64 || !(span > 0.0) {
+    if n < 64 || span.is_nan() || span <= 0.0 {
         let mut f = facets;
         f.sort_unstable_by(order);
         return f;
