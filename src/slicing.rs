@@ -141,6 +141,10 @@ fn sweep(height: f64, facets: &[Facet], allowed: &[f64], params: &SliceParams) -
 ///    stops is cut short, so it stays a subset of itself (still allowed). This
 ///    adds about one layer.
 ///
+/// 4. an exact search on a lattice of h_min/10 anchored at the top, over the
+///    layers pinned at h_min below the top plus 4 mm: the fewest layers from some old top to the top that respect
+///    the limits and the bound (see [`lattice_tail`]).
+///
 /// Only when the bound itself forces every layer to `h_min` (Q = 0) and the
 /// height is no multiple of it does no stack satisfy both the limits and the
 /// bound; then the excess is spread over the last 50 layers (≤ 2 % each).
@@ -198,6 +202,9 @@ fn finish_at_top(
             return LayerStack::from_tops(tops);
         }
     }
+    if let Some(t) = lattice_tail(&tops, height, facets, allowed, params) {
+        return LayerStack::from_tops(t);
+    }
     // Spread over the last k layers, choosing the layer count so the heights
     // stay inside the printer's limits where any count can.
     let k = (tops.len() - 1).min(50);
@@ -211,6 +218,94 @@ fn finish_at_top(
     tops.extend((1..m).map(|i| base + h * i as f64));
     tops.push(height);
     LayerStack::from_tops(tops)
+}
+
+/// Finds the fewest layers from one of the last old tops (below the layers
+/// pinned at h_min, plus 4 mm; at most 30,000 lattice nodes) to the top, with every new top on the lattice `top − i·δ`, δ = h_min/10,
+/// each layer within the limits and the bound. A backward dynamic program:
+/// `best[i]` is the fewest layers from lattice node i to the top.
+fn lattice_tail(
+    tops: &[f64],
+    height: f64,
+    facets: &[Facet],
+    allowed: &[f64],
+    params: &SliceParams,
+) -> Option<Vec<f64>> {
+    let HeightLimits {
+        min: h_min,
+        max: h_max,
+    } = params.limits;
+    // Layers pinned at h_min near the top cannot move; the search must reach
+    // below them, into layers with slack, plus a margin.
+    let mut rigid = tops.len() - 1;
+    while rigid > 0 && tops[rigid] - tops[rigid - 1] <= h_min + TOUCH_EPS {
+        rigid -= 1;
+    }
+    let region = (height - tops[rigid] + 4.0f64.max(3.0 * h_max)).min(30_000.0 * h_min / 10.0);
+    let lowest = tops
+        .iter()
+        .copied()
+        .filter(|t| *t >= height - region)
+        .fold(height, f64::min)
+        .max(tops[0]);
+    // Only facets reaching above the region's bottom can overlap a new layer.
+    let tail: Vec<(f64, f64, f64)> = facets
+        .iter()
+        .zip(allowed)
+        .filter(|(f, _)| f.z_max > lowest + TOUCH_EPS)
+        .map(|(f, &c)| (f.z_min, f.z_max, c))
+        .collect();
+    let ok = |a: f64, b: f64| {
+        let h = b - a;
+        h >= h_min - TOUCH_EPS
+            && h <= h_max + TOUCH_EPS
+            && tail
+                .iter()
+                .all(|&(lo, hi, c)| lo >= b - TOUCH_EPS || hi <= a + TOUCH_EPS || h <= c + 1e-12)
+    };
+    let delta = h_min / 10.0;
+    let nodes = ((height - lowest) / delta).floor() as usize;
+    let pos = |i: usize| height - i as f64 * delta;
+    let (k_lo, k_hi) = (10usize, (h_max / delta + 1e-9).floor() as usize);
+    let mut best = vec![usize::MAX; nodes + 1];
+    best[0] = 0;
+    for i in 1..=nodes {
+        for k in k_lo..=k_hi.min(i) {
+            let j = i - k;
+            if best[j] != usize::MAX && best[j] + 1 < best[i] && ok(pos(i), pos(j)) {
+                best[i] = best[j] + 1;
+            }
+        }
+    }
+    // Join: keep old tops up to t, then one layer from t to a lattice node.
+    let mut choice: Option<(usize, usize, usize)> = None; // (total, old index, node)
+    for (idx, &t) in tops.iter().enumerate().rev() {
+        if t < lowest - 1e-12 {
+            break;
+        }
+        for i in 0..=nodes {
+            let p = pos(i);
+            if best[i] == usize::MAX || p <= t {
+                continue;
+            }
+            let total = idx + 1 + 1 + best[i];
+            if choice.is_none_or(|c| total < c.0) && ok(t, p) {
+                choice = Some((total, idx, i));
+            }
+        }
+    }
+    let (_, idx, mut i) = choice?;
+    let mut out = tops[..=idx].to_vec();
+    while i > 0 {
+        out.push(pos(i));
+        // Follow any successor that keeps the count optimal.
+        let next = (k_lo..=k_hi.min(i))
+            .map(|k| i - k)
+            .find(|&j| best[j] != usize::MAX && best[j] + 1 == best[i] && ok(pos(i), pos(j)))?;
+        i = next;
+    }
+    out.push(height);
+    Some(out)
 }
 
 #[cfg(test)]
@@ -382,5 +477,35 @@ mod tests {
         assert_eq!(st.tops, vec![0.25]);
         let st = uniform_stack(0.3, 0.2, &P);
         assert_eq!(st.len(), 2);
+    }
+
+    #[test]
+    fn lattice_tail_finds_a_valid_end() {
+        // A band of facets allowing only 0.12 mm between z = 2 and 3.03, the
+        // greedy layers below it at 0.3; the top at 3.03 must be reached.
+        let facets: Vec<Facet> = (0..20)
+            .map(|i| Facet {
+                z_min: 2.0 + i as f64 * 0.05,
+                z_max: 2.0 + i as f64 * 0.05 + 0.06,
+                n_z: 0.7,
+                area: 1.0,
+            })
+            .collect();
+        let allowed = vec![0.12; facets.len()];
+        let tops = vec![
+            0.2, 0.5, 0.8, 1.1, 1.4, 1.7, 2.0, 2.12, 2.24, 2.36, 2.48, 2.6, 2.72, 2.84, 2.96,
+        ];
+        let t = lattice_tail(&tops, 3.03, &facets, &allowed, &P).expect("a tail exists");
+        assert_eq!(*t.last().unwrap(), 3.03);
+        let st = LayerStack::from_tops(t);
+        for (i, (b, top)) in st.layers().enumerate().skip(1) {
+            let h = top - b;
+            assert!((0.1 - 1e-5..=0.3 + 1e-9).contains(&h), "layer {i}: {h}");
+            for f in &facets {
+                if f.z_min < top - TOUCH_EPS && f.z_max > b + TOUCH_EPS {
+                    assert!(h <= 0.12 + 1e-9, "layer {i} [{b}, {top}] = {h}");
+                }
+            }
+        }
     }
 }
