@@ -283,12 +283,12 @@ fn lattice_tail(
         if t < lowest - 1e-12 {
             break;
         }
-        for i in 0..=nodes {
+        for (i, &b) in best.iter().enumerate() {
             let p = pos(i);
-            if best[i] == usize::MAX || p <= t {
+            if b == usize::MAX || p <= t {
                 continue;
             }
-            let total = idx + 1 + 1 + best[i];
+            let total = idx + 1 + 1 + b;
             if choice.is_none_or(|c| total < c.0) && ok(t, p) {
                 choice = Some((total, idx, i));
             }
