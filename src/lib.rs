@@ -39,3 +39,14 @@ pub use recipe::{Edit, Recipe};
 pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
 pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
 pub use surface::{Facet, Surface};
+
+// Height curve, edits, gradation, plot (issue 4, paper section VI).
+mod curve;
+mod edit;
+mod grade;
+mod plot;
+pub use curve::{layers_from_curve, BoundCap, CurveError, HeightCurve};
+pub use edit::{apply_to_points, parse_edit, parse_edits_json, read_edits_file, EditError};
+pub use grade::{grade, graded_limits, GradeError};
+pub use plot::{plot_svg, silhouette, PlotInput, Silhouette};
+pub use recipe::{build, build_stack, Build, RecipeError};

@@ -4,8 +4,12 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::curve::{layers_from_curve, BoundCap, HeightCurve};
+use crate::grade::grade;
 use crate::metric::Metric;
-use crate::slicing::SliceParams;
+use crate::slicing::{adaptive_stack, uniform_stack, SliceParams};
+use crate::stack::LayerStack;
+use crate::surface::Surface;
 
 /// A user edit of the height curve (paper section VI, Fig. 9).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -52,4 +56,114 @@ pub struct Recipe {
     /// Edits in the order they apply.
     #[serde(default)]
     pub edits: Vec<Edit>,
+}
+
+/// Why a recipe cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum RecipeError {
+    /// The metric's parameter is out of range.
+    #[error("{0}")]
+    Metric(String),
+    /// Neither an adaptive metric nor a uniform height.
+    #[error("the recipe has neither a metric nor a uniform layer height; give one")]
+    NoBase,
+    /// Keep-the-bound mode without a metric to bound by.
+    #[error("keep-the-bound mode needs the adaptive metric's bound; it has none with a uniform stack (drop --keep-bound or --uniform)")]
+    KeepBoundNeedsMetric,
+    /// A bad edit.
+    #[error("edit {index} ({edit}): {reason}")]
+    Edit {
+        /// 1-based position.
+        index: usize,
+        /// The edit in command-line syntax.
+        edit: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The curve cannot be built (e.g. a negative smoothing strength).
+    #[error(transparent)]
+    Curve(#[from] crate::curve::CurveError),
+    /// Gradation is impossible with these limits.
+    #[error(transparent)]
+    Grade(#[from] crate::grade::GradeError),
+}
+
+/// Every stage of a built recipe, for plots and reports.
+#[derive(Clone, Debug)]
+pub struct Build {
+    /// The automatic stack (adaptive or uniform) the curve starts from.
+    pub raw: LayerStack,
+    /// The height curve: the raw stack's points, smoothed, with the edits.
+    pub curve: HeightCurve,
+    /// Layers read from the curve (the raw stack itself when there is
+    /// neither smoothing nor an edit), before gradation.
+    pub ungraded: LayerStack,
+    /// The final stack: `ungraded` on the Z grid when the recipe has a step.
+    pub stack: LayerStack,
+}
+
+impl Recipe {
+    /// Checks the metric, the edits and the mode combination.
+    pub fn validate(&self) -> Result<(), RecipeError> {
+        if let Some(m) = &self.metric {
+            m.validate().map_err(RecipeError::Metric)?;
+        } else if self.uniform.is_none() {
+            return Err(RecipeError::NoBase);
+        }
+        if self.keep_bound && (self.metric.is_none() || self.uniform.is_some()) {
+            return Err(RecipeError::KeepBoundNeedsMetric);
+        }
+        for (i, e) in self.edits.iter().enumerate() {
+            e.validate().map_err(|reason| RecipeError::Edit {
+                index: i + 1,
+                edit: e.to_string(),
+                reason,
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// Computes a recipe's stack with every stage: adaptive or uniform stack →
+/// height curve through its layers → smoothing → edits (→ keep the bound) →
+/// layers from the curve → gradation.
+pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
+    recipe.validate()?;
+    let params = &recipe.params;
+    let raw = match (recipe.uniform, &recipe.metric) {
+        (Some(h), _) => uniform_stack(surface.height, h, params),
+        (None, Some(m)) => adaptive_stack(surface, m, params),
+        (None, None) => return Err(RecipeError::NoBase),
+    };
+    let curve = HeightCurve::from_stack(&raw)?
+        .smoothed(recipe.smoothing)?
+        .with_edits(&recipe.edits);
+    // Without smoothing or edits the curve gives the raw stack back (up to
+    // rounding); use it as is so plain stacks stay bit-identical.
+    let ungraded = if recipe.smoothing == 0.0 && recipe.edits.is_empty() {
+        raw.clone()
+    } else {
+        let cap = match (&recipe.metric, recipe.keep_bound) {
+            (Some(m), true) => {
+                Some(BoundCap::new(surface, m, &params.limits).exempting(&recipe.edits))
+            }
+            _ => None,
+        };
+        layers_from_curve(&curve, surface.height, params, cap.as_ref())
+    };
+    let stack = match recipe.z_step {
+        Some(s) => grade(&ungraded, s, &params.limits)?,
+        None => ungraded.clone(),
+    };
+    Ok(Build {
+        raw,
+        curve,
+        ungraded,
+        stack,
+    })
+}
+
+/// The final stack of a recipe (see [`build`]).
+pub fn build_stack(surface: &Surface, recipe: &Recipe) -> Result<LayerStack, RecipeError> {
+    build(surface, recipe).map(|b| b.stack)
 }

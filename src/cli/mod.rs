@@ -1,6 +1,7 @@
 //! Subcommands, one file each; shared stack options in `stack_args`.
 
 mod layers;
+mod plot;
 mod stack_args;
 
 use std::process::ExitCode;
@@ -19,12 +20,15 @@ pub struct Cli {
 enum Cmd {
     /// Compute the layer stack of a model and print each layer's top and height.
     Layers(layers::Args),
+    /// Plot layer height against z as SVG (paper Fig. 9): layers, height curve, edits, silhouette.
+    Plot(plot::Args),
 }
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Layers(a) => layers::run(a),
+        Cmd::Plot(a) => plot::run(a),
     }
 }
 

@@ -5,7 +5,8 @@ use std::path::Path;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use varilayer::{
-    adaptive_stack, uniform_stack, HeightLimits, LayerStack, Mesh, Metric, SliceParams, Surface,
+    build_stack, read_edits_file, Edit, HeightLimits, LayerStack, Mesh, Metric, Recipe,
+    SliceParams, Surface,
 };
 
 /// Which error metric limits the layer height.
@@ -46,6 +47,28 @@ pub struct StackArgs {
     /// Uniform layers of this height instead of adaptive ones, mm.
     #[arg(long)]
     pub uniform: Option<f64>,
+    /// Edit the height curve (repeatable, applied in order): `quadratic:z=Z,r=R,h=H` (left-drag: pull heights within R of Z toward H with a quadratic falloff) or `linear:from=A,to=B,h=H` (right-drag: heights in [A, B) set to H); all in mm.
+    #[arg(long = "edit", value_name = "EDIT", value_parser = parse_edit_arg)]
+    pub edits: Vec<Edit>,
+    /// JSON file of edits, applied before the --edit ones: `[{"kind":"quadratic","z":12.5,"r":3,"h":0.1}, {"kind":"linear","from":20,"to":25,"h":0.28}]`.
+    #[arg(long = "edits", value_name = "FILE")]
+    pub edits_file: Option<std::path::PathBuf>,
+    /// Smooth the height curve: strength = cutoff wavelength in mm (ripples that long are halved, shorter ones flattened); 0 keeps the stack as is.
+    #[arg(long = "smooth", value_name = "S", default_value_t = 0.0)]
+    pub smooth: f64,
+    /// With --smooth or --edit: lower layers where the smoothed curve would exceed the metric's bound (layers inside an edit's range keep the user's value).
+    #[arg(long)]
+    pub keep_bound: bool,
+    /// Printer Z step in mm: every layer top becomes a multiple of it (section VI-B).
+    #[arg(long, value_name = "S", conflicts_with = "z_steps_per_mm")]
+    pub z_step: Option<f64>,
+    /// Printer Z steps per mm (the Z step is 1/N mm).
+    #[arg(long, value_name = "N")]
+    pub z_steps_per_mm: Option<f64>,
+}
+
+fn parse_edit_arg(s: &str) -> Result<Edit, String> {
+    varilayer::parse_edit(s).map_err(|e| e.to_string())
 }
 
 /// Defaults when neither the command line nor a project sets a value.
@@ -103,13 +126,50 @@ impl StackArgs {
         })
     }
 
-    /// Computes the stack for a mesh.
+    /// The recipe the options describe, for the given printer parameters
+    /// (reads the edits file).
+    pub fn recipe(&self, params: &SliceParams) -> anyhow::Result<Recipe> {
+        let mut edits = match &self.edits_file {
+            Some(p) => read_edits_file(p)?,
+            None => Vec::new(),
+        };
+        edits.extend_from_slice(&self.edits);
+        if !(self.smooth >= 0.0 && self.smooth.is_finite()) {
+            bail!("--smooth {} must be a number of mm ≥ 0", self.smooth);
+        }
+        let z_step = match (self.z_step, self.z_steps_per_mm) {
+            (Some(s), _) if !(s > 0.0 && s.is_finite()) => {
+                bail!("--z-step {s} must be a positive number of mm")
+            }
+            (_, Some(n)) if !(n > 0.0 && n.is_finite()) => {
+                bail!("--z-steps-per-mm {n} must be a positive number")
+            }
+            (Some(s), _) => Some(s),
+            (None, Some(n)) => Some(1.0 / n),
+            (None, None) => None,
+        };
+        if self.keep_bound && self.uniform.is_some() {
+            bail!("--keep-bound needs the adaptive metric's bound; drop it or --uniform");
+        }
+        Ok(Recipe {
+            metric: match self.uniform {
+                Some(_) => None,
+                None => Some(self.metric()?),
+            },
+            uniform: self.uniform,
+            params: *params,
+            smoothing: self.smooth,
+            keep_bound: self.keep_bound,
+            z_step,
+            edits,
+        })
+    }
+
+    /// Computes the stack for a mesh (adaptive or uniform, then the curve,
+    /// smoothing, edits and gradation the options ask for).
     pub fn stack(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<LayerStack> {
         let surface = Surface::new(mesh);
-        Ok(match self.uniform {
-            Some(h) => uniform_stack(surface.height, h, params),
-            None => adaptive_stack(&surface, &self.metric()?, params),
-        })
+        Ok(build_stack(&surface, &self.recipe(params)?)?)
     }
 }
 

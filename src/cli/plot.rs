@@ -1,0 +1,73 @@
+//! `varilayer plot MODEL -o profile.svg`: the layer-height plot of paper
+//! Fig. 9 (right panel).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use varilayer::{build, plot_svg, silhouette, PlotInput, Surface};
+
+use super::stack_args::{load_mesh, StackArgs};
+
+/// Arguments of `plot`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model: STL (binary or ASCII) or OBJ.
+    pub model: PathBuf,
+    /// Where to write the SVG.
+    #[arg(long, short = 'o')]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub stack: StackArgs,
+    /// Heights at which the silhouette is sampled.
+    #[arg(long, default_value_t = 400)]
+    pub silhouette_samples: usize,
+}
+
+/// Runs `plot`.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let mesh = load_mesh(&a.model)?;
+    let params = a.stack.params(None)?;
+    let recipe = a.stack.recipe(&params)?;
+    let surface = Surface::new(&mesh);
+    let b = build(&surface, &recipe)?;
+    let sil = silhouette(&mesh, a.silhouette_samples);
+    let name = a
+        .model
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let svg = plot_svg(&PlotInput {
+        stack: &b.stack,
+        curve: Some(&b.curve),
+        edits: &recipe.edits,
+        silhouette: Some(&sil),
+        limits: params.limits,
+        title: format!("{name}: {} layers", b.stack.len()),
+    });
+    write_atomically(&a.output, svg.as_bytes())
+        .with_context(|| format!("writing {}", a.output.display()))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Writes a temporary file next to `path`, then renames it over `path`, so a
+/// failed write never leaves a damaged file.
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let file = path.file_name().unwrap_or_default().to_string_lossy();
+    let tmp = dir.join(format!(".{file}.varilayer-{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}

@@ -1,0 +1,220 @@
+//! Layer height gradation (paper section VI-B): every layer top on the
+//! printer's Z grid, so every layer height is a whole number of Z steps.
+//!
+//! Tops are rounded, not heights: rounding each height would carry its error
+//! into every top above it (0.15 mm layers on a 0.04 mm grid would all become
+//! 0.16 mm and the stack would drift 1 mm every 15 mm). Rounding the tops keeps
+//! each graded top within half a step of an original one wherever the limits
+//! allow.
+//!
+//! Limits: each layer above the first is at least one step and at least
+//! `h_min`, at most `h_max`; limits that are not multiples of the step are
+//! replaced by the nearest multiples inside them (`h_min` 0.1 on a 0.04 grid
+//! is 0.12, `h_max` 0.3 is 0.28). Where a rounded top would make a layer too
+//! thin the original top is merged into the next layer; where it would make
+//! one too thick the span is split evenly. The last top is the object's top:
+//! when that is off the grid (the object's height is not a whole number of
+//! steps) it is the one top off it, and the last layer is held within the
+//! true limits instead.
+
+use crate::metric::HeightLimits;
+use crate::stack::LayerStack;
+
+/// Why a stack cannot be graded.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GradeError {
+    /// The step is not a positive number.
+    #[error("Z step {0} must be a positive number of mm (or give --z-steps-per-mm N > 0)")]
+    BadStep(f64),
+    /// No multiple of the step lies inside the height limits.
+    #[error("no multiple of the Z step {step} mm lies between the layer limits {min} and {max} mm; widen --min-height/--max-height or use a finer step")]
+    NoMultiple {
+        /// The step.
+        step: f64,
+        /// h_min.
+        min: f64,
+        /// h_max.
+        max: f64,
+    },
+}
+
+/// The limits in whole steps: `(⌈h_min/s⌉ at least 1, ⌊h_max/s⌋)`.
+pub fn graded_limits(step: f64, limits: &HeightLimits) -> Result<(i64, i64), GradeError> {
+    if !(step > 0.0 && step.is_finite()) {
+        return Err(GradeError::BadStep(step));
+    }
+    let lo = ((limits.min / step) - 1e-9).ceil().max(1.0) as i64;
+    let hi = ((limits.max / step) + 1e-9).floor() as i64;
+    if hi < lo {
+        return Err(GradeError::NoMultiple {
+            step,
+            min: limits.min,
+            max: limits.max,
+        });
+    }
+    Ok((lo, hi))
+}
+
+/// Grades any stack (adaptive, edited, uniform) to the Z grid of `step` mm.
+pub fn grade(
+    stack: &LayerStack,
+    step: f64,
+    limits: &HeightLimits,
+) -> Result<LayerStack, GradeError> {
+    let (lo, hi) = graded_limits(step, limits)?;
+    let top = stack.top();
+    let n = stack.len();
+    if n <= 1 {
+        return Ok(stack.clone());
+    }
+    let grid = |t: f64| (t / step).round() as i64;
+    let first = grid(stack.tops[0]).max(1);
+    if first as f64 * step >= top {
+        return Ok(LayerStack::from_tops(vec![top]));
+    }
+    let mut g = vec![first];
+    for &t in &stack.tops[1..n - 1] {
+        let prev = *g.last().expect("never empty");
+        let d = grid(t);
+        let span = d - prev;
+        if span < lo {
+            // Too close to the previous top: merge into the next layer.
+            continue;
+        }
+        if span <= hi {
+            g.push(d);
+            continue;
+        }
+        let m = (span + hi - 1) / hi;
+        if m * lo <= span {
+            push_split(&mut g, span, m);
+        } else {
+            g.push(prev + hi);
+        }
+    }
+    let f_min = step.max(limits.min) - 1e-9;
+    let f_max = limits.max + 1e-9;
+    loop {
+        let base = *g.last().expect("never empty");
+        let rest = top - base as f64 * step;
+        let original = stack
+            .tops
+            .iter()
+            .filter(|&&t| t > base as f64 * step + 1e-9)
+            .count();
+        if let Some((m, p)) = last_span(rest, step, lo, hi, f_min, f_max, original) {
+            if m > 1 {
+                push_split(&mut g, p, m - 1);
+            }
+            break;
+        }
+        if g.len() == 1 {
+            // Nothing fits above the first layer (an object barely taller
+            // than it): one layer up to the top.
+            break;
+        }
+        g.pop();
+    }
+    let mut tops: Vec<f64> = g.iter().map(|&k| k as f64 * step).collect();
+    tops.push(top);
+    Ok(LayerStack::from_tops(tops))
+}
+
+/// Splits `span` steps into `m` whole-step parts as evenly as possible and
+/// appends the tops.
+fn push_split(g: &mut Vec<i64>, span: i64, m: i64) {
+    let base = *g.last().expect("never empty");
+    for i in 1..=m {
+        g.push(base + span * i / m);
+    }
+}
+
+/// Layer count `m` and whole steps `p` of the first `m − 1` layers for the
+/// span `rest` (mm) below the top, the last layer being `rest − p·step` in
+/// `[f_min, f_max]`; the count nearest the original one wins.
+fn last_span(
+    rest: f64,
+    step: f64,
+    lo: i64,
+    hi: i64,
+    f_min: f64,
+    f_max: f64,
+    original: usize,
+) -> Option<(i64, i64)> {
+    let m_max = ((rest / step) as i64 / lo + 1).max(1);
+    let mut order: Vec<i64> = (1..=m_max).collect();
+    order.sort_by_key(|&m| ((m - original as i64).abs(), m));
+    order.into_iter().find_map(|m| {
+        let p_lo = ((m - 1) * lo).max(((rest - f_max) / step).ceil() as i64);
+        let p_hi = ((m - 1) * hi).min(((rest - f_min) / step).floor() as i64);
+        if p_lo > p_hi {
+            return None;
+        }
+        let even = ((m - 1) as f64 / m as f64 * rest / step).round() as i64;
+        Some((m, even.clamp(p_lo, p_hi)))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const L: HeightLimits = HeightLimits { min: 0.1, max: 0.3 };
+
+    #[test]
+    fn limits_move_inside_to_multiples() {
+        assert_eq!(graded_limits(0.04, &L), Ok((3, 7)));
+        assert_eq!(graded_limits(0.05, &L), Ok((2, 6)));
+        assert_eq!(
+            graded_limits(0.5, &L).unwrap_err(),
+            GradeError::NoMultiple {
+                step: 0.5,
+                min: 0.1,
+                max: 0.3
+            }
+        );
+        assert!(graded_limits(0.0, &L).is_err());
+        // A step above h_min: one step is the thinnest layer.
+        assert_eq!(graded_limits(0.15, &L), Ok((1, 2)));
+    }
+
+    #[test]
+    fn uniform_stack_does_not_drift() {
+        // 0.15 mm layers on a 0.04 grid: rounding heights would give 0.16 each
+        // (+0.01 per layer, 13 mm over 200 mm); rounding tops stays within s/2.
+        let stack = LayerStack::from_heights(&vec![0.15; 1334]);
+        let g = grade(&stack, 0.04, &L).unwrap();
+        assert_eq!(g.top(), stack.top());
+        let mut worst = 0.0f64;
+        for &t in &g.tops[..g.len() - 1] {
+            let k = stack.tops.partition_point(|&x| x < t);
+            let near = [k.saturating_sub(1), k.min(stack.len() - 1)]
+                .iter()
+                .map(|&i| (stack.tops[i] - t).abs())
+                .fold(f64::INFINITY, f64::min);
+            worst = worst.max(near);
+        }
+        assert!(worst <= 0.02 + 1e-9, "{worst}");
+        // 200.1 mm is off the grid: the last layer alone is off it, within
+        // the true limits.
+        let h = g.heights();
+        for h in &h[1..h.len() - 1] {
+            let k = h / 0.04;
+            assert!(
+                (k - k.round()).abs() < 1e-6 && (0.12 - 1e-9..=0.28 + 1e-9).contains(h),
+                "{h}"
+            );
+        }
+        assert!((0.1..=0.3).contains(&h[h.len() - 1]));
+    }
+
+    #[test]
+    fn thin_layers_become_the_nearest_multiple_inside() {
+        let stack = LayerStack::from_heights(&[0.2, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]);
+        let g = grade(&stack, 0.04, &L).unwrap();
+        assert_eq!(g.top(), stack.top());
+        for h in &g.heights()[1..] {
+            assert!(*h >= 0.12 - 1e-9, "{h}");
+        }
+    }
+}
