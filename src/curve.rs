@@ -49,7 +49,7 @@ use crate::metric::{HeightLimits, Metric};
 use crate::recipe::Edit;
 use crate::slicing::SliceParams;
 use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
-use crate::surface::Surface;
+use crate::surface::{Facet, Surface};
 
 /// A height curve h(z): cubic spline with zero-slope ends through fixed
 /// interpolation points, optionally smoothed, with edits on top.
@@ -369,22 +369,25 @@ fn smooth_values(z: &[f64], y: &[f64], lambda: f64) -> Vec<f64> {
 /// facet it crosses allows it. Inside the `exempt` ranges (the edits') no cap
 /// applies.
 #[derive(Clone, Debug)]
-pub struct BoundCap {
-    /// `(z_min, z_max, allowed)` per facet, sorted by `z_min`.
-    facets: Vec<(f64, f64, f64)>,
+pub struct BoundCap<'a> {
+    /// The surface's facets, sorted by `z_min`.
+    facets: &'a [Facet],
+    /// Each facet's allowed height.
+    allowed: Vec<f64>,
     h_max: f64,
     exempt: Vec<(f64, f64)>,
 }
 
-impl BoundCap {
+impl<'a> BoundCap<'a> {
     /// The cap for a surface under a metric (facet limits clamped to the
     /// printer's range, as [`allowed_height`] and [`crate::violations`] do).
-    pub fn new(surface: &Surface, metric: &Metric, limits: &HeightLimits) -> BoundCap {
+    pub fn new(surface: &'a Surface, metric: &Metric, limits: &HeightLimits) -> BoundCap<'a> {
         BoundCap {
-            facets: surface
+            facets: &surface.facets,
+            allowed: surface
                 .facets
                 .iter()
-                .map(|f| (f.z_min, f.z_max, allowed_height(metric, limits, f.n_z)))
+                .map(|f| allowed_height(metric, limits, f.n_z))
                 .collect(),
             h_max: limits.max,
             exempt: Vec::new(),
@@ -392,7 +395,7 @@ impl BoundCap {
     }
 
     /// Leaves layers that reach into the edits' ranges uncapped.
-    pub fn exempting(mut self, edits: &[Edit]) -> BoundCap {
+    pub fn exempting(mut self, edits: &[Edit]) -> BoundCap<'a> {
         self.exempt = edits.iter().map(|e| e.range()).collect();
         self
     }
@@ -404,14 +407,14 @@ impl BoundCap {
 
 /// A sweep over a [`BoundCap`]'s facets for layers that start at
 /// non-decreasing z (the active-list idea of paper section V).
-struct CapSweep<'a> {
-    cap: &'a BoundCap,
+struct CapSweep<'c, 'a> {
+    cap: &'c BoundCap<'a>,
     next: usize,
     active: Vec<usize>,
 }
 
-impl<'a> CapSweep<'a> {
-    fn new(cap: &'a BoundCap) -> Self {
+impl<'c, 'a> CapSweep<'c, 'a> {
+    fn new(cap: &'c BoundCap<'a>) -> Self {
         CapSweep {
             cap,
             next: 0,
@@ -424,33 +427,37 @@ impl<'a> CapSweep<'a> {
     /// that reach above `z` and start below `z + h_max`. A facet starting above
     /// `z` only limits layers that reach into it.
     fn largest_from(&mut self, z: f64) -> f64 {
-        let f = &self.cap.facets;
-        while self.next < f.len() && f[self.next].0 <= z {
+        let (f, allowed) = (self.cap.facets, &self.cap.allowed);
+        while self.next < f.len() && f[self.next].z_min <= z {
             self.active.push(self.next);
             self.next += 1;
         }
-        self.active.retain(|&k| f[k].1 > z + TOUCH_EPS);
+        self.active.retain(|&k| f[k].z_max > z + TOUCH_EPS);
         let mut h = self.cap.h_max;
         for &k in &self.active {
-            h = h.min(f[k].2);
+            h = h.min(allowed[k]);
         }
         // Half the touch tolerance: a layer ending there still only touches.
         let mut j = self.next;
-        while j < f.len() && f[j].0 < z + h - TOUCH_EPS {
-            if f[j].1 > z + TOUCH_EPS {
-                h = h.min(f[j].2.max(f[j].0 - z + 0.5 * TOUCH_EPS));
+        while j < f.len() && f[j].z_min < z + h - TOUCH_EPS {
+            if f[j].z_max > z + TOUCH_EPS {
+                h = h.min(allowed[j].max(f[j].z_min - z + 0.5 * TOUCH_EPS));
             }
             j += 1;
         }
         h
     }
 
-    /// Whether the layer `[b, t]` respects every facet it crosses (a plain
-    /// scan; used only for the last layers).
+    /// Whether the layer `[b, t]` respects every facet it crosses; `b` must
+    /// not lie below the last [`largest_from`](Self::largest_from) bottom.
     fn fits(&self, b: f64, t: f64) -> bool {
+        let (f, allowed) = (self.cap.facets, &self.cap.allowed);
         let h = t - b;
-        self.cap.facets.iter().all(|&(lo, hi, allowed)| {
-            lo >= t - TOUCH_EPS || hi <= b + TOUCH_EPS || h <= allowed * (1.0 + 1e-12)
+        let upcoming = (self.next..f.len()).take_while(|&k| f[k].z_min < t - TOUCH_EPS);
+        self.active.iter().copied().chain(upcoming).all(|k| {
+            f[k].z_min >= t - TOUCH_EPS
+                || f[k].z_max <= b + TOUCH_EPS
+                || h <= allowed[k] * (1.0 + 1e-12)
         })
     }
 }

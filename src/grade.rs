@@ -94,6 +94,7 @@ pub fn grade(
     }
     let f_min = step.max(limits.min) - 1e-9;
     let f_max = limits.max + 1e-9;
+    let kept = g.clone();
     loop {
         let base = *g.last().expect("never empty");
         let rest = top - base as f64 * step;
@@ -109,8 +110,17 @@ pub fn grade(
             break;
         }
         if g.len() == 1 {
-            // Nothing fits above the first layer (an object barely taller
-            // than it): one layer up to the top.
+            // No split fits anywhere: only possible when h_min and h_max
+            // share a single multiple (every layer that one height) and the
+            // object's height is not reachable with it. Keep the tops and make
+            // the last layer as close to the limits as the grid allows.
+            g = kept;
+            let base = *g.last().expect("never empty");
+            let rest = top - base as f64 * step;
+            let (m, p) = closest_last_span(rest, step, lo, hi, f_min, f_max);
+            if m > 1 {
+                push_split(&mut g, p, m - 1);
+            }
             break;
         }
         g.pop();
@@ -153,6 +163,23 @@ fn last_span(
         let even = ((m - 1) as f64 / m as f64 * rest / step).round() as i64;
         Some((m, even.clamp(p_lo, p_hi)))
     })
+}
+
+/// Like [`last_span`] when nothing fits: the split whose last layer is
+/// nearest `[f_min, f_max]`.
+fn closest_last_span(rest: f64, step: f64, lo: i64, hi: i64, f_min: f64, f_max: f64) -> (i64, i64) {
+    let m_max = ((rest / step) as i64 / lo + 2).max(1);
+    let mid = 0.5 * (f_min + f_max);
+    (1..=m_max)
+        .map(|m| {
+            let p = (((rest - mid) / step).round() as i64).clamp((m - 1) * lo, (m - 1) * hi);
+            let f = rest - p as f64 * step;
+            let miss = (f_min - f).max(f - f_max).max(0.0);
+            (miss, m, p)
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, m, p)| (m, p))
+        .unwrap_or((1, 0))
 }
 
 #[cfg(test)]
