@@ -403,6 +403,31 @@ impl<'a> BoundCap<'a> {
     fn is_exempt(&self, b: f64, t: f64) -> bool {
         self.exempt.iter().any(|&(lo, hi)| b < hi && t > lo)
     }
+
+    /// A check "does the layer `[b, t]` respect the bound (or reach into an
+    /// exempt range)", for [`crate::grade_with`]. Layers asked about bottom
+    /// to top are checked with a sweep; a layer below the sweep with a scan.
+    pub fn checker(&self) -> impl FnMut(f64, f64) -> bool + '_ {
+        let mut sweep = CapSweep::new(self);
+        let mut at = f64::NEG_INFINITY;
+        move |b, t| {
+            if self.is_exempt(b, t) {
+                return true;
+            }
+            if b >= at {
+                sweep.advance(b);
+                at = b;
+                sweep.fits(b, t)
+            } else {
+                let h = t - b;
+                self.facets
+                    .iter()
+                    .zip(&self.allowed)
+                    .take_while(|(f, _)| f.z_min < t - TOUCH_EPS)
+                    .all(|(f, &a)| f.z_max <= b + TOUCH_EPS || h <= a * (1.0 + 1e-12))
+            }
+        }
+    }
 }
 
 /// A sweep over a [`BoundCap`]'s facets for layers that start at
@@ -427,12 +452,8 @@ impl<'c, 'a> CapSweep<'c, 'a> {
     /// that reach above `z` and start below `z + h_max`. A facet starting above
     /// `z` only limits layers that reach into it.
     fn largest_from(&mut self, z: f64) -> f64 {
+        self.advance(z);
         let (f, allowed) = (self.cap.facets, &self.cap.allowed);
-        while self.next < f.len() && f[self.next].z_min <= z {
-            self.active.push(self.next);
-            self.next += 1;
-        }
-        self.active.retain(|&k| f[k].z_max > z + TOUCH_EPS);
         let mut h = self.cap.h_max;
         for &k in &self.active {
             h = h.min(allowed[k]);
@@ -448,8 +469,19 @@ impl<'c, 'a> CapSweep<'c, 'a> {
         h
     }
 
-    /// Whether the layer `[b, t]` respects every facet it crosses; `b` must
-    /// not lie below the last [`largest_from`](Self::largest_from) bottom.
+    /// Moves the sweep to layers starting at `z`: the active facets are
+    /// those starting at or below `z` and ending above it.
+    fn advance(&mut self, z: f64) {
+        let f = self.cap.facets;
+        while self.next < f.len() && f[self.next].z_min <= z {
+            self.active.push(self.next);
+            self.next += 1;
+        }
+        self.active.retain(|&k| f[k].z_max > z + TOUCH_EPS);
+    }
+
+    /// Whether the layer `[b, t]` respects every facet it crosses; the sweep
+    /// must have been advanced to `b`.
     fn fits(&self, b: f64, t: f64) -> bool {
         let (f, allowed) = (self.cap.facets, &self.cap.allowed);
         let h = t - b;

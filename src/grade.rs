@@ -61,6 +61,20 @@ pub fn grade(
     step: f64,
     limits: &HeightLimits,
 ) -> Result<LayerStack, GradeError> {
+    grade_with(stack, step, limits, |_, _| true)
+}
+
+/// [`grade`] that rounds a top down, by whole steps as far as the limits
+/// allow, wherever the nearest grid top would give a layer `[b, t]` that
+/// `fits(b, t)` rejects (keep-the-bound mode passes the volumetric bound,
+/// [`crate::BoundCap::checker`]). The last layers, fitted to the object's
+/// top, take the split nearest the original layer count that fits.
+pub fn grade_with(
+    stack: &LayerStack,
+    step: f64,
+    limits: &HeightLimits,
+    mut fits: impl FnMut(f64, f64) -> bool,
+) -> Result<LayerStack, GradeError> {
     let (lo, hi) = graded_limits(step, limits)?;
     let top = stack.top();
     let n = stack.len();
@@ -74,28 +88,43 @@ pub fn grade(
     }
     let mut g = vec![first];
     for &t in &stack.tops[1..n - 1] {
-        let prev = *g.last().expect("never empty");
         let d = grid(t);
-        let span = d - prev;
-        if span < lo {
-            // Too close to the previous top: merge into the next layer.
-            continue;
-        }
-        if span <= hi {
-            g.push(d);
-            continue;
-        }
-        let m = (span + hi - 1) / hi;
-        if m * lo <= span {
-            push_split(&mut g, span, m);
-        } else {
-            g.push(prev + hi);
+        // Reach the rounded top in one layer, or in even whole-step layers
+        // where one would be too thick; a top closer than one thinnest layer
+        // to the previous one is merged into the next layer.
+        loop {
+            let prev = *g.last().expect("never empty");
+            let span = d - prev;
+            if span < lo {
+                break;
+            }
+            let mut c = d.min(prev + hi);
+            if span > hi {
+                let m = (span + hi - 1) / hi;
+                if m * lo <= span {
+                    c = prev + span / m;
+                }
+            }
+            while c > prev + lo && !fits(prev as f64 * step, c as f64 * step) {
+                c -= 1;
+            }
+            g.push(c);
+            if c == d {
+                break;
+            }
         }
     }
     let f_min = step.max(limits.min) - 1e-9;
     let f_max = limits.max + 1e-9;
+    // Fit the last layers to the top: the split nearest the original layer
+    // count that stays in the limits and fits, popping graded tops (never the
+    // first) until one does. If none fits within a few pops, the first split
+    // within the limits is taken.
     let kept = g.clone();
-    loop {
+    let mut fallback: Option<Vec<i64>> = None;
+    let mut chosen: Option<Vec<i64>> = None;
+    let mut pops = 0;
+    'search: loop {
         let base = *g.last().expect("never empty");
         let rest = top - base as f64 * step;
         let original = stack
@@ -103,28 +132,44 @@ pub fn grade(
             .iter()
             .filter(|&&t| t > base as f64 * step + 1e-9)
             .count();
-        if let Some((m, p)) = last_span(rest, step, lo, hi, f_min, f_max, original) {
+        for (m, p) in last_spans(rest, step, lo, hi, f_min, f_max, original) {
+            let mut cand = g.clone();
             if m > 1 {
-                push_split(&mut g, p, m - 1);
+                push_split(&mut cand, p, m - 1);
             }
-            break;
+            let from = g.len() - 1;
+            let ok = cand[from..]
+                .iter()
+                .map(|&k| k as f64 * step)
+                .chain([top])
+                .collect::<Vec<f64>>()
+                .windows(2)
+                .all(|w| fits(w[0], w[1]));
+            if ok {
+                chosen = Some(cand);
+                break 'search;
+            }
+            fallback.get_or_insert(cand);
         }
-        if g.len() == 1 {
-            // No split fits anywhere: only possible when h_min and h_max
-            // share a single multiple (every layer that one height) and the
-            // object's height is not reachable with it. Keep the tops and make
-            // the last layer as close to the limits as the grid allows.
-            g = kept;
-            let base = *g.last().expect("never empty");
-            let rest = top - base as f64 * step;
-            let (m, p) = closest_last_span(rest, step, lo, hi, f_min, f_max);
-            if m > 1 {
-                push_split(&mut g, p, m - 1);
-            }
+        if g.len() == 1 || (fallback.is_some() && pops >= 20) {
             break;
         }
         g.pop();
+        pops += 1;
     }
+    let g = chosen.or(fallback).unwrap_or_else(|| {
+        // No split fits anywhere: only possible when h_min and h_max share a
+        // single multiple (every layer that one height) and the object's
+        // height is not reachable with it. Keep the tops and make the last
+        // layer as close to the limits as the grid allows.
+        let mut g = kept;
+        let base = *g.last().expect("never empty");
+        let (m, p) = closest_last_span(top - base as f64 * step, step, lo, hi, f_min, f_max);
+        if m > 1 {
+            push_split(&mut g, p, m - 1);
+        }
+        g
+    });
     let mut tops: Vec<f64> = g.iter().map(|&k| k as f64 * step).collect();
     tops.push(top);
     Ok(LayerStack::from_tops(tops))
@@ -139,10 +184,11 @@ fn push_split(g: &mut Vec<i64>, span: i64, m: i64) {
     }
 }
 
-/// Layer count `m` and whole steps `p` of the first `m − 1` layers for the
-/// span `rest` (mm) below the top, the last layer being `rest − p·step` in
-/// `[f_min, f_max]`; the count nearest the original one wins.
-fn last_span(
+/// Candidate splits of the span `rest` (mm) below the top, best first: layer
+/// count `m` and whole steps `p` of the first `m − 1` layers, the last layer
+/// being `rest − p·step` in `[f_min, f_max]`; counts nearest the original one
+/// first.
+fn last_spans(
     rest: f64,
     step: f64,
     lo: i64,
@@ -150,22 +196,25 @@ fn last_span(
     f_min: f64,
     f_max: f64,
     original: usize,
-) -> Option<(i64, i64)> {
+) -> Vec<(i64, i64)> {
     let m_max = ((rest / step) as i64 / lo + 1).max(1);
     let mut order: Vec<i64> = (1..=m_max).collect();
     order.sort_by_key(|&m| ((m - original as i64).abs(), m));
-    order.into_iter().find_map(|m| {
-        let p_lo = ((m - 1) * lo).max(((rest - f_max) / step).ceil() as i64);
-        let p_hi = ((m - 1) * hi).min(((rest - f_min) / step).floor() as i64);
-        if p_lo > p_hi {
-            return None;
-        }
-        let even = ((m - 1) as f64 / m as f64 * rest / step).round() as i64;
-        Some((m, even.clamp(p_lo, p_hi)))
-    })
+    order
+        .into_iter()
+        .filter_map(|m| {
+            let p_lo = ((m - 1) * lo).max(((rest - f_max) / step).ceil() as i64);
+            let p_hi = ((m - 1) * hi).min(((rest - f_min) / step).floor() as i64);
+            if p_lo > p_hi {
+                return None;
+            }
+            let even = ((m - 1) as f64 / m as f64 * rest / step).round() as i64;
+            Some((m, even.clamp(p_lo, p_hi)))
+        })
+        .collect()
 }
 
-/// Like [`last_span`] when nothing fits: the split whose last layer is
+/// Like [`last_spans`] when nothing fits: the split whose last layer is
 /// nearest `[f_min, f_max]`.
 fn closest_last_span(rest: f64, step: f64, lo: i64, hi: i64, f_min: f64, f_max: f64) -> (i64, i64) {
     let m_max = ((rest / step) as i64 / lo + 2).max(1);

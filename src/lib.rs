@@ -47,6 +47,6 @@ mod grade;
 mod plot;
 pub use curve::{layers_from_curve, BoundCap, CurveError, HeightCurve};
 pub use edit::{apply_to_points, parse_edit, parse_edits_json, read_edits_file, EditError};
-pub use grade::{grade, graded_limits, GradeError};
+pub use grade::{grade, grade_with, graded_limits, GradeError};
 pub use plot::{plot_svg, silhouette, PlotInput, Silhouette};
 pub use recipe::{build, build_stack, Build, RecipeError};

@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::curve::{layers_from_curve, BoundCap, HeightCurve};
-use crate::grade::grade;
+use crate::grade::{grade, grade_with};
 use crate::metric::Metric;
 use crate::slicing::{adaptive_stack, uniform_stack, SliceParams};
 use crate::stack::LayerStack;
@@ -125,8 +125,10 @@ impl Recipe {
 }
 
 /// Computes a recipe's stack with every stage: adaptive or uniform stack →
-/// height curve through its layers → smoothing → edits (→ keep the bound) →
-/// layers from the curve → gradation.
+/// height curve through its layers → smoothing → edits → layers from the
+/// curve (capped by the bound in keep-the-bound mode) → gradation (rounding
+/// tops down where the nearest grid top would break the bound, in
+/// keep-the-bound mode).
 pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
     recipe.validate()?;
     let params = &recipe.params;
@@ -138,22 +140,21 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
     let curve = HeightCurve::from_stack(&raw)?
         .smoothed(recipe.smoothing)?
         .with_edits(&recipe.edits);
+    let cap = match (&recipe.metric, recipe.keep_bound) {
+        (Some(m), true) => Some(BoundCap::new(surface, m, &params.limits).exempting(&recipe.edits)),
+        _ => None,
+    };
     // Without smoothing or edits the curve gives the raw stack back (up to
     // rounding); use it as is so plain stacks stay bit-identical.
     let ungraded = if recipe.smoothing == 0.0 && recipe.edits.is_empty() {
         raw.clone()
     } else {
-        let cap = match (&recipe.metric, recipe.keep_bound) {
-            (Some(m), true) => {
-                Some(BoundCap::new(surface, m, &params.limits).exempting(&recipe.edits))
-            }
-            _ => None,
-        };
         layers_from_curve(&curve, surface.height, params, cap.as_ref())
     };
-    let stack = match recipe.z_step {
-        Some(s) => grade(&ungraded, s, &params.limits)?,
-        None => ungraded.clone(),
+    let stack = match (recipe.z_step, &cap) {
+        (Some(s), Some(cap)) => grade_with(&ungraded, s, &params.limits, cap.checker())?,
+        (Some(s), None) => grade(&ungraded, s, &params.limits)?,
+        (None, _) => ungraded.clone(),
     };
     Ok(Build {
         raw,

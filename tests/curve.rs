@@ -173,6 +173,45 @@ fn keep_bound_removes_the_violations_smoothing_makes() {
 }
 
 #[test]
+fn recipe_round_trips_through_json_and_rebuilds_the_same_stack() {
+    let surface = Surface::new(&shapes::fig6_tower(5.0, 1.0, 48));
+    let r = recipe(
+        1.5,
+        true,
+        Some(0.025),
+        vec![
+            Edit::Quadratic {
+                z: 3.0,
+                r: 1.5,
+                h: 0.25,
+            },
+            Edit::Linear {
+                from: 6.5,
+                to: 7.5,
+                h: 0.15,
+            },
+        ],
+    );
+    let json = serde_json::to_string(&r).unwrap();
+    let back: Recipe = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, r);
+    assert_eq!(
+        build(&surface, &back).unwrap().stack,
+        build(&surface, &r).unwrap().stack
+    );
+    // New edits stack on the old ones.
+    let mut more = back.clone();
+    more.edits.push(Edit::Quadratic {
+        z: 5.0,
+        r: 0.5,
+        h: 0.1,
+    });
+    let b = build(&surface, &more).unwrap();
+    assert_eq!(b.curve.edits().len(), 3);
+    assert_ne!(b.stack, build(&surface, &r).unwrap().stack);
+}
+
+#[test]
 fn graded_build_is_on_the_grid() {
     let surface = Surface::new(&shapes::sphere(10.0, 32, 48));
     let b = build(&surface, &recipe(2.0, true, Some(0.04), vec![])).unwrap();
@@ -506,7 +545,11 @@ fn benchy_numbers() {
             "keep-the-bound must put no facet-layer pair over the bound"
         );
         let g = build(&surface, &recipe(s, true, Some(0.04), vec![])).unwrap();
-        row(&format!("smoothed S={s} keep-bound graded .04"), &g.stack);
+        let v = row(&format!("smoothed S={s} keep-bound graded .04"), &g.stack);
+        assert_eq!(
+            v.pairs, 0,
+            "keep-the-bound gradation rounds tops down where needed"
+        );
     }
     let g = build(&surface, &recipe(0.0, false, Some(0.04), vec![])).unwrap();
     row("raw graded .04", &g.stack);
