@@ -48,3 +48,14 @@ pub use threemf::{
     ProjectObject, Settings, SlicerKind, SlicerLimits, SlicerModel, SlicerTarget, ThreeMfError,
     WriteOptions, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
 };
+
+// Height curve, edits, gradation, plot (issue 4, paper section VI).
+mod curve;
+mod edit;
+mod grade;
+mod plot;
+pub use curve::{layers_from_curve, BoundCap, CurveError, HeightCurve};
+pub use edit::{apply_to_points, parse_edit, parse_edits_json, read_edits_file, EditError};
+pub use grade::{grade, grade_with, graded_limits, GradeError};
+pub use plot::{plot_svg, silhouette, PlotInput, Silhouette};
+pub use recipe::{build, build_stack, Build, RecipeError};

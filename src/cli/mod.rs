@@ -3,6 +3,7 @@
 mod apply;
 mod layers;
 mod show;
+mod plot;
 mod stack_args;
 
 use std::process::ExitCode;
@@ -25,6 +26,8 @@ enum Cmd {
     Apply(apply::Args),
     /// Show a 3MF project's objects, heights, existing profiles, source slicer and settings.
     Show(show::Args),
+    /// Plot layer height against z as SVG (paper Fig. 9): layers, height curve, edits, silhouette.
+    Plot(plot::Args),
 }
 
 /// Runs the parsed command.
@@ -33,6 +36,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Layers(a) => layers::run(a),
         Cmd::Apply(a) => apply::run(a),
         Cmd::Show(a) => show::run(a),
+        Cmd::Plot(a) => plot::run(a),
     }
 }
 
