@@ -39,3 +39,11 @@ pub use recipe::{Edit, Recipe};
 pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
 pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
 pub use surface::{Facet, Surface};
+
+// G-code regrading (issue 5) and the Slic3r-family post-processing hook (issue 6).
+mod gcode;
+pub use gcode::{
+    gcode_layers, is_hook_run, options_from_env, regrade_bytes, regrade_file, write_atomically,
+    EModeRule, GcodeError, GcodeLayer, HookEnv, LayerMarker, RegradeOptions, RegradeSummary,
+    BGCODE_MAGIC, MAX_LINE,
+};

@@ -1,0 +1,310 @@
+//! Pass one: find the layers of any slicer's G-code and the few settings the
+//! file carries. Each layer's top is the highest Z at which it extrudes while
+//! moving in XY — taken from the moves, never from comments, which carry more
+//! decimals than the moves (PrusaSlicer writes `;Z:2.8455`, then `G1 Z2.846`).
+
+use super::lexer::{comment_text, lex, tag_value, Lexed, Word};
+use super::machine::{EModeRule, Machine, Step};
+use super::GcodeError;
+
+/// How the layers were found, in order of preference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LayerMarker {
+    /// `;LAYER_CHANGE` (PrusaSlicer, SuperSlicer, Orca for non-Bambu printers).
+    LayerChange,
+    /// `; CHANGE_LAYER` (BambuStudio, Orca for Bambu printers).
+    ChangeLayer,
+    /// `;LAYER:n` (Cura, negative for raft layers; ideaMaker).
+    CuraLayer,
+    /// `; layer n, Z = z` (Simplify3D).
+    Simplify3d,
+    /// `G1 Z… ; move to next layer (n)` (Slic3r and old PrusaSlicer with comments).
+    MoveToNextLayer,
+    /// No markers: a layer starts at the Z move before extrusion at a new Z.
+    ExtrusionZ,
+}
+
+const MARKERS: [LayerMarker; 6] = [
+    LayerMarker::LayerChange,
+    LayerMarker::ChangeLayer,
+    LayerMarker::CuraLayer,
+    LayerMarker::Simplify3d,
+    LayerMarker::MoveToNextLayer,
+    LayerMarker::ExtrusionZ,
+];
+
+impl LayerMarker {
+    /// A short name for reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            LayerMarker::LayerChange => ";LAYER_CHANGE",
+            LayerMarker::ChangeLayer => "; CHANGE_LAYER",
+            LayerMarker::CuraLayer => ";LAYER:n",
+            LayerMarker::Simplify3d => "; layer n, Z =",
+            LayerMarker::MoveToNextLayer => "; move to next layer",
+            LayerMarker::ExtrusionZ => "extrusion Z (no markers)",
+        }
+    }
+}
+
+/// One layer region: from its start line to the next region's start.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct Region {
+    /// 0-based line index where the region starts.
+    pub start: u64,
+    /// Highest Z of an extruding move in the region.
+    pub top: Option<f64>,
+    /// The slicer's first `;HEIGHT:`/`; LAYER_HEIGHT:` in the region.
+    pub stated: Option<f64>,
+    /// The first `;Z:`/`; Z_HEIGHT:` comment.
+    pub comment_z: Option<f64>,
+}
+
+/// Settings found in the file's own config block (`; key = value`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct FileConfig {
+    pub z_step: Option<f64>,
+    pub z_offset: Option<f64>,
+}
+
+/// What pass one found.
+#[derive(Clone, Debug)]
+pub(crate) struct Analysis {
+    pub marker: LayerMarker,
+    pub regions: Vec<Region>,
+    pub config: FileConfig,
+    pub generator: Option<String>,
+    /// 0-based index of the last extruding line: Z after it is end G-code.
+    pub last_extrusion: u64,
+    pub lines: u64,
+}
+
+/// Which marker, if any, a lexed line is.
+pub(crate) fn marker_of(b: &[u8], lexed: &Lexed) -> Option<LayerMarker> {
+    let text = comment_text(b, lexed)?;
+    if lexed.code.is_some() {
+        return (lexed.code.is_some_and(|c| c.is_g(1) || c.is_g(0)) && text.starts_with(b"move to next layer"))
+            .then_some(LayerMarker::MoveToNextLayer);
+    }
+    if lexed.comment != Some(b.len() - b.trim_ascii_start().len()) {
+        return None;
+    }
+    if text == b"LAYER_CHANGE" {
+        Some(LayerMarker::LayerChange)
+    } else if text == b"CHANGE_LAYER" {
+        Some(LayerMarker::ChangeLayer)
+    } else if let Some(rest) = text.strip_prefix(b"LAYER:") {
+        let rest = rest.strip_prefix(b"-").unwrap_or(rest);
+        (!rest.is_empty() && rest.iter().all(u8::is_ascii_digit)).then_some(LayerMarker::CuraLayer)
+    } else if text.starts_with(b"layer ")
+        && text.get(6).is_some_and(u8::is_ascii_digit)
+        && text.windows(5).any(|w| w == b", Z =")
+    {
+        Some(LayerMarker::Simplify3d)
+    } else {
+        None
+    }
+}
+
+/// The layer's height comment (`;HEIGHT:`, `; LAYER_HEIGHT:`).
+pub(crate) fn height_tag(b: &[u8], lexed: &Lexed) -> Option<(f64, usize, usize, super::lexer::Spelling)> {
+    if lexed.code.is_some() {
+        return None;
+    }
+    tag_value(b, lexed, b"HEIGHT").or_else(|| tag_value(b, lexed, b"LAYER_HEIGHT"))
+}
+
+/// The layer's Z comment (`;Z:`, `; Z_HEIGHT:`).
+pub(crate) fn z_tag(b: &[u8], lexed: &Lexed) -> Option<(f64, usize, usize, super::lexer::Spelling)> {
+    if lexed.code.is_some() {
+        return None;
+    }
+    tag_value(b, lexed, b"Z").or_else(|| tag_value(b, lexed, b"Z_HEIGHT"))
+}
+
+/// `;WIPE_START` (Some(true)) / `;WIPE_END` (Some(false)).
+pub(crate) fn wipe_tag(b: &[u8], lexed: &Lexed) -> Option<bool> {
+    if lexed.code.is_some() {
+        return None;
+    }
+    match comment_text(b, lexed)? {
+        b"WIPE_START" => Some(true),
+        b"WIPE_END" => Some(false),
+        _ => None,
+    }
+}
+
+/// Pass one over the lines of a file.
+pub(crate) struct Analyzer {
+    machine: Machine,
+    words: Vec<Word>,
+    tracks: [Vec<Region>; 6],
+    line: u64,
+    last_z_move: u64,
+    in_wipe: bool,
+    config: FileConfig,
+    generator: Option<String>,
+    last_extrusion: Option<u64>,
+}
+
+impl Analyzer {
+    /// A fresh analyzer.
+    pub fn new(rule: EModeRule, relative_e: bool) -> Self {
+        Analyzer {
+            machine: Machine::new(rule, relative_e),
+            words: Vec::new(),
+            tracks: Default::default(),
+            line: 0,
+            last_z_move: 0,
+            in_wipe: false,
+            config: FileConfig::default(),
+            generator: None,
+            last_extrusion: None,
+        }
+    }
+
+    /// Feeds one line (without its ending).
+    pub fn feed(&mut self, b: &[u8]) -> Result<(), GcodeError> {
+        let lexed = lex(b, &mut self.words);
+        let line = self.line;
+        self.line += 1;
+        if let Some(m) = marker_of(b, &lexed) {
+            self.tracks[m as usize].push(Region { start: line, ..Region::default() });
+        }
+        if lexed.code.is_none() && lexed.comment.is_some() {
+            self.comment(b, &lexed, line);
+        }
+        let z_before = self.machine.z();
+        let step: Step = self.machine.step(&lexed, &self.words);
+        if step.inches {
+            return Err(GcodeError::Inches { line: line + 1 });
+        }
+        if step.is_move && self.machine.z() != z_before {
+            self.last_z_move = line;
+        }
+        if step.extrudes && !self.in_wipe {
+            let z = self.machine.z();
+            self.last_extrusion = Some(line);
+            let fallback = &mut self.tracks[LayerMarker::ExtrusionZ as usize];
+            if fallback.last().and_then(|r| r.top).is_none_or(|t| (t - z).abs() > 1e-9) {
+                let start = fallback.last().map_or(self.last_z_move, |r| self.last_z_move.max(r.start + 1));
+                fallback.push(Region { start, ..Region::default() });
+            }
+            for r in self.tracks.iter_mut().filter_map(|t| t.last_mut()) {
+                r.top = Some(r.top.map_or(z, |t: f64| t.max(z)));
+            }
+        }
+        Ok(())
+    }
+
+    fn comment(&mut self, b: &[u8], lexed: &Lexed, line: u64) {
+        if let Some((h, ..)) = height_tag(b, lexed) {
+            for r in self.tracks.iter_mut().filter_map(|t| t.last_mut()) {
+                r.stated.get_or_insert(h);
+            }
+        } else if let Some((z, ..)) = z_tag(b, lexed) {
+            for r in self.tracks.iter_mut().filter_map(|t| t.last_mut()) {
+                r.comment_z.get_or_insert(z);
+            }
+        } else if let Some(w) = wipe_tag(b, lexed) {
+            self.in_wipe = w;
+        } else if let Some(text) = comment_text(b, lexed) {
+            if line < 40 && self.generator.is_none() {
+                let t = String::from_utf8_lossy(text);
+                if ["generated by", "Generated with", "BambuStudio", "OrcaSlicer", "FLAVOR:"]
+                    .iter()
+                    .any(|k| t.contains(k))
+                {
+                    self.generator = Some(t.chars().take(80).collect());
+                }
+            }
+            if let Some(eq) = text.windows(3).position(|w| w == b" = ") {
+                let key = text[..eq].trim_ascii();
+                let value = std::str::from_utf8(text[eq + 3..].trim_ascii()).ok().and_then(|v| v.parse::<f64>().ok());
+                match key {
+                    b"z_step" => self.config.z_step = value.or(self.config.z_step),
+                    b"z_offset" => self.config.z_offset = value.or(self.config.z_offset),
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    /// Chooses the marker kind and returns the layers.
+    pub fn finish(self) -> Result<Analysis, GcodeError> {
+        let lines = self.line;
+        let Some(last_extrusion) = self.last_extrusion else {
+            return Err(GcodeError::NoLayers { lines });
+        };
+        let (marker, regions) = MARKERS
+            .into_iter()
+            .zip(self.tracks)
+            .find(|(_, rs)| rs.iter().any(|r| r.top.is_some()))
+            .ok_or(GcodeError::NoLayers { lines })?;
+        Ok(Analysis { marker, regions, config: self.config, generator: self.generator, last_extrusion, lines })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn analyse(s: &str) -> Analysis {
+        let mut a = Analyzer::new(EModeRule::Marlin, false);
+        for l in s.lines() {
+            a.feed(l.as_bytes()).unwrap();
+        }
+        a.finish().unwrap()
+    }
+
+    #[test]
+    fn prusa_markers_and_tops_from_moves() {
+        let g = "M83\n;LAYER_CHANGE\n;Z:0.2\n;HEIGHT:0.2\nG1 Z.2\nG1 X1 E1\n;LAYER_CHANGE\n;Z:2.8455\n;HEIGHT:0.0905\nG1 Z2.846\nG1 Z3.2 ; lift\nG1 X5\nG1 Z2.846\nG1 X2 E1\n";
+        let a = analyse(g);
+        assert_eq!(a.marker, LayerMarker::LayerChange);
+        assert_eq!(a.regions.len(), 2);
+        assert_eq!(a.regions[1].top, Some(2.846));
+        assert_eq!(a.regions[1].stated, Some(0.0905));
+        assert_eq!(a.regions[1].comment_z, Some(2.8455));
+    }
+
+    #[test]
+    fn cura_layer_z_is_set_before_the_marker() {
+        let g = "M82\n;LAYER:-1\nG0 X1 Y1 Z0.3\nG1 X2 E1\nG0 X3 Z0.5\n;LAYER:0\nG1 X4 E2\n";
+        let a = analyse(g);
+        assert_eq!(a.marker, LayerMarker::CuraLayer);
+        let tops: Vec<_> = a.regions.iter().map(|r| r.top).collect();
+        assert_eq!(tops, [Some(0.3), Some(0.5)]);
+    }
+
+    #[test]
+    fn fallback_starts_layers_at_the_z_move() {
+        let g = "M83\nG1 Z0.3\nG1 X1 E1\nG1 Z0.7\nG1 X2\nG1 Z0.6\nG1 X3 E1\n";
+        let a = analyse(g);
+        assert_eq!(a.marker, LayerMarker::ExtrusionZ);
+        let starts: Vec<_> = a.regions.iter().map(|r| (r.start, r.top)).collect();
+        assert_eq!(starts, [(1, Some(0.3)), (5, Some(0.6))]);
+    }
+
+    #[test]
+    fn no_extrusion_is_no_layers() {
+        let mut a = Analyzer::new(EModeRule::Marlin, false);
+        a.feed(b"G1 Z1").unwrap();
+        assert!(matches!(a.finish(), Err(GcodeError::NoLayers { .. })));
+    }
+
+    #[test]
+    fn config_block_z_step() {
+        let a = analyse("G1 Z.2\nG1 X1 E1\n; z_step = 0.005\n; z_offset = -0.1\n");
+        assert_eq!(a.config.z_step, Some(0.005));
+        assert_eq!(a.config.z_offset, Some(-0.1));
+    }
+
+    #[test]
+    fn slic3r_move_comment_and_simplify3d() {
+        let a = analyse("G1 Z0.200 F7800.000 ; move to next layer (0)\nG1 X1 E1\n");
+        assert_eq!(a.marker, LayerMarker::MoveToNextLayer);
+        let a = analyse("; layer 1, Z = 0.2\nG1 Z0.2\nG1 X1 E1\n");
+        assert_eq!(a.marker, LayerMarker::Simplify3d);
+    }
+}

@@ -1,0 +1,425 @@
+//! The plan (old tops → new tops, each layer's E ratio) and pass two, which
+//! rewrites only the numeric Z/E words and the layer comments.
+
+use super::layers::{height_tag, wipe_tag, z_tag, Analysis, Region};
+use super::lexer::{checksum, lex, Spelling, Word};
+use super::machine::{EModeRule, Machine};
+use super::{GcodeError, RegradeSummary};
+use crate::numbers::{decimals_for_step, fixed};
+
+/// Two Z words closer than this are the same height (they were printed from
+/// the same number; moves carry ≤ 6 decimals).
+const SAME_Z: f64 = 1e-7;
+
+/// A layer's stated bottom (top − stated height) snaps to an existing top
+/// within this: moves are rounded to 3 decimals, the stated height is not,
+/// so top − height misses the previous move's Z by up to 0.001.
+const BOTTOM_SNAP: f64 = 0.0011;
+
+/// One region's part of the plan.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct RegionPlan {
+    pub start: u64,
+    /// Old and new top, when the region extrudes.
+    pub top: Option<(f64, f64)>,
+    /// The slicer's stated height and its replacement.
+    pub stated: Option<(f64, f64)>,
+    /// Old and new height (stated or Z difference).
+    pub height: (f64, f64),
+    /// E scale: new height / old height.
+    pub ratio: f64,
+}
+
+/// The whole rewrite, computed from pass one.
+#[derive(Clone, Debug)]
+pub(crate) struct Plan {
+    pub step: f64,
+    pub origin: f64,
+    pub zdec: usize,
+    /// Anchors: origin, then the sorted distinct old tops; and their images.
+    pub old: Vec<f64>,
+    pub new: Vec<f64>,
+    pub regions: Vec<RegionPlan>,
+    pub last_extrusion: u64,
+}
+
+impl Plan {
+    /// Rounds each distinct top (not each height) to the lattice
+    /// `origin + k·step`, so rounding error never accumulates, and keeps tops
+    /// at least one step apart.
+    pub fn new(a: &Analysis, step: f64, origin: f64) -> Result<Plan, GcodeError> {
+        if !(step.is_finite() && step > 0.0) {
+            return Err(GcodeError::BadStep { step, reason: "it must be a positive number of millimetres" });
+        }
+        let mut tops: Vec<f64> = a.regions.iter().filter_map(|r| r.top).collect();
+        tops.sort_by(f64::total_cmp);
+        tops.dedup_by(|b, a| (*b - *a).abs() < SAME_Z);
+        let mut old = vec![origin];
+        old.extend(tops.iter().copied().filter(|&t| t > origin + SAME_Z));
+        if old.len() < 2 {
+            return Err(GcodeError::NoLayers { lines: a.lines });
+        }
+        let (gap, at) = old.windows(2).map(|w| (w[1] - w[0], w[1])).min_by(|x, y| x.0.total_cmp(&y.0)).unwrap();
+        if step > gap + 1e-9 {
+            return Err(GcodeError::StepTooLarge { step, smallest: gap, z: at });
+        }
+        let mut new = vec![origin];
+        let mut k_prev = 0i64;
+        for &t in &old[1..] {
+            let k = (((t - origin) / step).round() as i64).max(k_prev + 1);
+            new.push(origin + k as f64 * step);
+            k_prev = k;
+        }
+        let zdec = decimals_for_step(step).max(decimals_for_step(origin.abs().max(step)));
+        let mut plan = Plan { step, origin, zdec, old, new, regions: Vec::new(), last_extrusion: a.last_extrusion };
+        plan.regions = a.regions.iter().map(|r| plan.region(r)).collect();
+        Ok(plan)
+    }
+
+    fn anchor(&self, z: f64, tol: f64) -> Option<usize> {
+        let i = self.old.partition_point(|&t| t < z);
+        [i.wrapping_sub(1), i]
+            .into_iter()
+            .filter(|&j| j < self.old.len())
+            .min_by(|&a, &b| (self.old[a] - z).abs().total_cmp(&(self.old[b] - z).abs()))
+            .filter(|&j| (self.old[j] - z).abs() <= tol)
+    }
+
+    /// The piecewise-linear map old tops → new tops (identity below the bed,
+    /// a shift above the last top).
+    pub fn map(&self, z: f64) -> f64 {
+        let n = self.old.len();
+        if z <= self.old[0] {
+            return z;
+        }
+        if z >= self.old[n - 1] {
+            return z + self.new[n - 1] - self.old[n - 1];
+        }
+        let i = self.old.partition_point(|&t| t <= z);
+        let (a, b) = (self.old[i - 1], self.old[i]);
+        let (na, nb) = (self.new[i - 1], self.new[i]);
+        na + (z - a) * (nb - na) / (b - a)
+    }
+
+    fn region(&self, r: &Region) -> RegionPlan {
+        let Some(top) = r.top.filter(|&t| t > self.origin + SAME_Z) else {
+            return RegionPlan { start: r.start, top: None, stated: None, height: (0.0, 0.0), ratio: 1.0 };
+        };
+        let i = self.anchor(top, SAME_Z).expect("every top is an anchor");
+        let new_top = self.new[i];
+        let old_h = r.stated.filter(|&h| h > 0.0).unwrap_or(top - self.old[i - 1]);
+        let bottom = top - old_h;
+        let new_bottom = match self.anchor(bottom, BOTTOM_SNAP) {
+            Some(j) if j < i => self.new[j],
+            _ => self.map(bottom),
+        };
+        let new_h = new_top - new_bottom;
+        let mut ratio = new_h / old_h;
+        if (ratio - 1.0).abs() < 1e-9 {
+            ratio = 1.0;
+        }
+        RegionPlan {
+            start: r.start,
+            top: Some((top, new_top)),
+            stated: r.stated.map(|h| (h, new_h)),
+            height: (old_h, new_h),
+            ratio,
+        }
+    }
+
+    /// Where a Z word of a move in `region` goes: a layer top to its new top;
+    /// a lift above the region's top keeps its offset above the layer;
+    /// anything else (ramps, spiral-vase Z) through the piecewise-linear map.
+    pub fn map_z(&self, z: f64, region: Option<&RegionPlan>) -> f64 {
+        if let Some(j) = self.anchor(z, SAME_Z) {
+            return self.new[j];
+        }
+        match region.and_then(|r| r.top) {
+            Some((old, new)) if z > old => z + new - old,
+            _ => self.map(z),
+        }
+    }
+}
+
+/// Formats `x` in the style of the number it replaces, with at least
+/// `min_decimals` digits.
+pub(crate) fn format_like(x: f64, sp: Spelling, min_decimals: usize) -> String {
+    let d = usize::from(sp.decimals).max(min_decimals);
+    let mut s = fixed(x, d);
+    if !sp.fixed && s.contains('.') {
+        let t = s.trim_end_matches('0').trim_end_matches('.').len();
+        s.truncate(t);
+    }
+    if !sp.leading_zero {
+        if let Some(rest) = s.strip_prefix("0.") {
+            s = format!(".{rest}");
+        } else if let Some(rest) = s.strip_prefix("-0.") {
+            s = format!("-.{rest}");
+        }
+    }
+    s
+}
+
+/// Replaces `old` only if the new value differs at the printed precision, so
+/// an already-graded file comes out byte for byte the same.
+fn changed(old: f64, new: f64, sp: Spelling, min_decimals: usize) -> Option<String> {
+    let d = usize::from(sp.decimals).max(min_decimals) as i32;
+    ((new - old).abs() >= 0.5 * 10f64.powi(-d)).then(|| format_like(new, sp, min_decimals))
+}
+
+/// E keeps at least PrusaSlicer's 5 decimals once it is rescaled.
+const E_DECIMALS: usize = 5;
+
+/// Pass two: rewrites line by line.
+pub(crate) struct Rewriter<'p> {
+    plan: &'p Plan,
+    machine: Machine,
+    words: Vec<Word>,
+    edits: Vec<(usize, usize, String)>,
+    line: u64,
+    next_region: usize,
+    region: Option<usize>,
+    path_height: Option<f64>,
+    in_wipe: bool,
+    new_e: f64,
+    pub summary: RegradeSummary,
+}
+
+impl<'p> Rewriter<'p> {
+    /// A rewriter for `plan`.
+    pub fn new(plan: &'p Plan, rule: EModeRule, relative_e: bool) -> Self {
+        let mut summary = RegradeSummary { z_step: plan.step, z_origin: plan.origin, ..RegradeSummary::default() };
+        summary.min_ratio = f64::INFINITY;
+        summary.max_ratio = f64::NEG_INFINITY;
+        for r in &plan.regions {
+            if let Some((old, new)) = r.top {
+                summary.layers += 1;
+                if (new - old).abs() > 1e-9 {
+                    summary.layers_changed += 1;
+                }
+                summary.max_abs_dz = summary.max_abs_dz.max((new - old).abs());
+                summary.min_ratio = summary.min_ratio.min(r.ratio);
+                summary.max_ratio = summary.max_ratio.max(r.ratio);
+            }
+        }
+        Rewriter {
+            plan,
+            machine: Machine::new(rule, relative_e),
+            words: Vec::new(),
+            edits: Vec::new(),
+            line: 0,
+            next_region: 0,
+            region: None,
+            path_height: None,
+            in_wipe: false,
+            new_e: 0.0,
+            summary,
+        }
+    }
+
+    /// Rewrites one line (content without ending) onto `out`.
+    pub fn feed(&mut self, b: &[u8], ending: &[u8], out: &mut Vec<u8>) {
+        let plan = self.plan;
+        let lexed = lex(b, &mut self.words);
+        while plan.regions.get(self.next_region).is_some_and(|r| r.start <= self.line) {
+            self.region = Some(self.next_region);
+            self.next_region += 1;
+            self.path_height = None;
+        }
+        let in_print = self.region.is_some() && self.line <= plan.last_extrusion;
+        let region = self.region.map(|i| &plan.regions[i]).filter(|r| r.top.is_some());
+        self.line += 1;
+        self.edits.clear();
+        if lexed.code.is_none() && lexed.comment.is_some() {
+            self.comment(b, &lexed, region);
+        }
+        let e_before = self.machine.pos[3];
+        let step = self.machine.step(&lexed, &self.words);
+        if step.firmware_retract {
+            self.summary.firmware_retractions += 1;
+        }
+        if step.e_reset {
+            self.new_e = self.machine.pos[3];
+        }
+        if step.is_move {
+            if let (Some(i), true) = (step.z_word, in_print) {
+                let w = self.words[i];
+                if let Some(s) = changed(w.value, plan.map_z(w.value, region), w.spelling, plan.zdec) {
+                    self.edits.push((w.start, w.end, s));
+                }
+            }
+            if let Some(i) = step.e_word {
+                let w = self.words[i];
+                let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
+                    (Some((layer, _)), Some(path)) => (layer - path).abs() > 1e-9,
+                    _ => false,
+                };
+                let scale = match region {
+                    Some(r) if in_print && step.extrudes && !self.in_wipe && !stated_differs => r.ratio,
+                    _ => 1.0,
+                };
+                if step.extrudes {
+                    self.summary.e_before += step.e_delta;
+                    self.summary.e_after += step.e_delta * scale;
+                    if scale != 1.0 {
+                        self.summary.moves_scaled += 1;
+                    } else if stated_differs {
+                        self.summary.moves_kept += 1;
+                    }
+                }
+                let new = if step.e_relative {
+                    w.value * scale
+                } else {
+                    self.new_e += (self.machine.pos[3] - e_before) * scale;
+                    self.new_e
+                };
+                if let Some(s) = changed(w.value, new, w.spelling, E_DECIMALS) {
+                    self.edits.push((w.start, w.end, s));
+                }
+            }
+        }
+        self.emit(b, &lexed, ending, out);
+    }
+
+    fn comment(&mut self, b: &[u8], lexed: &super::lexer::Lexed, region: Option<&RegionPlan>) {
+        if let Some((h, s, e, sp)) = height_tag(b, lexed) {
+            self.path_height = Some(h);
+            if let Some((old, new)) = region.and_then(|r| r.stated) {
+                if (old - h).abs() <= 1e-9 {
+                    if let Some(t) = changed(h, new, sp, self.plan.zdec) {
+                        self.edits.push((s, e, t));
+                    }
+                }
+            }
+        } else if let Some((z, s, e, sp)) = z_tag(b, lexed) {
+            if let Some((old, new)) = region.and_then(|r| r.top) {
+                if let Some(t) = changed(z, z + new - old, sp, self.plan.zdec) {
+                    self.edits.push((s, e, t));
+                }
+            }
+        } else if let Some(w) = wipe_tag(b, lexed) {
+            self.in_wipe = w;
+        }
+    }
+
+    fn emit(&mut self, b: &[u8], lexed: &super::lexer::Lexed, ending: &[u8], out: &mut Vec<u8>) {
+        if self.edits.is_empty() {
+            out.extend_from_slice(b);
+            out.extend_from_slice(ending);
+            return;
+        }
+        self.summary.lines_changed += 1;
+        self.edits.sort_by_key(|e| e.0);
+        let line_start = out.len();
+        let mut at = 0;
+        let star = lexed.star.filter(|_| lexed.numbered);
+        for (s, e, t) in &self.edits {
+            out.extend_from_slice(&b[at..*s]);
+            out.extend_from_slice(t.as_bytes());
+            at = *e;
+        }
+        match star {
+            Some(st) if st >= at => {
+                out.extend_from_slice(&b[at..st]);
+                let sum = checksum(&out[line_start..]);
+                let digits_end = b[st + 1..].iter().position(|c| !c.is_ascii_digit()).map_or(b.len(), |p| st + 1 + p);
+                out.push(b'*');
+                out.extend_from_slice(sum.to_string().as_bytes());
+                out.extend_from_slice(&b[digits_end..]);
+            }
+            _ => out.extend_from_slice(&b[at..]),
+        }
+        out.extend_from_slice(ending);
+    }
+
+    /// Closes the summary.
+    pub fn finish(mut self) -> RegradeSummary {
+        if self.summary.layers == 0 {
+            self.summary.min_ratio = 1.0;
+            self.summary.max_ratio = 1.0;
+        }
+        self.summary
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::layers::LayerMarker;
+    use super::*;
+
+    fn analysis(tops: &[f64], stated: &[Option<f64>]) -> Analysis {
+        Analysis {
+            marker: LayerMarker::LayerChange,
+            regions: tops
+                .iter()
+                .zip(stated)
+                .enumerate()
+                .map(|(i, (&t, &s))| Region { start: i as u64, top: Some(t), stated: s, comment_z: None })
+                .collect(),
+            config: Default::default(),
+            generator: None,
+            last_extrusion: 1000,
+            lines: 1000,
+        }
+    }
+
+    #[test]
+    fn tops_round_not_heights_and_stay_distinct() {
+        let a = analysis(&[0.2, 0.29, 0.33, 0.37, 0.45], &[None; 5]);
+        let p = Plan::new(&a, 0.04, 0.0).unwrap();
+        let got: Vec<String> = p.new[1..].iter().map(|z| fixed(*z, 2)).collect();
+        assert_eq!(got, ["0.20", "0.28", "0.32", "0.36", "0.44"]);
+        for (o, n) in p.old.iter().zip(&p.new) {
+            assert!((o - n).abs() <= 0.02 + 1e-9);
+        }
+    }
+
+    #[test]
+    fn forced_distinct_tops() {
+        let a = analysis(&[0.2, 0.24, 0.26], &[None; 3]);
+        // 0.26 would round to 0.24 (taken): it moves up one step.
+        let p = Plan::new(&a, 0.02, 0.0).unwrap();
+        assert_eq!(p.new[1..].iter().map(|z| fixed(*z, 2)).collect::<Vec<_>>(), ["0.20", "0.24", "0.26"]);
+        let p = Plan::new(&analysis(&[0.2, 0.23, 0.25], &[None; 3]), 0.02, 0.0).unwrap();
+        assert_eq!(p.new[1..].iter().map(|z| fixed(*z, 2)).collect::<Vec<_>>(), ["0.20", "0.24", "0.26"]);
+    }
+
+    #[test]
+    fn ratio_uses_stated_height_and_snaps_bottom() {
+        let a = analysis(&[0.2, 2.756, 2.846], &[Some(0.2), Some(2.556), Some(0.0905)]);
+        let p = Plan::new(&a, 0.04, 0.0).unwrap();
+        let r = &p.regions[2];
+        let (_, new_top) = r.top.unwrap();
+        assert_eq!(fixed(new_top, 2), "2.84");
+        assert_eq!(fixed(r.height.1, 2), "0.08");
+        assert!((r.ratio - 0.08 / 0.0905).abs() < 1e-9);
+    }
+
+    #[test]
+    fn step_errors() {
+        let a = analysis(&[0.2, 0.25], &[None; 2]);
+        assert!(matches!(Plan::new(&a, 0.0, 0.0), Err(GcodeError::BadStep { .. })));
+        assert!(matches!(Plan::new(&a, 0.06, 0.0), Err(GcodeError::StepTooLarge { .. })));
+    }
+
+    #[test]
+    fn map_is_identity_on_lattice_and_shifts_lifts() {
+        let a = analysis(&[0.2, 0.29], &[None; 2]);
+        let p = Plan::new(&a, 0.04, 0.0).unwrap();
+        let r = &p.regions[1];
+        assert!((p.map_z(0.69, Some(r)) - 0.68).abs() < 1e-12, "lift keeps its 0.4 offset");
+        assert!((p.map_z(0.245, Some(r)) - 0.24).abs() < 1e-12, "ramp is linear between tops");
+        assert!((p.map_z(0.29, None) - 0.28).abs() < 1e-12);
+    }
+
+    #[test]
+    fn formatting_keeps_style() {
+        let sp = |d, l, f| Spelling { decimals: d, leading_zero: l, fixed: f };
+        assert_eq!(format_like(0.28, sp(2, false, false), 2), ".28");
+        assert_eq!(format_like(0.28, sp(3, true, true), 2), "0.280");
+        assert_eq!(format_like(0.0324, sp(3, false, false), 5), ".0324");
+        assert_eq!(format_like(-0.8, sp(1, false, false), 0), "-.8");
+        assert_eq!(format_like(4.96, sp(0, true, false), 2), "4.96");
+        assert!(changed(0.2, 0.2000000001, sp(1, false, false), 2).is_none());
+    }
+}
