@@ -1,6 +1,7 @@
 //! Subcommands, one file each; shared stack options in `stack_args`.
 
 mod layers;
+mod regrade;
 mod stack_args;
 
 use std::process::ExitCode;
@@ -19,12 +20,15 @@ pub struct Cli {
 enum Cmd {
     /// Compute the layer stack of a model and print each layer's top and height.
     Layers(layers::Args),
+    /// Put every layer of finished G-code on the printer's Z step and rescale extrusion (in place without -o).
+    Regrade(regrade::Args),
 }
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Layers(a) => layers::run(a),
+        Cmd::Regrade(a) => regrade::run(a),
     }
 }
 

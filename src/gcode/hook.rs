@@ -55,13 +55,15 @@ pub fn is_hook_run(env: &HookEnv) -> bool {
 fn number(var: &'static str, v: &Option<String>) -> Result<Option<f64>, GcodeError> {
     v.as_deref()
         .map(|s| {
-            // Per-extruder options serialize as `a,b`; these two are not, but take the first to be safe.
-            let first = s.split(',').next().unwrap_or("").trim();
-            first.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| GcodeError::Env {
-                var,
-                value: s.to_string(),
-                expected: "a number (mm)",
-            })
+            s.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| GcodeError::Env {
+                    var,
+                    value: s.to_string(),
+                    expected: "a number (mm)",
+                })
         })
         .transpose()
 }
@@ -98,7 +100,12 @@ pub fn options_from_env(
         Some("smoothie") => EModeRule::Smoothie,
         _ => EModeRule::Marlin,
     };
-    Ok(RegradeOptions { z_step, z_offset, relative_e, e_mode_rule })
+    Ok(RegradeOptions {
+        z_step,
+        z_offset,
+        relative_e,
+        e_mode_rule,
+    })
 }
 
 /// Writes `output` through a temporary file in its own directory and a
@@ -111,15 +118,30 @@ pub fn write_atomically(
     like: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> Result<(), GcodeError>,
 ) -> Result<(), GcodeError> {
-    let io = |source| GcodeError::Io { path: output.to_path_buf(), source };
+    let io = |source| GcodeError::Io {
+        path: output.to_path_buf(),
+        source,
+    };
     let old = fs::metadata(output).ok();
     if old.as_ref().is_some_and(|m| m.permissions().readonly()) {
-        return Err(GcodeError::ReadOnly { path: output.to_path_buf() });
+        return Err(GcodeError::ReadOnly {
+            path: output.to_path_buf(),
+        });
     }
-    let dir = output.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = output.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let dir = output
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = output
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.varilayer-{}.tmp", std::process::id()));
-    let file = OpenOptions::new().write(true).create_new(true).open(&tmp).map_err(io)?;
+    let file = OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+        .map_err(io)?;
     let result = (|| {
         let mut w = BufWriter::with_capacity(1 << 16, file);
         write(&mut w)?;
@@ -143,12 +165,21 @@ mod tests {
     use std::io::Write;
 
     fn env(pairs: &[(&str, &str)]) -> HookEnv {
-        HookEnv::from_fn(|k| pairs.iter().find(|(n, _)| *n == k).map(|(_, v)| v.to_string()))
+        HookEnv::from_fn(|k| {
+            pairs
+                .iter()
+                .find(|(n, _)| *n == k)
+                .map(|(_, v)| v.to_string())
+        })
     }
 
     #[test]
     fn cli_wins_then_env() {
-        let e = env(&[("SLIC3R_Z_STEP", "0.005"), ("SLIC3R_Z_OFFSET", "0.1"), ("SLIC3R_PP_HOST", "File")]);
+        let e = env(&[
+            ("SLIC3R_Z_STEP", "0.005"),
+            ("SLIC3R_Z_OFFSET", "0.1"),
+            ("SLIC3R_PP_HOST", "File"),
+        ]);
         assert!(is_hook_run(&e));
         let o = options_from_env(&e, Some(0.04), None).unwrap();
         assert_eq!((o.z_step, o.z_offset), (0.04, Some(0.1)));
@@ -160,13 +191,24 @@ mod tests {
     #[test]
     fn bad_env_values_are_named() {
         let e = env(&[("SLIC3R_Z_OFFSET", "abc")]);
-        let err = options_from_env(&e, Some(0.04), None).unwrap_err().to_string();
-        assert!(err.contains("SLIC3R_Z_OFFSET") && err.contains("abc"), "{err}");
+        let err = options_from_env(&e, Some(0.04), None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("SLIC3R_Z_OFFSET") && err.contains("abc"),
+            "{err}"
+        );
         let e = env(&[("SLIC3R_USE_RELATIVE_E_DISTANCES", "maybe")]);
         assert!(options_from_env(&e, Some(0.04), None).is_err());
-        let e = env(&[("SLIC3R_USE_RELATIVE_E_DISTANCES", "1"), ("SLIC3R_GCODE_FLAVOR", "smoothie")]);
+        let e = env(&[
+            ("SLIC3R_USE_RELATIVE_E_DISTANCES", "1"),
+            ("SLIC3R_GCODE_FLAVOR", "smoothie"),
+        ]);
         let o = options_from_env(&e, Some(0.04), None).unwrap();
-        assert_eq!((o.relative_e, o.e_mode_rule), (Some(true), EModeRule::Smoothie));
+        assert_eq!(
+            (o.relative_e, o.e_mode_rule),
+            (Some(true), EModeRule::Smoothie)
+        );
     }
 
     #[test]
@@ -182,7 +224,10 @@ mod tests {
         assert!(r.is_err());
         assert_eq!(fs::read_to_string(&p).unwrap(), "old");
         assert_eq!(fs::read_dir(&dir).unwrap().count(), 1, "temp file removed");
-        write_atomically(&p, &p, |w| w.write_all(b"new").map_err(|_| GcodeError::Empty)).unwrap();
+        write_atomically(&p, &p, |w| {
+            w.write_all(b"new").map_err(|_| GcodeError::Empty)
+        })
+        .unwrap();
         assert_eq!(fs::read_to_string(&p).unwrap(), "new");
         fs::remove_dir_all(&dir).unwrap();
     }

@@ -143,7 +143,8 @@ pub fn lex(b: &[u8], words: &mut Vec<Word>) -> Lexed {
     words.clear();
     let mut out = Lexed::default();
     let mut i = skip_blank(b, 0);
-    if i < b.len() && (b[i] == b'N' || b[i] == b'n') && b.get(i + 1).is_some_and(u8::is_ascii_digit) {
+    if i < b.len() && (b[i] == b'N' || b[i] == b'n') && b.get(i + 1).is_some_and(u8::is_ascii_digit)
+    {
         out.numbered = true;
         i += 1;
         while i < b.len() && b[i].is_ascii_digit() {
@@ -171,7 +172,11 @@ pub fn lex(b: &[u8], words: &mut Vec<Word>) -> Lexed {
             }
         }
         // `G1X5` is legal; `G10abc` is not a command we touch.
-        let code = Code { letter: c, number: n, sub };
+        let code = Code {
+            letter: c,
+            number: n,
+            sub,
+        };
         out.code = Some(code);
         if code.wants_words() {
             words_from(b, j, words, &mut out);
@@ -193,7 +198,10 @@ fn find_comment(b: &[u8], from: usize) -> Option<usize> {
 
 fn find_star(b: &[u8], from: usize, comment: Option<usize>) -> Option<usize> {
     let end = comment.unwrap_or(b.len());
-    b[from..end].iter().rposition(|&c| c == b'*').map(|p| p + from)
+    b[from..end]
+        .iter()
+        .rposition(|&c| c == b'*')
+        .map(|p| p + from)
 }
 
 fn words_from(b: &[u8], mut i: usize, words: &mut Vec<Word>, out: &mut Lexed) {
@@ -206,7 +214,10 @@ fn words_from(b: &[u8], mut i: usize, words: &mut Vec<Word>, out: &mut Lexed) {
                 return;
             }
             b'(' => {
-                i = b[i..].iter().position(|&c| c == b')').map_or(b.len(), |p| i + p + 1);
+                i = b[i..]
+                    .iter()
+                    .position(|&c| c == b')')
+                    .map_or(b.len(), |p| i + p + 1);
             }
             b'*' => {
                 out.star = Some(i);
@@ -216,7 +227,13 @@ fn words_from(b: &[u8], mut i: usize, words: &mut Vec<Word>, out: &mut Lexed) {
             _ if c.is_ascii_alphabetic() => {
                 let k = skip_blank(b, i + 1);
                 if let Some((value, end, spelling)) = parse_number(b, k) {
-                    words.push(Word { letter: c.to_ascii_uppercase(), value, start: k, end, spelling });
+                    words.push(Word {
+                        letter: c.to_ascii_uppercase(),
+                        value,
+                        start: k,
+                        end,
+                        spelling,
+                    });
                     i = end;
                 } else {
                     i += 1;
@@ -280,7 +297,14 @@ mod tests {
     fn numbers_and_spelling() {
         let (v, end, sp) = parse_number(b"-.8 ", 0).unwrap();
         assert_eq!((v, end), (-0.8, 3));
-        assert_eq!(sp, Spelling { decimals: 1, leading_zero: false, fixed: false });
+        assert_eq!(
+            sp,
+            Spelling {
+                decimals: 1,
+                leading_zero: false,
+                fixed: false
+            }
+        );
         let (v, _, sp) = parse_number(b"0.200", 0).unwrap();
         assert_eq!(v, 0.2);
         assert!(sp.fixed && sp.leading_zero && sp.decimals == 3);
@@ -293,7 +317,14 @@ mod tests {
     fn move_words_spans_and_comment() {
         let s = "G1 X1.5 y-2 Z.2 E.01509 F1800 ; lift";
         let (l, w) = words(s);
-        assert_eq!(l.code, Some(Code { letter: b'G', number: 1, sub: false }));
+        assert_eq!(
+            l.code,
+            Some(Code {
+                letter: b'G',
+                number: 1,
+                sub: false
+            })
+        );
         let letters: Vec<u8> = w.iter().map(|w| w.letter).collect();
         assert_eq!(letters, b"XYZEF");
         let z = w[2];

@@ -51,7 +51,12 @@ impl Machine {
     /// A machine after power-on: absolute everything, unless the slicer's
     /// settings say E starts relative (a question the G-code may leave open).
     pub fn new(rule: EModeRule, relative_e: bool) -> Self {
-        Machine { rule, g91: false, m83: relative_e, pos: [0.0; 4] }
+        Machine {
+            rule,
+            g91: false,
+            m83: relative_e,
+            pos: [0.0; 4],
+        }
     }
 
     fn e_relative(&self) -> bool {
@@ -88,7 +93,8 @@ impl Machine {
                 // G28 homes the named axes (all when none is named); only Z matters here.
                 28 => self.pos[2] = 0.0,
                 10 | 11 => {
-                    s.firmware_retract = !words.iter().any(|w| w.letter == b'P' || w.letter == b'S');
+                    s.firmware_retract =
+                        !words.iter().any(|w| w.letter == b'P' || w.letter == b'S');
                 }
                 _ => {}
             }
@@ -109,11 +115,19 @@ impl Machine {
             match a {
                 3 => {
                     s.e_word = Some(i);
-                    s.e_delta = if s.e_relative { w.value } else { w.value - self.pos[3] };
+                    s.e_delta = if s.e_relative {
+                        w.value
+                    } else {
+                        w.value - self.pos[3]
+                    };
                     self.pos[3] += s.e_delta;
                 }
                 _ => {
-                    let new = if self.g91 { self.pos[a] + w.value } else { w.value };
+                    let new = if self.g91 {
+                        self.pos[a] + w.value
+                    } else {
+                        w.value
+                    };
                     if a < 2 && new != self.pos[a] {
                         xy = true;
                     }
@@ -167,7 +181,17 @@ mod tests {
     #[test]
     fn absolute_e_deltas_and_resets() {
         let mut m = Machine::new(EModeRule::Marlin, false);
-        let s = run(&mut m, &["M82", "G1 X1 E1", "G1 X2 E0.5", "G92 E0", "G1 X3 E0.2", "G1 E0.4"]);
+        let s = run(
+            &mut m,
+            &[
+                "M82",
+                "G1 X1 E1",
+                "G1 X2 E0.5",
+                "G92 E0",
+                "G1 X3 E0.2",
+                "G1 E0.4",
+            ],
+        );
         assert!(s[1].extrudes);
         assert!(!s[2].extrudes && (s[2].e_delta + 0.5).abs() < 1e-12);
         assert!(s[3].e_reset);

@@ -17,7 +17,6 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
-
 pub use hook::{is_hook_run, options_from_env, write_atomically, HookEnv};
 pub use layers::LayerMarker;
 pub use machine::EModeRule;
@@ -211,10 +210,11 @@ fn check_start(input: &[u8]) -> Result<(), GcodeError> {
 }
 
 /// Calls `f(content, ending)` for each line of `input`.
-fn each_line(input: &[u8], mut f: impl FnMut(&[u8], &[u8]) -> Result<(), GcodeError>) -> Result<(), GcodeError> {
-    let mut n = 0u64;
-    for line in input.split_inclusive(|&c| c == b'\n') {
-        n += 1;
+fn each_line(
+    input: &[u8],
+    mut f: impl FnMut(&[u8], &[u8]) -> Result<(), GcodeError>,
+) -> Result<(), GcodeError> {
+    for (n, line) in (1u64..).zip(input.split_inclusive(|&c| c == b'\n')) {
         if line.len() > MAX_LINE {
             return Err(GcodeError::LineTooLong { line: n });
         }
@@ -230,12 +230,19 @@ fn each_line_read<R: BufRead>(
     path: &Path,
     mut f: impl FnMut(&[u8], &[u8]) -> Result<(), GcodeError>,
 ) -> Result<(), GcodeError> {
-    let io = |source| GcodeError::Io { path: path.to_path_buf(), source };
+    let io = |source| GcodeError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut buf = Vec::with_capacity(256);
     let mut n = 0u64;
     loop {
         buf.clear();
-        let got = r.by_ref().take(MAX_LINE as u64 + 2).read_until(b'\n', &mut buf).map_err(io)?;
+        let got = r
+            .by_ref()
+            .take(MAX_LINE as u64 + 2)
+            .read_until(b'\n', &mut buf)
+            .map_err(io)?;
         if got == 0 {
             return Ok(());
         }
@@ -253,7 +260,11 @@ fn start_mode(opts: &RegradeOptions) -> (EModeRule, bool) {
 }
 
 fn plan(a: &Analysis, opts: &RegradeOptions) -> Result<Plan, GcodeError> {
-    let step = if opts.z_step == 0.0 { a.config.z_step.ok_or(GcodeError::NoStep)? } else { opts.z_step };
+    let step = if opts.z_step == 0.0 {
+        a.config.z_step.ok_or(GcodeError::NoStep)?
+    } else {
+        opts.z_step
+    };
     let origin = opts.z_offset.or(a.config.z_offset).unwrap_or(0.0);
     Plan::new(a, step, origin)
 }
@@ -268,7 +279,10 @@ fn summary(a: &Analysis, rw: Rewriter) -> RegradeSummary {
 
 /// Regrades G-code held in memory: returns the new G-code and a summary.
 /// Fails without output on binary G-code, empty input, no layers, a bad step.
-pub fn regrade_bytes(input: &[u8], opts: &RegradeOptions) -> Result<(Vec<u8>, RegradeSummary), GcodeError> {
+pub fn regrade_bytes(
+    input: &[u8],
+    opts: &RegradeOptions,
+) -> Result<(Vec<u8>, RegradeSummary), GcodeError> {
     check_start(input)?;
     let (rule, rel) = start_mode(opts);
     let mut an = Analyzer::new(rule, rel);
@@ -287,13 +301,19 @@ pub fn regrade_bytes(input: &[u8], opts: &RegradeOptions) -> Result<(Vec<u8>, Re
 fn open(path: &Path) -> Result<BufReader<File>, GcodeError> {
     File::open(path)
         .map(|f| BufReader::with_capacity(1 << 16, f))
-        .map_err(|source| GcodeError::Io { path: path.to_path_buf(), source })
+        .map_err(|source| GcodeError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 fn sniff(path: &Path) -> Result<(), GcodeError> {
     let mut head = [0u8; 4];
     let mut f = open(path)?;
-    let n = f.read(&mut head).map_err(|source| GcodeError::Io { path: path.to_path_buf(), source })?;
+    let n = f.read(&mut head).map_err(|source| GcodeError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     check_start(&head[..n])
 }
 
@@ -301,7 +321,11 @@ fn sniff(path: &Path) -> Result<(), GcodeError> {
 /// place): the result goes to a temporary file in the output's directory
 /// that is renamed over it only after everything succeeded, so the original
 /// is intact on any failure.
-pub fn regrade_file(input: &Path, output: &Path, opts: &RegradeOptions) -> Result<RegradeSummary, GcodeError> {
+pub fn regrade_file(
+    input: &Path,
+    output: &Path,
+    opts: &RegradeOptions,
+) -> Result<RegradeSummary, GcodeError> {
     sniff(input)?;
     let (rule, rel) = start_mode(opts);
     let mut an = Analyzer::new(rule, rel);
@@ -324,10 +348,16 @@ pub fn regrade_file(input: &Path, output: &Path, opts: &RegradeOptions) -> Resul
             Ok(())
         });
         if let Some(err) = werr {
-            return Err(GcodeError::Io { path: output.to_path_buf(), source: err });
+            return Err(GcodeError::Io {
+                path: output.to_path_buf(),
+                source: err,
+            });
         }
         r?;
-        w.write_all(&buf).map_err(|source| GcodeError::Io { path: output.to_path_buf(), source })
+        w.write_all(&buf).map_err(|source| GcodeError::Io {
+            path: output.to_path_buf(),
+            source,
+        })
     })?;
     Ok(summary(&a, rw))
 }
@@ -342,8 +372,7 @@ pub fn gcode_layers(input: &[u8]) -> Result<Vec<GcodeLayer>, GcodeError> {
     let mut tops: Vec<f64> = a.regions.iter().filter_map(|r| r.top).collect();
     tops.sort_by(f64::total_cmp);
     tops.dedup();
-    Ok(a
-        .regions
+    Ok(a.regions
         .iter()
         .filter_map(|r| {
             let top = r.top?;
@@ -365,7 +394,10 @@ mod tests {
     use super::*;
 
     fn opts(step: f64) -> RegradeOptions {
-        RegradeOptions { z_step: step, ..RegradeOptions::default() }
+        RegradeOptions {
+            z_step: step,
+            ..RegradeOptions::default()
+        }
     }
 
     const PRUSA: &str = "M83\n;LAYER_CHANGE\n;Z:0.2\n;HEIGHT:0.2\nG1 Z.2 F7800\nG1 E-.8\nG1 X1 Y1 E.5\n;LAYER_CHANGE\n;Z:0.29\n;HEIGHT:0.09\nG1 Z.29\nG1 Z.69 ; lift\nG1 X2 Y2\nG1 Z.29\nG1 X3 Y3 E.09\n;HEIGHT:0.4\nG1 X4 Y4 E.4\n;HEIGHT:0.09\nG1 X5 Y5 E.09\nG1 Z10\n";
@@ -390,18 +422,25 @@ mod tests {
 
     #[test]
     fn absolute_e_is_reaccumulated() {
-        let g = "M82\nG92 E0\nG1 Z0.2\nG1 X1 E1\nG1 Z0.3\nG1 X2 E1.1\nG1 E0.1\nG1 E1.1\nG1 X3 E1.2\n";
+        let g =
+            "M82\nG92 E0\nG1 Z0.2\nG1 X1 E1\nG1 Z0.3\nG1 X2 E1.1\nG1 E0.1\nG1 E1.1\nG1 X3 E1.2\n";
         let (out, _) = regrade_bytes(g.as_bytes(), &opts(0.04)).unwrap();
         let out = String::from_utf8(out).unwrap();
         // 0.3 -> 0.32: height 0.1 -> 0.12, ratio 1.2; the retraction keeps its -1.
-        assert!(out.contains("G1 Z0.32\nG1 X2 E1.12\nG1 E0.12\nG1 E1.12\nG1 X3 E1.24\n"), "{out}");
+        assert!(
+            out.contains("G1 Z0.32\nG1 X2 E1.12\nG1 E0.12\nG1 E1.12\nG1 X3 E1.24\n"),
+            "{out}"
+        );
     }
 
     #[test]
     fn checksums_are_recomputed() {
         let body = "N3 G1 Z0.3 ";
         let sum = lexer::checksum(body.trim_end().as_bytes());
-        let g = format!("M83\nG1 Z0.2\nG1 X1 E1\n{}*{sum}\nG1 X2 E1\n", body.trim_end());
+        let g = format!(
+            "M83\nG1 Z0.2\nG1 X1 E1\n{}*{sum}\nG1 X2 E1\n",
+            body.trim_end()
+        );
         let (out, _) = regrade_bytes(g.as_bytes(), &opts(0.04)).unwrap();
         let out = String::from_utf8(out).unwrap();
         let line = out.lines().nth(3).unwrap();
@@ -412,22 +451,49 @@ mod tests {
 
     #[test]
     fn bad_inputs() {
-        assert!(matches!(regrade_bytes(b"GCDE\x01\0\0\0", &opts(0.04)), Err(GcodeError::Binary)));
-        assert!(matches!(regrade_bytes(b"", &opts(0.04)), Err(GcodeError::Empty)));
-        assert!(matches!(regrade_bytes(b"G28\nG1 Z5\n", &opts(0.04)), Err(GcodeError::NoLayers { .. })));
-        assert!(matches!(regrade_bytes(PRUSA.as_bytes(), &opts(-1.0)), Err(GcodeError::BadStep { .. })));
-        assert!(matches!(regrade_bytes(PRUSA.as_bytes(), &opts(0.1)), Err(GcodeError::StepTooLarge { .. })));
-        assert!(matches!(regrade_bytes(PRUSA.as_bytes(), &opts(0.0)), Err(GcodeError::NoStep)));
-        assert!(matches!(regrade_bytes(b"G20\nG1 Z1\nG1 X1 E1\n", &opts(0.04)), Err(GcodeError::Inches { line: 1 })));
+        assert!(matches!(
+            regrade_bytes(b"GCDE\x01\0\0\0", &opts(0.04)),
+            Err(GcodeError::Binary)
+        ));
+        assert!(matches!(
+            regrade_bytes(b"", &opts(0.04)),
+            Err(GcodeError::Empty)
+        ));
+        assert!(matches!(
+            regrade_bytes(b"G28\nG1 Z5\n", &opts(0.04)),
+            Err(GcodeError::NoLayers { .. })
+        ));
+        assert!(matches!(
+            regrade_bytes(PRUSA.as_bytes(), &opts(-1.0)),
+            Err(GcodeError::BadStep { .. })
+        ));
+        assert!(matches!(
+            regrade_bytes(PRUSA.as_bytes(), &opts(0.1)),
+            Err(GcodeError::StepTooLarge { .. })
+        ));
+        assert!(matches!(
+            regrade_bytes(PRUSA.as_bytes(), &opts(0.0)),
+            Err(GcodeError::NoStep)
+        ));
+        assert!(matches!(
+            regrade_bytes(b"G20\nG1 Z1\nG1 X1 E1\n", &opts(0.04)),
+            Err(GcodeError::Inches { line: 1 })
+        ));
         let long = format!("M83\nG1 Z0.2\nG1 X1 E1\n;{}\n", "x".repeat(MAX_LINE + 1));
-        assert!(matches!(regrade_bytes(long.as_bytes(), &opts(0.04)), Err(GcodeError::LineTooLong { line: 4 })));
+        assert!(matches!(
+            regrade_bytes(long.as_bytes(), &opts(0.04)),
+            Err(GcodeError::LineTooLong { line: 4 })
+        ));
     }
 
     #[test]
     fn invalid_utf8_and_crlf_pass_through() {
         let g = b"M83\r\n;\xff\xfe name\r\nG1 Z0.3\r\nG1 X1 E1\r\n";
         let (out, _) = regrade_bytes(g, &opts(0.04)).unwrap();
-        assert_eq!(out, b"M83\r\n;\xff\xfe name\r\nG1 Z0.32\r\nG1 X1 E1.06667\r\n");
+        assert_eq!(
+            out,
+            b"M83\r\n;\xff\xfe name\r\nG1 Z0.32\r\nG1 X1 E1.06667\r\n"
+        );
     }
 
     #[test]
@@ -441,6 +507,9 @@ mod tests {
     fn layers_report() {
         let l = gcode_layers(PRUSA.as_bytes()).unwrap();
         assert_eq!(l.len(), 2);
-        assert_eq!((l[1].top, l[1].stated_height, l[1].line), (0.29, Some(0.09), 8));
+        assert_eq!(
+            (l[1].top, l[1].stated_height, l[1].line),
+            (0.29, Some(0.09), 8)
+        );
     }
 }

@@ -16,6 +16,9 @@ const SAME_Z: f64 = 1e-7;
 /// so top − height misses the previous move's Z by up to 0.001.
 const BOTTOM_SNAP: f64 = 0.0011;
 
+/// Ratios and stated heights closer than this are equal (see `Plan::region`).
+const RATIO_NOISE: f64 = 1e-4;
+
 /// One region's part of the plan.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct RegionPlan {
@@ -49,7 +52,10 @@ impl Plan {
     /// at least one step apart.
     pub fn new(a: &Analysis, step: f64, origin: f64) -> Result<Plan, GcodeError> {
         if !(step.is_finite() && step > 0.0) {
-            return Err(GcodeError::BadStep { step, reason: "it must be a positive number of millimetres" });
+            return Err(GcodeError::BadStep {
+                step,
+                reason: "it must be a positive number of millimetres",
+            });
         }
         let mut tops: Vec<f64> = a.regions.iter().filter_map(|r| r.top).collect();
         tops.sort_by(f64::total_cmp);
@@ -59,9 +65,17 @@ impl Plan {
         if old.len() < 2 {
             return Err(GcodeError::NoLayers { lines: a.lines });
         }
-        let (gap, at) = old.windows(2).map(|w| (w[1] - w[0], w[1])).min_by(|x, y| x.0.total_cmp(&y.0)).unwrap();
+        let (gap, at) = old
+            .windows(2)
+            .map(|w| (w[1] - w[0], w[1]))
+            .min_by(|x, y| x.0.total_cmp(&y.0))
+            .unwrap();
         if step > gap + 1e-9 {
-            return Err(GcodeError::StepTooLarge { step, smallest: gap, z: at });
+            return Err(GcodeError::StepTooLarge {
+                step,
+                smallest: gap,
+                z: at,
+            });
         }
         let mut new = vec![origin];
         let mut k_prev = 0i64;
@@ -71,7 +85,15 @@ impl Plan {
             k_prev = k;
         }
         let zdec = decimals_for_step(step).max(decimals_for_step(origin.abs().max(step)));
-        let mut plan = Plan { step, origin, zdec, old, new, regions: Vec::new(), last_extrusion: a.last_extrusion };
+        let mut plan = Plan {
+            step,
+            origin,
+            zdec,
+            old,
+            new,
+            regions: Vec::new(),
+            last_extrusion: a.last_extrusion,
+        };
         plan.regions = a.regions.iter().map(|r| plan.region(r)).collect();
         Ok(plan)
     }
@@ -103,20 +125,34 @@ impl Plan {
 
     fn region(&self, r: &Region) -> RegionPlan {
         let Some(top) = r.top.filter(|&t| t > self.origin + SAME_Z) else {
-            return RegionPlan { start: r.start, top: None, stated: None, height: (0.0, 0.0), ratio: 1.0 };
+            return RegionPlan {
+                start: r.start,
+                top: None,
+                stated: None,
+                height: (0.0, 0.0),
+                ratio: 1.0,
+            };
         };
         let i = self.anchor(top, SAME_Z).expect("every top is an anchor");
         let new_top = self.new[i];
-        let old_h = r.stated.filter(|&h| h > 0.0).unwrap_or(top - self.old[i - 1]);
+        let old_h = r
+            .stated
+            .filter(|&h| h > 0.0)
+            .unwrap_or(top - self.old[i - 1]);
         let bottom = top - old_h;
         let new_bottom = match self.anchor(bottom, BOTTOM_SNAP) {
             Some(j) if j < i => self.new[j],
             _ => self.map(bottom),
         };
-        let new_h = new_top - new_bottom;
+        let mut new_h = new_top - new_bottom;
         let mut ratio = new_h / old_h;
-        if (ratio - 1.0).abs() < 1e-9 {
+        // A genuine change is at least one 0.001 mm step in ≤ 1 mm; anything
+        // closer to 1 is float noise in the slicer's comment (Bambu writes
+        // `; LAYER_HEIGHT: 0.200001`), and keeping it makes a graded file a
+        // fixed point.
+        if (ratio - 1.0).abs() < RATIO_NOISE {
             ratio = 1.0;
+            new_h = old_h;
         }
         RegionPlan {
             start: r.start,
@@ -188,7 +224,11 @@ pub(crate) struct Rewriter<'p> {
 impl<'p> Rewriter<'p> {
     /// A rewriter for `plan`.
     pub fn new(plan: &'p Plan, rule: EModeRule, relative_e: bool) -> Self {
-        let mut summary = RegradeSummary { z_step: plan.step, z_origin: plan.origin, ..RegradeSummary::default() };
+        let mut summary = RegradeSummary {
+            z_step: plan.step,
+            z_origin: plan.origin,
+            ..RegradeSummary::default()
+        };
         summary.min_ratio = f64::INFINITY;
         summary.max_ratio = f64::NEG_INFINITY;
         for r in &plan.regions {
@@ -221,13 +261,20 @@ impl<'p> Rewriter<'p> {
     pub fn feed(&mut self, b: &[u8], ending: &[u8], out: &mut Vec<u8>) {
         let plan = self.plan;
         let lexed = lex(b, &mut self.words);
-        while plan.regions.get(self.next_region).is_some_and(|r| r.start <= self.line) {
+        while plan
+            .regions
+            .get(self.next_region)
+            .is_some_and(|r| r.start <= self.line)
+        {
             self.region = Some(self.next_region);
             self.next_region += 1;
             self.path_height = None;
         }
         let in_print = self.region.is_some() && self.line <= plan.last_extrusion;
-        let region = self.region.map(|i| &plan.regions[i]).filter(|r| r.top.is_some());
+        let region = self
+            .region
+            .map(|i| &plan.regions[i])
+            .filter(|r| r.top.is_some());
         self.line += 1;
         self.edits.clear();
         if lexed.code.is_none() && lexed.comment.is_some() {
@@ -244,18 +291,22 @@ impl<'p> Rewriter<'p> {
         if step.is_move {
             if let (Some(i), true) = (step.z_word, in_print) {
                 let w = self.words[i];
-                if let Some(s) = changed(w.value, plan.map_z(w.value, region), w.spelling, plan.zdec) {
+                if let Some(s) =
+                    changed(w.value, plan.map_z(w.value, region), w.spelling, plan.zdec)
+                {
                     self.edits.push((w.start, w.end, s));
                 }
             }
             if let Some(i) = step.e_word {
                 let w = self.words[i];
                 let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
-                    (Some((layer, _)), Some(path)) => (layer - path).abs() > 1e-9,
+                    (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
                     _ => false,
                 };
                 let scale = match region {
-                    Some(r) if in_print && step.extrudes && !self.in_wipe && !stated_differs => r.ratio,
+                    Some(r) if in_print && step.extrudes && !self.in_wipe && !stated_differs => {
+                        r.ratio
+                    }
                     _ => 1.0,
                 };
                 if step.extrudes {
@@ -285,7 +336,7 @@ impl<'p> Rewriter<'p> {
         if let Some((h, s, e, sp)) = height_tag(b, lexed) {
             self.path_height = Some(h);
             if let Some((old, new)) = region.and_then(|r| r.stated) {
-                if (old - h).abs() <= 1e-9 {
+                if (old - h).abs() <= RATIO_NOISE {
                     if let Some(t) = changed(h, new, sp, self.plan.zdec) {
                         self.edits.push((s, e, t));
                     }
@@ -322,7 +373,10 @@ impl<'p> Rewriter<'p> {
             Some(st) if st >= at => {
                 out.extend_from_slice(&b[at..st]);
                 let sum = checksum(&out[line_start..]);
-                let digits_end = b[st + 1..].iter().position(|c| !c.is_ascii_digit()).map_or(b.len(), |p| st + 1 + p);
+                let digits_end = b[st + 1..]
+                    .iter()
+                    .position(|c| !c.is_ascii_digit())
+                    .map_or(b.len(), |p| st + 1 + p);
                 out.push(b'*');
                 out.extend_from_slice(sum.to_string().as_bytes());
                 out.extend_from_slice(&b[digits_end..]);
@@ -354,7 +408,12 @@ mod tests {
                 .iter()
                 .zip(stated)
                 .enumerate()
-                .map(|(i, (&t, &s))| Region { start: i as u64, top: Some(t), stated: s, comment_z: None })
+                .map(|(i, (&t, &s))| Region {
+                    start: i as u64,
+                    top: Some(t),
+                    stated: s,
+                    comment_z: None,
+                })
                 .collect(),
             config: Default::default(),
             generator: None,
@@ -379,14 +438,23 @@ mod tests {
         let a = analysis(&[0.2, 0.24, 0.26], &[None; 3]);
         // 0.26 would round to 0.24 (taken): it moves up one step.
         let p = Plan::new(&a, 0.02, 0.0).unwrap();
-        assert_eq!(p.new[1..].iter().map(|z| fixed(*z, 2)).collect::<Vec<_>>(), ["0.20", "0.24", "0.26"]);
+        assert_eq!(
+            p.new[1..].iter().map(|z| fixed(*z, 2)).collect::<Vec<_>>(),
+            ["0.20", "0.24", "0.26"]
+        );
         let p = Plan::new(&analysis(&[0.2, 0.23, 0.25], &[None; 3]), 0.02, 0.0).unwrap();
-        assert_eq!(p.new[1..].iter().map(|z| fixed(*z, 2)).collect::<Vec<_>>(), ["0.20", "0.24", "0.26"]);
+        assert_eq!(
+            p.new[1..].iter().map(|z| fixed(*z, 2)).collect::<Vec<_>>(),
+            ["0.20", "0.24", "0.26"]
+        );
     }
 
     #[test]
     fn ratio_uses_stated_height_and_snaps_bottom() {
-        let a = analysis(&[0.2, 2.756, 2.846], &[Some(0.2), Some(2.556), Some(0.0905)]);
+        let a = analysis(
+            &[0.2, 2.756, 2.846],
+            &[Some(0.2), Some(2.556), Some(0.0905)],
+        );
         let p = Plan::new(&a, 0.04, 0.0).unwrap();
         let r = &p.regions[2];
         let (_, new_top) = r.top.unwrap();
@@ -398,8 +466,14 @@ mod tests {
     #[test]
     fn step_errors() {
         let a = analysis(&[0.2, 0.25], &[None; 2]);
-        assert!(matches!(Plan::new(&a, 0.0, 0.0), Err(GcodeError::BadStep { .. })));
-        assert!(matches!(Plan::new(&a, 0.06, 0.0), Err(GcodeError::StepTooLarge { .. })));
+        assert!(matches!(
+            Plan::new(&a, 0.0, 0.0),
+            Err(GcodeError::BadStep { .. })
+        ));
+        assert!(matches!(
+            Plan::new(&a, 0.06, 0.0),
+            Err(GcodeError::StepTooLarge { .. })
+        ));
     }
 
     #[test]
@@ -407,14 +481,24 @@ mod tests {
         let a = analysis(&[0.2, 0.29], &[None; 2]);
         let p = Plan::new(&a, 0.04, 0.0).unwrap();
         let r = &p.regions[1];
-        assert!((p.map_z(0.69, Some(r)) - 0.68).abs() < 1e-12, "lift keeps its 0.4 offset");
-        assert!((p.map_z(0.245, Some(r)) - 0.24).abs() < 1e-12, "ramp is linear between tops");
+        assert!(
+            (p.map_z(0.69, Some(r)) - 0.68).abs() < 1e-12,
+            "lift keeps its 0.4 offset"
+        );
+        assert!(
+            (p.map_z(0.245, Some(r)) - 0.24).abs() < 1e-12,
+            "ramp is linear between tops"
+        );
         assert!((p.map_z(0.29, None) - 0.28).abs() < 1e-12);
     }
 
     #[test]
     fn formatting_keeps_style() {
-        let sp = |d, l, f| Spelling { decimals: d, leading_zero: l, fixed: f };
+        let sp = |d, l, f| Spelling {
+            decimals: d,
+            leading_zero: l,
+            fixed: f,
+        };
         assert_eq!(format_like(0.28, sp(2, false, false), 2), ".28");
         assert_eq!(format_like(0.28, sp(3, true, true), 2), "0.280");
         assert_eq!(format_like(0.0324, sp(3, false, false), 5), ".0324");

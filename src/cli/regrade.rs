@@ -1,0 +1,95 @@
+//! `varilayer regrade INPUT [-o OUT | --in-place] (--z-step S | --z-steps-per-mm N)`:
+//! put every layer of finished G-code on the Z lattice and rescale extrusion.
+//!
+//! With only INPUT the file is changed in place, which is how PrusaSlicer,
+//! SuperSlicer, OrcaSlicer and BambuStudio call post-processing scripts (the
+//! path is appended as the last argument), so the line
+//! `varilayer regrade --z-step 0.04` works unchanged there. The summary goes to
+//! stderr, except when a slicer runs us (`SLIC3R_PP_HOST` is set) or with
+//! `--quiet`: then success is silent and only errors are printed.
+
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+use varilayer::{is_hook_run, options_from_env, regrade_bytes, regrade_file, HookEnv};
+
+/// Arguments of `regrade`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The G-code file; changed in place unless -o is given. `-` reads stdin
+    /// (held in memory) and writes stdout.
+    pub input: PathBuf,
+    /// Write the result here instead of changing INPUT.
+    #[arg(short, long, conflicts_with = "in_place")]
+    pub output: Option<PathBuf>,
+    /// Change INPUT in place (the default when -o is absent; accepted for clarity).
+    #[arg(long)]
+    pub in_place: bool,
+    /// Z lattice step in mm, e.g. 0.04 for an 8 mm lead screw and a 200-step motor.
+    /// Default: SLIC3R_Z_STEP, then the file's own `; z_step =`.
+    #[arg(long, conflicts_with = "z_steps_per_mm", allow_hyphen_values = true)]
+    pub z_step: Option<f64>,
+    /// Z full steps per mm (the step is 1/N), Slic3r's `z_steps_per_mm`.
+    #[arg(long, allow_hyphen_values = true)]
+    pub z_steps_per_mm: Option<f64>,
+    /// Lattice origin in mm (tops become OFFSET + k*STEP). Default:
+    /// SLIC3R_Z_OFFSET, then the file's `; z_offset =`, then 0.
+    #[arg(long, allow_hyphen_values = true)]
+    pub z_offset: Option<f64>,
+    /// No summary on success.
+    #[arg(short, long)]
+    pub quiet: bool,
+}
+
+/// Runs `regrade`.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let step = match (a.z_step, a.z_steps_per_mm) {
+        (Some(s), _) => {
+            if !(s.is_finite() && s > 0.0) {
+                bail!("--z-step {s}: must be a positive number of millimetres");
+            }
+            Some(s)
+        }
+        (None, Some(n)) => {
+            if !(n.is_finite() && n > 0.0) {
+                bail!("--z-steps-per-mm {n}: must be a positive number");
+            }
+            Some(1.0 / n)
+        }
+        (None, None) => None,
+    };
+    let env = HookEnv::from_process();
+    let quiet = a.quiet || is_hook_run(&env);
+    let opts = options_from_env(&env, step, a.z_offset)
+        .with_context(|| format!("regrade {}", a.input.display()))?;
+    let summary = if a.input.as_os_str() == "-" {
+        let mut input = Vec::new();
+        std::io::stdin()
+            .lock()
+            .read_to_end(&mut input)
+            .context("reading stdin")?;
+        let (out, summary) = regrade_bytes(&input, &opts).context("regrade <stdin>")?;
+        match &a.output {
+            Some(p) => varilayer::write_atomically(p, p, |w| {
+                w.write_all(&out)
+                    .map_err(|source| varilayer::GcodeError::Io {
+                        path: p.clone(),
+                        source,
+                    })
+            })
+            .with_context(|| format!("regrade <stdin> -> {}", p.display()))?,
+            None => std::io::stdout().lock().write_all(&out)?,
+        }
+        summary
+    } else {
+        let output = a.output.clone().unwrap_or_else(|| a.input.clone());
+        regrade_file(&a.input, &output, &opts)
+            .with_context(|| format!("regrade {}", a.input.display()))?
+    };
+    if !quiet {
+        eprintln!("varilayer: {}", summary.report());
+    }
+    Ok(ExitCode::SUCCESS)
+}
