@@ -59,3 +59,11 @@ pub use edit::{apply_to_points, parse_edit, parse_edits_json, read_edits_file, E
 pub use grade::{grade, grade_with, graded_limits, GradeError};
 pub use plot::{plot_svg, silhouette, PlotInput, Silhouette};
 pub use recipe::{build, build_stack, Build, RecipeError};
+
+// G-code regrading (issue 5) and the Slic3r-family post-processing hook (issue 6).
+mod gcode;
+pub use gcode::{
+    gcode_layers, is_hook_run, options_from_env, regrade_bytes, regrade_file, write_atomically,
+    EModeRule, GcodeError, GcodeLayer, HookEnv, LayerMarker, RegradeOptions, RegradeSummary,
+    BGCODE_MAGIC, MAX_LINE,
+};

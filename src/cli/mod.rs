@@ -4,6 +4,7 @@ mod apply;
 mod layers;
 mod show;
 mod plot;
+mod regrade;
 mod stack_args;
 
 use std::process::ExitCode;
@@ -28,6 +29,8 @@ enum Cmd {
     Show(show::Args),
     /// Plot layer height against z as SVG (paper Fig. 9): layers, height curve, edits, silhouette.
     Plot(plot::Args),
+    /// Put every layer of finished G-code on the printer's Z step and rescale extrusion (in place without -o).
+    Regrade(regrade::Args),
 }
 
 /// Runs the parsed command.
@@ -37,6 +40,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Apply(a) => apply::run(a),
         Cmd::Show(a) => show::run(a),
         Cmd::Plot(a) => plot::run(a),
+        Cmd::Regrade(a) => regrade::run(a),
     }
 }
 
