@@ -22,9 +22,12 @@
 //! ```
 
 mod mesh;
+// Stack report and budget mode (issue 7).
+mod budget;
 mod metric;
 pub mod numbers;
 mod recipe;
+mod report;
 pub mod shapes;
 mod slicing;
 mod stack;
@@ -39,3 +42,12 @@ pub use recipe::{Edit, Recipe};
 pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
 pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
 pub use surface::{Facet, Surface};
+// Stack report and budget mode (issue 7).
+pub use budget::{
+    budget_layer_count, budget_stack, exact_budget_stack, fewest_layers_stack, fixed_runs,
+    BudgetError, FixedRun, DEFAULT_LATTICE,
+};
+pub use report::{
+    stack_figures, stack_report, uniform_with_count, AreaProfile, ErrorFacet, ErrorSurface,
+    ReportError, StackFigures, StackReport, HORIZONTAL_EPS,
+};

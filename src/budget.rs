@@ -1,0 +1,905 @@
+//! Budget mode: the stack with the least mean volumetric error for a given
+//! number of layers, and the fewest layers that respect a quality bound, both
+//! solved exactly on a lattice of layer tops.
+//!
+//! ## The problem
+//! Layer tops lie on a lattice (multiples of `step` from the object's bottom,
+//! plus the fixed first-layer top and the object's top); every layer after the
+//! first is `h_min ≤ h ≤ h_max`; the stack ends at the object's top. The cost of
+//! a layer `[a, b]` is `(b − a) · W(a, b)`, where `W` is the weighted surface area
+//! `Σ (|n_z|/2 + C_r)·A` between the planes ([`crate::report`]); the stack's
+//! cost over the total area is its exact mean volumetric error. With the
+//! weighted area tabulated at the lattice points ([`AreaProfile`]) every layer
+//! cost is O(1), and a shortest path over lattice points (a DAG whose edges are
+//! the allowed layers) finds the best stack in O(points × window).
+//!
+//! ## Exactly N layers
+//! A Lagrange multiplier λ on the layer count turns "exactly N" into an
+//! unconstrained path: minimise `cost + λ·count`. The layer cost is a
+//! *Monge* function: `cost(a,c) + cost(b,d) ≤ cost(a,d) + cost(b,c)` for
+//! `a ≤ b ≤ c ≤ d`, because `cost(a,b)` is the measure of the square `[a,b]²`
+//! under `dz × dW` and `[a,d]²` contains `[a,c]² ∪ [b,d]²` with intersection
+//! `[b,c]²`. The height window and the keep-bound restriction preserve it (a
+//! sub-interval of an allowed layer that is at least `h_min` thick is allowed).
+//! Monge implies that the least cost as a function of the count is convex, so
+//! the multiplier search never meets a true gap: the exact breakpoint
+//! `λ = (cost_P − cost_Q)/(count_Q − count_P)` between a stack `P` with fewer
+//! and `Q` with more than N layers (both optimal for their counts) is found by
+//! the Eisner–Severance iteration in a handful of DP passes, and at that λ the
+//! two are spliced into an N-layer stack: with `d = N − count_P`, take the
+//! largest `i` with `q[i+d] ≥ p[i]`; then `q[i+d+1] ≤ p[i+1]`, and
+//! `q[0..=i+d] ++ p[i+1..]` has N layers and, by the Monge inequality, a
+//! Lagrangian value no worse than P's and Q's, hence optimal. An O(N × points ×
+//! window) count-constrained DP ([`exact_budget_stack`]) is the fallback and the
+//! tests' reference; the tests also enumerate every lattice stack on small
+//! cases.
+//!
+//! ## Edits
+//! Layers the user edited are passed as [`FixedRun`]s: they are kept as given
+//! (their tops become forced path nodes), they count towards N, and the budget
+//! is spent on the free segments between them.
+
+use thiserror::Error;
+
+use crate::metric::Metric;
+use crate::report::{AreaProfile, ErrorSurface};
+use crate::slicing::SliceParams;
+use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
+
+/// The default lattice of layer tops when no printer Z step is given, mm.
+pub const DEFAULT_LATTICE: f64 = 0.01;
+
+/// Lattice points closer than this to a fixed top are dropped: they would
+/// only make layers thinner than any printer's `h_min`.
+const END_GAP: f64 = 3.0 * TOUCH_EPS;
+
+/// Tolerance on `[h_min, h_max]`, for lattice points computed as `k · step`.
+const HEIGHT_TOL: f64 = 1e-9;
+
+/// A run of consecutive layers that the budget keeps as given (an edited
+/// region): the layers `[bottom, tops[0]], [tops[0], tops[1]], …`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FixedRun {
+    /// Bottom of the run's first layer, mm.
+    pub bottom: f64,
+    /// Tops of the run's layers, ascending, mm.
+    pub tops: Vec<f64>,
+}
+
+/// Why no budget stack could be made.
+#[derive(Debug, Error, PartialEq)]
+pub enum BudgetError {
+    /// The lattice step is not a positive number.
+    #[error("lattice step {0} mm must be a positive number of at least 0.0001 mm; give a --z-step like 0.0025 or leave it out for 0.01")]
+    BadLattice(f64),
+    /// N is outside what the lattice and the height range allow.
+    #[error("no stack with exactly {wanted} layers fits: with the first layer, heights in [{h_min}, {h_max}] mm and tops on a {step} mm lattice, this object takes between {min} and {max} layers; choose a count in that range")]
+    Count {
+        /// Requested layer count.
+        wanted: usize,
+        /// Fewest possible.
+        min: usize,
+        /// Most possible.
+        max: usize,
+        /// Thinnest layer, mm.
+        h_min: f64,
+        /// Thickest layer, mm.
+        h_max: f64,
+        /// Lattice step, mm.
+        step: f64,
+    },
+    /// No lattice stack at all (with the bound, if one is kept).
+    #[error("no stack with heights in [{h_min}, {h_max}] mm and tops on a {step} mm lattice reaches the object's top{bound}; widen the height range or use a finer lattice")]
+    NoStack {
+        /// Thinnest layer, mm.
+        h_min: f64,
+        /// Thickest layer, mm.
+        h_max: f64,
+        /// Lattice step, mm.
+        step: f64,
+        /// " while keeping the quality bound" when one is kept.
+        bound: &'static str,
+    },
+    /// A fixed run is out of order, outside the object or overlaps another.
+    #[error("edited layers {index}: {what}; edited regions must lie above the first layer, below the object's top, and not overlap")]
+    BadFixed {
+        /// 1-based run number.
+        index: usize,
+        /// What is wrong.
+        what: String,
+    },
+}
+
+/// How one DP pass ranks paths: by `(α·cost + β·count, γ·cost + δ·count)`,
+/// lexicographically.
+#[derive(Clone, Copy, Debug)]
+struct Rank {
+    alpha: f64,
+    beta: f64,
+    gamma: f64,
+    delta: f64,
+}
+
+impl Rank {
+    /// `cost + λ·count`, ties to fewer layers.
+    fn lagrange(lambda: f64) -> Rank {
+        Rank {
+            alpha: 1.0,
+            beta: lambda,
+            gamma: 0.0,
+            delta: 1.0,
+        }
+    }
+    /// Fewest layers, then least cost.
+    const FEWEST: Rank = Rank {
+        alpha: 0.0,
+        beta: 1.0,
+        gamma: 1.0,
+        delta: 0.0,
+    };
+    /// Most layers, then least cost.
+    const MOST: Rank = Rank {
+        alpha: 0.0,
+        beta: -1.0,
+        gamma: 1.0,
+        delta: 0.0,
+    };
+}
+
+/// What a node's incoming layers are.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Node {
+    /// The first layer's top: the start of every path.
+    Start,
+    /// A top inside a fixed run: only the run's layer ending here.
+    Fixed,
+    /// A free node: layers from any node at or after `from` within the window.
+    Free { from: usize },
+}
+
+/// The lattice graph of one problem.
+struct Graph {
+    profile: AreaProfile,
+    nodes: Vec<Node>,
+    h_min: f64,
+    h_max: f64,
+    /// Per elementary interval `(p_k, p_k+1)`, the least allowed height of the
+    /// facets crossing it; per node, of the facets touching it (keep-bound only).
+    bound: Option<(Vec<f64>, Vec<f64>)>,
+}
+
+/// A path: node indices from the start node to the last node.
+#[derive(Clone, Debug)]
+struct Path {
+    nodes: Vec<usize>,
+    cost: f64,
+}
+
+impl Path {
+    fn count(&self) -> usize {
+        self.nodes.len() - 1
+    }
+}
+
+impl Graph {
+    fn build(
+        surface: &ErrorSurface,
+        params: &SliceParams,
+        step: f64,
+        keep_bound: Option<&Metric>,
+        fixed: &[FixedRun],
+    ) -> Result<Graph, BudgetError> {
+        if !(step >= 1e-4 && step.is_finite()) {
+            return Err(BudgetError::BadLattice(step));
+        }
+        let top = surface.height;
+        let first = params.first_layer;
+        // As in the adaptive sweep, an object no taller than the first layer
+        // plus one printable layer is a single layer.
+        if top <= first + params.limits.min - TOUCH_EPS {
+            return Ok(Graph {
+                profile: surface.profile(vec![0.0, top]),
+                nodes: vec![Node::Fixed, Node::Start],
+                h_min: params.limits.min,
+                h_max: params.limits.max,
+                bound: None,
+            });
+        }
+        let mut positions = vec![0.0, first];
+        let mut nodes = vec![Node::Fixed, Node::Start];
+        let mut cursor = first;
+        let free_segment = |positions: &mut Vec<f64>, nodes: &mut Vec<Node>, a: f64, b: f64| {
+            let from = positions.len() - 1;
+            let k0 = ((a + END_GAP) / step).floor() as i64 + 1;
+            let mut k = k0.max(1);
+            loop {
+                let z = k as f64 * step;
+                if z >= b - END_GAP {
+                    break;
+                }
+                if z > a + END_GAP {
+                    positions.push(z);
+                    nodes.push(Node::Free { from });
+                }
+                k += 1;
+            }
+            positions.push(b);
+            nodes.push(Node::Free { from });
+        };
+        for (idx, run) in fixed.iter().enumerate() {
+            let bad = |what: String| BudgetError::BadFixed {
+                index: idx + 1,
+                what,
+            };
+            if run.tops.is_empty() {
+                return Err(bad("the run has no layers".into()));
+            }
+            if run.bottom < cursor - TOUCH_EPS {
+                return Err(bad(format!(
+                    "it starts at {} mm, below the layer above it ({} mm)",
+                    run.bottom, cursor
+                )));
+            }
+            let mut below = run.bottom;
+            for &t in &run.tops {
+                if t.is_nan() || t <= below + TOUCH_EPS {
+                    return Err(bad(format!("layer top {t} mm is not above {below} mm")));
+                }
+                below = t;
+            }
+            if below > top + TOUCH_EPS {
+                return Err(bad(format!(
+                    "it ends at {below} mm, above the object's top {top} mm"
+                )));
+            }
+            if run.bottom > cursor + TOUCH_EPS {
+                free_segment(&mut positions, &mut nodes, cursor, run.bottom);
+            }
+            for &t in &run.tops {
+                positions.push(t);
+                nodes.push(Node::Fixed);
+            }
+            cursor = below;
+        }
+        if top > cursor + TOUCH_EPS {
+            free_segment(&mut positions, &mut nodes, cursor, top);
+        }
+        let bound = keep_bound.map(|metric| bound_tables(surface, &positions, metric, params));
+        Ok(Graph {
+            profile: surface.profile(positions),
+            nodes,
+            h_min: params.limits.min,
+            h_max: params.limits.max,
+            bound,
+        })
+    }
+
+    fn pos(&self, k: usize) -> f64 {
+        self.profile.positions[k]
+    }
+
+    fn last(&self) -> usize {
+        self.nodes.len() - 1
+    }
+
+    /// Calls `f(i, cost)` for every allowed layer ending at node `j`.
+    #[inline]
+    fn incoming(&self, j: usize, mut f: impl FnMut(usize, f64)) {
+        match self.nodes[j] {
+            Node::Start => {}
+            Node::Fixed => f(j - 1, self.profile.layer_cost(j - 1, j)),
+            Node::Free { from } => {
+                let pj = self.pos(j);
+                let mut lim = f64::INFINITY;
+                let mut i = j;
+                while i > from {
+                    i -= 1;
+                    let h = pj - self.pos(i);
+                    if h > self.h_max + HEIGHT_TOL {
+                        break;
+                    }
+                    if let Some((gaps, points)) = &self.bound {
+                        lim = lim.min(gaps[i]);
+                        if i + 1 < j {
+                            lim = lim.min(points[i + 1]);
+                        }
+                        // Thicker layers only meet more facets: stop at the first miss.
+                        if h > lim * (1.0 + 1e-9) {
+                            break;
+                        }
+                    }
+                    if h >= self.h_min - HEIGHT_TOL {
+                        f(i, self.profile.layer_cost(i, j));
+                    }
+                }
+            }
+        }
+    }
+
+    /// The best path under `rank`, or `None` when no path reaches the top.
+    fn solve(&self, rank: Rank) -> Option<Path> {
+        let n = self.nodes.len();
+        let mut prim = vec![f64::INFINITY; n];
+        let mut sec = vec![f64::INFINITY; n];
+        let mut cost = vec![0.0; n];
+        let mut count = vec![0u32; n];
+        let mut prev = vec![u32::MAX; n];
+        prim[1] = 0.0;
+        sec[1] = 0.0;
+        for j in 2..n {
+            let (mut bp, mut bs, mut bi, mut bc) = (f64::INFINITY, f64::INFINITY, usize::MAX, 0.0);
+            self.incoming(j, |i, c| {
+                if prim[i] == f64::INFINITY {
+                    return;
+                }
+                let p = prim[i] + rank.alpha * c + rank.beta;
+                let s = sec[i] + rank.gamma * c + rank.delta;
+                if p < bp || (p == bp && s < bs) {
+                    (bp, bs, bi, bc) = (p, s, i, c);
+                }
+            });
+            if bi != usize::MAX {
+                prim[j] = bp;
+                sec[j] = bs;
+                cost[j] = cost[bi] + bc;
+                count[j] = count[bi] + 1;
+                prev[j] = bi as u32;
+            }
+        }
+        let last = self.last();
+        if prim[last] == f64::INFINITY {
+            return None;
+        }
+        let mut nodes = vec![last];
+        while *nodes.last().unwrap() != 1 {
+            nodes.push(prev[*nodes.last().unwrap()] as usize);
+        }
+        nodes.reverse();
+        Some(Path {
+            nodes,
+            cost: cost[last],
+        })
+    }
+
+    /// The count-constrained DP: the least-cost path with exactly `layers`
+    /// edges. O(layers × nodes × window) time, O(layers × nodes) memory.
+    fn solve_exact(&self, layers: usize) -> Option<Path> {
+        let n = self.nodes.len();
+        let mut best = vec![f64::INFINITY; n];
+        best[1] = 0.0;
+        let mut prev = vec![u32::MAX; (layers + 1) * n];
+        for k in 1..=layers {
+            let mut next = vec![f64::INFINITY; n];
+            for (j, slot) in next.iter_mut().enumerate().skip(2) {
+                let mut bi = u32::MAX;
+                self.incoming(j, |i, c| {
+                    let v = best[i] + c;
+                    if v < *slot {
+                        *slot = v;
+                        bi = i as u32;
+                    }
+                });
+                prev[k * n + j] = bi;
+            }
+            best = next;
+        }
+        let last = self.last();
+        if best[last] == f64::INFINITY {
+            return None;
+        }
+        let mut nodes = vec![last];
+        for k in (1..=layers).rev() {
+            nodes.push(prev[k * n + *nodes.last().unwrap()] as usize);
+        }
+        nodes.reverse();
+        Some(Path {
+            nodes,
+            cost: best[last],
+        })
+    }
+
+    /// The cost of a path, recomputed from its edges.
+    fn path_cost(&self, nodes: &[usize]) -> Option<f64> {
+        let mut total = 0.0;
+        for w in nodes.windows(2) {
+            let mut found = None;
+            self.incoming(w[1], |i, c| {
+                if i == w[0] {
+                    found = Some(c);
+                }
+            });
+            total += found?;
+        }
+        Some(total)
+    }
+
+    /// A path with exactly `target` layers from `p` (fewer) and `q` (more),
+    /// both optimal for the same multiplier (see the module docs).
+    fn splice(&self, p: &Path, q: &Path, target: usize) -> Option<Path> {
+        let (a, d) = (p.count(), target - p.count());
+        let (pn, qn) = (&p.nodes, &q.nodes);
+        let i = (0..a).rev().find(|&i| qn[i + d] >= pn[i])?;
+        let mut nodes: Vec<usize> = qn[..=i + d].to_vec();
+        nodes.extend_from_slice(&pn[i + 1..]);
+        let cost = self.path_cost(&nodes)?;
+        Some(Path { nodes, cost })
+    }
+
+    fn stack(&self, path: &Path) -> LayerStack {
+        LayerStack::from_tops(path.nodes.iter().map(|&k| self.pos(k)).collect())
+    }
+
+    fn no_stack(&self, step: f64) -> BudgetError {
+        BudgetError::NoStack {
+            h_min: self.h_min,
+            h_max: self.h_max,
+            step,
+            bound: if self.bound.is_some() {
+                " while keeping the quality bound"
+            } else {
+                ""
+            },
+        }
+    }
+}
+
+/// Least allowed height per elementary lattice interval and per lattice point,
+/// with the touch rule of [`crate::violations`]: a facet meets the layer
+/// `(a, b)` when `z_min < b − ε` and `z_max > a + ε`, i.e. when it meets one of
+/// the open gaps `(p_k + ε, p_k+1 − ε)` or closed points `[p_k − ε, p_k + ε]`
+/// that tile `(a + ε, b − ε)`.
+fn bound_tables(
+    surface: &ErrorSurface,
+    positions: &[f64],
+    metric: &Metric,
+    params: &SliceParams,
+) -> (Vec<f64>, Vec<f64>) {
+    let m = positions.len();
+    let mut gaps = vec![f64::INFINITY; m];
+    let mut points = vec![f64::INFINITY; m];
+    let eps = TOUCH_EPS;
+    for f in &surface.facets {
+        let allowed = allowed_height(metric, &params.limits, f.n_z);
+        let (lo, hi) = (f.z[0], f.z[2]);
+        // Gaps k with p_k+1 − ε > lo and p_k + ε < hi.
+        let mut k = positions
+            .partition_point(|&p| p - eps <= lo)
+            .saturating_sub(1);
+        while k + 1 < m && positions[k] + eps < hi {
+            if positions[k + 1] - eps > lo {
+                gaps[k] = gaps[k].min(allowed);
+            }
+            k += 1;
+        }
+        // Points with p_k + ε ≥ lo and p_k − ε ≤ hi.
+        let mut k = positions.partition_point(|&p| p + eps < lo);
+        while k < m && positions[k] - eps <= hi {
+            points[k] = points[k].min(allowed);
+            k += 1;
+        }
+    }
+    (gaps, points)
+}
+
+/// The budget stack: least mean volumetric error among all stacks with exactly
+/// `layers` layers (the first and any fixed ones included), the fixed first
+/// layer, every other height in `[h_min, h_max]`, tops on multiples of
+/// `lattice` (plus the first-layer top, fixed tops and the object's top), ending
+/// at the object's top. With `keep_bound`, only layers that respect the
+/// metric's bound on every facet they meet are allowed; `fixed` runs are kept as
+/// given and the rest of the budget is spent around them.
+pub fn budget_stack(
+    surface: &ErrorSurface,
+    params: &SliceParams,
+    layers: usize,
+    lattice: f64,
+    keep_bound: Option<Metric>,
+    fixed: &[FixedRun],
+) -> Result<LayerStack, BudgetError> {
+    let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
+    if g.nodes.len() == 2 {
+        return single_layer(&g, layers, lattice);
+    }
+    let mut p = g.solve(Rank::FEWEST).ok_or_else(|| g.no_stack(lattice))?;
+    let mut q = g.solve(Rank::MOST).ok_or_else(|| g.no_stack(lattice))?;
+    let wanted = layers.saturating_sub(1);
+    if wanted < p.count() || wanted > q.count() {
+        return Err(BudgetError::Count {
+            wanted: layers,
+            min: p.count() + 1,
+            max: q.count() + 1,
+            h_min: g.h_min,
+            h_max: g.h_max,
+            step: lattice,
+        });
+    }
+    for _ in 0..200 {
+        if p.count() == wanted {
+            return Ok(g.stack(&p));
+        }
+        if q.count() == wanted {
+            return Ok(g.stack(&q));
+        }
+        let lambda = (p.cost - q.cost) / (q.count() - p.count()) as f64;
+        let r = g.solve(Rank::lagrange(lambda)).expect("feasible above");
+        let line = p.cost + lambda * p.count() as f64;
+        let value = r.cost + lambda * r.count() as f64;
+        let tie = value >= line - 1e-12 * line.abs().max(1.0);
+        if r.count() == wanted {
+            return Ok(g.stack(&r));
+        }
+        if tie || r.count() <= p.count() || r.count() >= q.count() {
+            // P and Q are both optimal at this λ: splice them.
+            if let Some(s) = g.splice(&p, &q, wanted) {
+                #[cfg(test)]
+                tests::SPLICES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                return Ok(g.stack(&s));
+            }
+            break;
+        }
+        if r.count() < wanted {
+            p = r;
+        } else {
+            q = r;
+        }
+    }
+    // Not reached on Monge costs; kept so a rounding surprise degrades to slow, not wrong.
+    #[cfg(test)]
+    tests::FALLBACKS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let path = g.solve_exact(wanted).ok_or_else(|| g.no_stack(lattice))?;
+    Ok(g.stack(&path))
+}
+
+/// The same problem as [`budget_stack`] solved by the count-constrained DP,
+/// O(layers × lattice points × window): the reference for the fast path.
+pub fn exact_budget_stack(
+    surface: &ErrorSurface,
+    params: &SliceParams,
+    layers: usize,
+    lattice: f64,
+    keep_bound: Option<Metric>,
+    fixed: &[FixedRun],
+) -> Result<LayerStack, BudgetError> {
+    let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
+    if g.nodes.len() == 2 {
+        return single_layer(&g, layers, lattice);
+    }
+    let path = g.solve_exact(layers.saturating_sub(1)).ok_or_else(|| {
+        match (g.solve(Rank::FEWEST), g.solve(Rank::MOST)) {
+            (Some(p), Some(q)) => BudgetError::Count {
+                wanted: layers,
+                min: p.count() + 1,
+                max: q.count() + 1,
+                h_min: g.h_min,
+                h_max: g.h_max,
+                step: lattice,
+            },
+            _ => g.no_stack(lattice),
+        }
+    })?;
+    Ok(g.stack(&path))
+}
+
+/// The stack with the fewest layers on the lattice that respects the metric's
+/// bound on every facet (first layer exempt, limits below `h_min` allow
+/// `h_min`), and among those the least mean error. The paper's greedy stack
+/// rounded to the lattice can need more layers; this one cannot be beaten on
+/// the lattice.
+pub fn fewest_layers_stack(
+    surface: &ErrorSurface,
+    params: &SliceParams,
+    metric: &Metric,
+    lattice: f64,
+    fixed: &[FixedRun],
+) -> Result<LayerStack, BudgetError> {
+    let g = Graph::build(surface, params, lattice, Some(metric), fixed)?;
+    if g.nodes.len() == 2 {
+        return Ok(LayerStack::from_tops(vec![g.pos(1)]));
+    }
+    let p = g.solve(Rank::FEWEST).ok_or_else(|| g.no_stack(lattice))?;
+    Ok(g.stack(&p))
+}
+
+/// The layer count of `--budget R`: `R` times the layer count of the uniform
+/// stack `uniform_layers`, rounded to the nearest integer (at least 1).
+pub fn budget_layer_count(ratio: f64, uniform_layers: usize) -> usize {
+    ((ratio * uniform_layers as f64).round() as usize).max(1)
+}
+
+/// The layers of `stack` that overlap any of the z-ranges (first layer
+/// excluded: it is always fixed), merged into runs of consecutive layers: the
+/// hook that turns edited regions of an edited stack into [`FixedRun`]s.
+pub fn fixed_runs(stack: &LayerStack, ranges: &[(f64, f64)]) -> Vec<FixedRun> {
+    let mut runs: Vec<FixedRun> = Vec::new();
+    let mut open = false;
+    for (i, (b, t)) in stack.layers().enumerate() {
+        let hit = i > 0
+            && ranges
+                .iter()
+                .any(|&(lo, hi)| b < hi.max(lo) - TOUCH_EPS && t > lo.min(hi) + TOUCH_EPS);
+        match (hit, open) {
+            (true, true) => runs.last_mut().expect("open run").tops.push(t),
+            (true, false) => runs.push(FixedRun {
+                bottom: b,
+                tops: vec![t],
+            }),
+            _ => {}
+        }
+        open = hit;
+    }
+    runs
+}
+
+/// A stack of one layer (object no taller than the first layer) exists only for N = 1.
+fn single_layer(g: &Graph, layers: usize, step: f64) -> Result<LayerStack, BudgetError> {
+    if layers == 1 {
+        Ok(LayerStack::from_tops(vec![g.pos(1)]))
+    } else {
+        Err(BudgetError::Count {
+            wanted: layers,
+            min: 1,
+            max: 1,
+            h_min: g.h_min,
+            h_max: g.h_max,
+            step,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metric::HeightLimits;
+    use crate::shapes;
+    use crate::stack::violations;
+    use crate::surface::Surface;
+    use crate::Mesh;
+
+    const PARAMS: SliceParams = SliceParams {
+        limits: HeightLimits { min: 0.1, max: 0.3 },
+        first_layer: 0.2,
+    };
+    const STEP: f64 = 0.05;
+
+    /// How often [`budget_stack`] fell back to the count-constrained DP.
+    pub(super) static FALLBACKS: std::sync::atomic::AtomicUsize =
+        std::sync::atomic::AtomicUsize::new(0);
+    pub(super) static SPLICES: std::sync::atomic::AtomicUsize =
+        std::sync::atomic::AtomicUsize::new(0);
+    const Q: Metric = Metric::Volumetric { quality: 0.6 };
+
+    /// Small solids with steep, shallow and flat parts, flats on and off the lattice.
+    fn meshes() -> Vec<Mesh> {
+        vec![
+            shapes::revolve(
+                &[(3.0, 0.0), (2.9, 0.5), (1.0, 0.8), (1.0, 1.3), (0.0, 1.73)],
+                6,
+            ),
+            shapes::revolve(&[(3.0, 0.0), (3.0, 0.6), (1.5, 0.6), (1.2, 1.62)], 5),
+            shapes::revolve(&[(3.0, 0.0), (3.0, 0.62), (1.5, 0.62), (0.5, 1.5)], 5),
+            shapes::sphere(0.83, 6, 6),
+            // Vertical walls only: the least cost is piecewise linear in the
+            // count, so the multiplier meets ties and the splice is needed.
+            shapes::prism(2.0, 1.7, 6),
+        ]
+    }
+
+    /// Every lattice stack, by depth-first search: tops on multiples of STEP
+    /// (and the object's top), heights in range, the `run` kept as given.
+    fn all_stacks(height: f64, run: Option<&FixedRun>) -> Vec<Vec<f64>> {
+        let mut cands: Vec<f64> = (1..)
+            .map(|k| k as f64 * STEP)
+            .take_while(|&z| z < height - 1e-9)
+            .filter(|&z| z > PARAMS.first_layer + 1e-9)
+            .filter(|&z| {
+                run.is_none_or(|r| z <= r.bottom + 1e-9 || z > r.tops.last().unwrap() + 1e-9)
+            })
+            .collect();
+        cands.push(height);
+        let mut out = Vec::new();
+        let mut tops = vec![PARAMS.first_layer];
+        fn dfs(
+            tops: &mut Vec<f64>,
+            cands: &[f64],
+            height: f64,
+            run: Option<&FixedRun>,
+            out: &mut Vec<Vec<f64>>,
+        ) {
+            let cur = *tops.last().unwrap();
+            if (cur - height).abs() < 1e-12 {
+                out.push(tops.clone());
+                return;
+            }
+            if let Some(r) = run {
+                if (cur - r.bottom).abs() < 1e-9 {
+                    let n = tops.len();
+                    tops.extend_from_slice(&r.tops);
+                    dfs(tops, cands, height, run, out);
+                    tops.truncate(n);
+                    return;
+                }
+            }
+            for &z in cands {
+                let h = z - cur;
+                if h < PARAMS.limits.min - 1e-9 {
+                    continue;
+                }
+                if h > PARAMS.limits.max + 1e-9 {
+                    break;
+                }
+                if run.is_some_and(|r| cur < r.bottom - 1e-9 && z > r.bottom + 1e-9) {
+                    continue;
+                }
+                tops.push(z);
+                dfs(tops, cands, height, run, out);
+                tops.pop();
+            }
+        }
+        dfs(&mut tops, &cands, height, run, &mut out);
+        out
+    }
+
+    /// Per layer count: the least error over all stacks, and over those that
+    /// also keep the bound (fixed layers exempt).
+    fn brute(mesh: &Mesh, run: Option<&FixedRun>) -> (Vec<f64>, Vec<f64>) {
+        let es = ErrorSurface::new(mesh);
+        let s = Surface::new(mesh);
+        let mut any = vec![f64::INFINITY; 64];
+        let mut bounded = vec![f64::INFINITY; 64];
+        for tops in all_stacks(es.height, run) {
+            let stack = LayerStack::from_tops(tops);
+            let e = es.mean_error(&stack).unwrap();
+            let n = stack.len();
+            any[n] = any[n].min(e);
+            let fixed_tops = run.map_or(&[][..], |r| &r.tops[..]);
+            let ok = stack.layers().skip(1).all(|(b, t)| {
+                fixed_tops.iter().any(|&f| (f - t).abs() < 1e-12)
+                    || violations(&s, &LayerStack::from_tops(vec![b, t]), &Q, &PARAMS.limits).pairs
+                        == 0
+            });
+            if ok {
+                bounded[n] = bounded[n].min(e);
+            }
+        }
+        (any, bounded)
+    }
+
+    fn check(mesh: &Mesh, run: Option<FixedRun>) {
+        let es = ErrorSurface::new(mesh);
+        let fixed: Vec<FixedRun> = run.iter().cloned().collect();
+        let (any, bounded) = brute(mesh, run.as_ref());
+        let feasible: Vec<usize> = (0..64).filter(|&n| any[n].is_finite()).collect();
+        eprintln!(
+            "counts {:?}, with the bound {:?}",
+            feasible,
+            (0..64)
+                .filter(|&n| bounded[n].is_finite())
+                .collect::<Vec<_>>()
+        );
+        assert!(feasible.len() >= 3, "test case too small: {feasible:?}");
+        for (table, bound) in [(&any, None), (&bounded, Some(Q))] {
+            let Some(lo) = (0..64).find(|&n| table[n].is_finite()) else {
+                assert!(matches!(
+                    budget_stack(&es, &PARAMS, feasible[0], STEP, bound, &fixed),
+                    Err(BudgetError::NoStack { .. })
+                ));
+                continue;
+            };
+            let hi = (0..64).rev().find(|&n| table[n].is_finite()).unwrap();
+            for n in lo.saturating_sub(1)..=hi + 1 {
+                let fast = budget_stack(&es, &PARAMS, n, STEP, bound, &fixed);
+                let slow = exact_budget_stack(&es, &PARAMS, n, STEP, bound, &fixed);
+                if !table[n].is_finite() {
+                    assert!(
+                        matches!(fast, Err(BudgetError::Count { min, max, .. }) if min == lo && max == hi),
+                        "n={n}: {fast:?}"
+                    );
+                    assert!(slow.is_err());
+                    continue;
+                }
+                let (fast, slow) = (fast.unwrap(), slow.unwrap());
+                assert_eq!(fast.len(), n);
+                assert_eq!(slow.len(), n);
+                for s in [&fast, &slow] {
+                    let e = es.mean_error(s).unwrap();
+                    assert!(
+                        (e - table[n]).abs() <= 1e-12 * table[n],
+                        "n={n} bound={bound:?}: {e} vs brute force {}",
+                        table[n]
+                    );
+                    for r in &fixed {
+                        for t in &r.tops {
+                            assert!(s.tops.iter().any(|x| x == t), "fixed top {t} lost");
+                        }
+                    }
+                }
+            }
+            if bound.is_some() {
+                let few = fewest_layers_stack(&es, &PARAMS, &Q, STEP, &fixed).unwrap();
+                assert_eq!(few.len(), lo, "fewest layers");
+                let e = es.mean_error(&few).unwrap();
+                assert!((e - table[lo]).abs() <= 1e-12 * table[lo]);
+            }
+        }
+    }
+
+    #[test]
+    fn budget_is_optimal_against_brute_force() {
+        for m in meshes() {
+            check(&m, None);
+        }
+        assert_eq!(FALLBACKS.load(std::sync::atomic::Ordering::Relaxed), 0);
+        // The prism's ties made the multiplier search splice at least once.
+        assert!(SPLICES.load(std::sync::atomic::Ordering::Relaxed) > 0);
+    }
+
+    #[test]
+    fn budget_with_fixed_layers_is_optimal_against_brute_force() {
+        let run = FixedRun {
+            bottom: 0.6,
+            tops: vec![0.67, 0.74, 0.81],
+        };
+        for m in meshes() {
+            check(&m, Some(run.clone()));
+        }
+    }
+
+    #[test]
+    fn fixed_runs_pick_the_edited_layers() {
+        let stack = LayerStack::from_heights(&[0.2, 0.1, 0.1, 0.3, 0.3, 0.15, 0.15]);
+        let runs = fixed_runs(&stack, &[(0.25, 0.45), (1.0, 1.25)]);
+        assert_eq!(runs.len(), 2);
+        assert!((runs[0].bottom - 0.2).abs() < 1e-12);
+        assert_eq!(runs[0].tops.len(), 3);
+        assert_eq!(runs[1].tops.len(), 2);
+        assert!((runs[1].tops[1] - 1.3).abs() < 1e-12);
+        // The first layer is never part of a run.
+        assert!(fixed_runs(&stack, &[(0.0, 0.15)]).is_empty());
+    }
+
+    #[test]
+    fn bad_input_is_reported() {
+        let es = ErrorSurface::new(&shapes::cuboid(2.0, 2.0, 2.0));
+        assert_eq!(
+            budget_stack(&es, &PARAMS, 10, 0.0, None, &[]),
+            Err(BudgetError::BadLattice(0.0))
+        );
+        let overlap = [
+            FixedRun {
+                bottom: 0.5,
+                tops: vec![0.7],
+            },
+            FixedRun {
+                bottom: 0.6,
+                tops: vec![0.8],
+            },
+        ];
+        assert!(matches!(
+            budget_stack(&es, &PARAMS, 10, 0.01, None, &overlap),
+            Err(BudgetError::BadFixed { index: 2, .. })
+        ));
+        // A 0.25 mm object is one layer.
+        let flat = ErrorSurface::new(&shapes::cuboid(2.0, 2.0, 0.25));
+        assert_eq!(
+            budget_stack(&flat, &PARAMS, 1, 0.01, None, &[])
+                .unwrap()
+                .len(),
+            1
+        );
+        assert!(budget_stack(&flat, &PARAMS, 2, 0.01, None, &[]).is_err());
+        assert_eq!(budget_layer_count(0.5, 101), 51);
+    }
+
+    #[test]
+    fn budget_beats_uniform_at_equal_count() {
+        let mesh = shapes::sphere(10.0, 48, 48);
+        let es = ErrorSurface::new(&mesh);
+        for n in [80, 120, 180] {
+            let b = budget_stack(&es, &PARAMS, n, 0.01, None, &[]).unwrap();
+            let u = crate::report::uniform_with_count(es.height, n, 0.2);
+            let (eb, eu) = (es.mean_error(&b).unwrap(), es.mean_error(&u).unwrap());
+            assert_eq!(b.len(), n);
+            assert!(eb < eu, "n={n}: budget {eb} uniform {eu}");
+        }
+    }
+}
