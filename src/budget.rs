@@ -764,6 +764,8 @@ mod tests {
         (any, bounded)
     }
 
+    // `n` is a layer count handed to the solvers, not just an index.
+    #[allow(clippy::needless_range_loop)]
     fn check(mesh: &Mesh, run: Option<FixedRun>) {
         let es = ErrorSurface::new(mesh);
         let fixed: Vec<FixedRun> = run.iter().cloned().collect();

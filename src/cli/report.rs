@@ -1,0 +1,141 @@
+//! `varilayer report INPUT`: layer count, heights, bound violations and the
+//! exact mean volumetric error of a stack, next to the uniform stack with the
+//! same layer count.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::ValueEnum;
+use serde_json::{json, Value};
+use varilayer::numbers::fixed;
+use varilayer::{stack_report, ErrorSurface, StackFigures, StackReport, Surface};
+
+use super::budget_args::BudgetArgs;
+use super::stack_args::{load_mesh, StackArgs};
+
+/// Output format of `report`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// Aligned columns: the stack next to the uniform stack.
+    Table,
+    /// One JSON object.
+    Json,
+}
+
+/// Arguments of `report`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model: STL (binary or ASCII) or OBJ.
+    pub input: PathBuf,
+    #[command(flatten)]
+    pub stack: StackArgs,
+    // Until the lead flattens BudgetArgs into StackArgs; then this field goes.
+    #[command(flatten)]
+    pub budget: BudgetArgs,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+}
+
+/// Runs `report`.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let mesh = load_mesh(&a.input)?;
+    let params = a.stack.params(None)?;
+    let metric = a.stack.metric()?;
+    if a.budget.is_set() && a.stack.uniform.is_some() {
+        anyhow::bail!("--uniform and the budget options (--layers, --budget, --fewest-layers) choose different stacks; give one");
+    }
+    let stack = match a.budget.stack(&mesh, &params, &metric, false, None, &[])? {
+        Some(s) => s,
+        None => a.stack.stack(&mesh, &params)?,
+    };
+    let errors = ErrorSurface::new(&mesh);
+    let surface = Surface::new(&mesh);
+    let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    match a.format {
+        Format::Table => write_table(&mut out, &report)?,
+        Format::Json => writeln!(out, "{}", to_json(&report))?,
+    }
+    out.flush()?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
+    let rows: [(&str, fn(&StackFigures) -> String); 8] = [
+        ("layers", |f| f.layers.to_string()),
+        ("min height (mm)", |f| fixed(f.min_height, 4)),
+        ("max height (mm)", |f| fixed(f.max_height, 4)),
+        ("mean height (mm)", |f| fixed(f.mean_height, 4)),
+        ("height covered (mm)", |f| fixed(f.height_covered, 4)),
+        ("mean error (mm)", |f| fixed(f.mean_error, 5)),
+        ("violations", |f| f.violations.pairs.to_string()),
+        ("worst ratio", |f| fixed(f.violations.worst_ratio, 3)),
+    ];
+    writeln!(out, "{:<22} {:>12} {:>12}", "", "stack", "uniform")?;
+    for (name, cell) in rows {
+        writeln!(
+            out,
+            "{:<22} {:>12} {:>12}",
+            name,
+            cell(&r.stack),
+            cell(&r.uniform)
+        )?;
+    }
+    writeln!(
+        out,
+        "mean error {} % against uniform at the same layer count; object height {} mm, surface {} mm²; violations against {}",
+        signed_percent(r.relative_difference),
+        fixed(r.object_height, 4),
+        fixed(r.surface_area, 2),
+        metric_name(&r.metric)
+    )
+}
+
+fn signed_percent(x: f64) -> String {
+    let s = fixed(100.0 * x, 1);
+    if s.starts_with('-') || s == "0.0" {
+        s
+    } else {
+        format!("+{s}")
+    }
+}
+
+fn metric_name(m: &varilayer::Metric) -> String {
+    match *m {
+        varilayer::Metric::Volumetric { quality } => format!("volumetric Q {}", fixed(quality, 3)),
+        varilayer::Metric::Cusp { c_max } => format!("cusp {} mm", fixed(c_max, 4)),
+        varilayer::Metric::Roughness { ra_um } => format!("roughness Ra {} µm", fixed(ra_um, 2)),
+    }
+}
+
+/// Rounds to 1e-6 so JSON never carries float noise like 0.30000000000000004.
+fn round(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
+}
+
+fn figures_json(f: &StackFigures) -> Value {
+    json!({
+        "layers": f.layers,
+        "min_height": round(f.min_height),
+        "max_height": round(f.max_height),
+        "mean_height": round(f.mean_height),
+        "height_covered": round(f.height_covered),
+        // More digits: the budget mode's gains are a few 1e-3 mm.
+        "mean_error": (f.mean_error * 1e9).round() / 1e9,
+        "violations": f.violations.pairs,
+        "worst_ratio": round(f.violations.worst_ratio),
+    })
+}
+
+fn to_json(r: &StackReport) -> Value {
+    json!({
+        "object_height": round(r.object_height),
+        "surface_area": round(r.surface_area),
+        "metric": r.metric,
+        "stack": figures_json(&r.stack),
+        "uniform": figures_json(&r.uniform),
+        "relative_difference": round(r.relative_difference),
+    })
+}
