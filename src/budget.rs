@@ -42,7 +42,7 @@
 use thiserror::Error;
 
 use crate::metric::Metric;
-use crate::report::{AreaProfile, ErrorSurface};
+use crate::report::{AreaProfile, ErrorSurface, Locator};
 use crate::slicing::SliceParams;
 use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
 
@@ -458,13 +458,12 @@ fn bound_tables(
     let mut gaps = vec![f64::INFINITY; m];
     let mut points = vec![f64::INFINITY; m];
     let eps = TOUCH_EPS;
+    let find = Locator::new(positions);
     for f in &surface.facets {
         let allowed = allowed_height(metric, &params.limits, f.n_z);
         let (lo, hi) = (f.z[0], f.z[2]);
         // Gaps k with p_k+1 − ε > lo and p_k + ε < hi.
-        let mut k = positions
-            .partition_point(|&p| p - eps <= lo)
-            .saturating_sub(1);
+        let mut k = find.first_above(lo + eps).saturating_sub(1);
         while k + 1 < m && positions[k] + eps < hi {
             if positions[k + 1] - eps > lo {
                 gaps[k] = gaps[k].min(allowed);
@@ -472,7 +471,7 @@ fn bound_tables(
             k += 1;
         }
         // Points with p_k + ε ≥ lo and p_k − ε ≤ hi.
-        let mut k = positions.partition_point(|&p| p + eps < lo);
+        let mut k = find.first_at_or_above(lo - eps);
         while k < m && positions[k] - eps <= hi {
             points[k] = points[k].min(allowed);
             k += 1;
@@ -600,6 +599,46 @@ pub fn fewest_layers_stack(
     Ok(g.stack(&p))
 }
 
+/// The paper's greedy rule on the lattice, as a baseline for
+/// [`fewest_layers_stack`]: from each top, the thickest lattice layer the
+/// bound allows, among those from which the object's top stays reachable.
+pub fn greedy_lattice_stack(
+    surface: &ErrorSurface,
+    params: &SliceParams,
+    metric: &Metric,
+    lattice: f64,
+    fixed: &[FixedRun],
+) -> Result<LayerStack, BudgetError> {
+    let g = Graph::build(surface, params, lattice, Some(metric), fixed)?;
+    if g.nodes.len() == 2 {
+        return Ok(LayerStack::from_tops(vec![g.pos(1)]));
+    }
+    let last = g.last();
+    let mut reach = vec![false; last + 1];
+    let mut farthest = vec![usize::MAX; last + 1];
+    reach[last] = true;
+    for j in (2..=last).rev() {
+        if reach[j] {
+            g.incoming(j, |i, _| {
+                reach[i] = true;
+                // Tops come in descending order: the first one seen is the thickest layer.
+                if farthest[i] == usize::MAX {
+                    farthest[i] = j;
+                }
+            });
+        }
+    }
+    if !reach[1] {
+        return Err(g.no_stack(lattice));
+    }
+    let mut nodes = vec![1];
+    while *nodes.last().unwrap() != last {
+        nodes.push(farthest[*nodes.last().unwrap()]);
+    }
+    let path = Path { nodes, cost: 0.0 };
+    Ok(g.stack(&path))
+}
+
 /// The layer count of `--budget R`: `R` times the layer count of the uniform
 /// stack `uniform_layers`, rounded to the nearest integer (at least 1).
 pub fn budget_layer_count(ratio: f64, uniform_layers: usize) -> usize {
@@ -664,6 +703,7 @@ mod tests {
     /// How often [`budget_stack`] fell back to the count-constrained DP.
     pub(super) static FALLBACKS: std::sync::atomic::AtomicUsize =
         std::sync::atomic::AtomicUsize::new(0);
+    static GREEDY_EXTRA: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     pub(super) static SPLICES: std::sync::atomic::AtomicUsize =
         std::sync::atomic::AtomicUsize::new(0);
     const Q: Metric = Metric::Volumetric { quality: 0.6 };
@@ -819,6 +859,9 @@ mod tests {
             if bound.is_some() {
                 let few = fewest_layers_stack(&es, &PARAMS, &Q, STEP, &fixed).unwrap();
                 assert_eq!(few.len(), lo, "fewest layers");
+                let greedy = greedy_lattice_stack(&es, &PARAMS, &Q, STEP, &fixed).unwrap();
+                assert!(greedy.len() >= lo);
+                GREEDY_EXTRA.fetch_add(greedy.len() - lo, std::sync::atomic::Ordering::Relaxed);
                 let e = es.mean_error(&few).unwrap();
                 assert!((e - table[lo]).abs() <= 1e-12 * table[lo]);
             }
@@ -831,6 +874,10 @@ mod tests {
             check(&m, None);
         }
         assert_eq!(FALLBACKS.load(std::sync::atomic::Ordering::Relaxed), 0);
+        eprintln!(
+            "greedy extra layers: {}",
+            GREEDY_EXTRA.load(std::sync::atomic::Ordering::Relaxed)
+        );
         // The prism's ties made the multiplier search splice at least once.
         assert!(SPLICES.load(std::sync::atomic::Ordering::Relaxed) > 0);
     }

@@ -3,6 +3,7 @@
 
 mod util;
 
+mod budget;
 mod core;
 mod curve;
 mod gcode;

@@ -6,6 +6,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::Context;
 use clap::ValueEnum;
 use serde_json::{json, Value};
 use varilayer::numbers::fixed;
@@ -46,7 +47,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if a.budget.is_set() && a.stack.uniform.is_some() {
         anyhow::bail!("--uniform and the budget options (--layers, --budget, --fewest-layers) choose different stacks; give one");
     }
-    let stack = match a.budget.stack(&mesh, &params, &metric, false, None, &[])? {
+    let budget = a
+        .budget
+        .stack(&mesh, &params, &metric, false, None, &[])
+        .with_context(|| format!("{}: budget stack", a.input.display()))?;
+    let stack = match budget {
         Some(s) => s,
         None => a.stack.stack(&mesh, &params)?,
     };
@@ -62,8 +67,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// A table row: its label and how to print one stack's cell.
+type Row = (&'static str, fn(&StackFigures) -> String);
+
 fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
-    let rows: [(&str, fn(&StackFigures) -> String); 8] = [
+    let rows: [Row; 8] = [
         ("layers", |f| f.layers.to_string()),
         ("min height (mm)", |f| fixed(f.min_height, 4)),
         ("max height (mm)", |f| fixed(f.max_height, 4)),

@@ -1,0 +1,158 @@
+//! Budget mode on 3DBenchy (`cargo bench --bench budget`): the least mean
+//! volumetric error at 406, 257 and 192 layers, against the uniform and the
+//! paper's adaptive stack at the same counts. Before timing, prints that
+//! comparison for 3DBenchy and every mesh in `../shared/testdata/stl/`.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+use varilayer::{
+    adaptive_stack, budget_stack, fewest_layers_stack, uniform_with_count, ErrorSurface,
+    LayerStack, Mesh, Metric, SliceParams, Surface, DEFAULT_LATTICE,
+};
+
+#[path = "../tests/budget_mesh.rs"]
+mod budget_mesh;
+
+const PARAMS: SliceParams = SliceParams {
+    limits: varilayer::HeightLimits { min: 0.1, max: 0.3 },
+    first_layer: 0.2,
+};
+
+fn testdata(rel: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/testdata")
+        .join(rel);
+    p.exists().then_some(p)
+}
+
+fn benchy() -> Option<&'static Mesh> {
+    static MESH: OnceLock<Option<Mesh>> = OnceLock::new();
+    MESH.get_or_init(|| {
+        let p = testdata("3mf/prusaslicer_seam_test_object_benchy.3mf")?;
+        Some(budget_mesh::read_3mf_mesh(&p).expect("3DBenchy reads"))
+    })
+    .as_ref()
+}
+
+fn err(es: &ErrorSurface, s: &LayerStack) -> f64 {
+    es.mean_error(s).expect("valid stack")
+}
+
+/// One comparison row per adaptive quality: paper stack, uniform and budget
+/// at the paper stack's layer count.
+fn compare(name: &str, mesh: &Mesh, qualities: &[f64]) {
+    let es = ErrorSurface::new(mesh);
+    let surface = Surface::new(mesh);
+    for &q in qualities {
+        let metric = Metric::Volumetric { quality: q };
+        let paper = adaptive_stack(&surface, &metric, &PARAMS);
+        let n = paper.len();
+        let uni = uniform_with_count(es.height, n, PARAMS.first_layer);
+        let t = Instant::now();
+        let budget = budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]);
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let few = fewest_layers_stack(&es, &PARAMS, &metric, DEFAULT_LATTICE, &[]);
+        let (eu, ep) = (err(&es, &uni), err(&es, &paper));
+        let (eb, few_n) = match (&budget, &few) {
+            (Ok(b), Ok(f)) => (err(&es, b), f.len().to_string()),
+            (Ok(b), Err(_)) => (err(&es, b), "-".into()),
+            _ => (f64::NAN, "-".into()),
+        };
+        println!(
+            "{name:<44} Q {q:.1} {n:>5} layers  uniform {eu:.4}  paper {ep:.4} ({:+.1} %)  budget {eb:.4} ({:+.1} %)  {ms:>6.1} ms  fewest-for-Q {few_n}",
+            100.0 * (ep - eu) / eu,
+            100.0 * (eb - eu) / eu,
+        );
+    }
+}
+
+fn main() {
+    if let Some(mesh) = benchy() {
+        let es = ErrorSurface::new(mesh);
+        println!(
+            "3DBenchy: {} facets, height {:.3} mm, area {:.1} mm²",
+            es.facets.len(),
+            es.height,
+            es.area
+        );
+        let surface = Surface::new(mesh);
+        for q in [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8] {
+            let s = adaptive_stack(&surface, &Metric::Volumetric { quality: q }, &PARAMS);
+            print!("Q {q}: {}  ", s.len());
+        }
+        println!();
+        for n in [406, 257, 192] {
+            let b = budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap();
+            let u = uniform_with_count(es.height, n, PARAMS.first_layer);
+            println!(
+                "3DBenchy at {n} layers: budget {:.4}, uniform {:.4}",
+                err(&es, &b),
+                err(&es, &u)
+            );
+        }
+        compare("3DBenchy", mesh, &[0.2, 0.5, 0.8]);
+    } else {
+        println!("skipping 3DBenchy: ../shared/testdata is absent");
+    }
+    if let Some(dir) = testdata("stl") {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        for f in files {
+            match varilayer::read_mesh(&f) {
+                Ok(m) => compare(
+                    f.file_name().unwrap().to_str().unwrap(),
+                    &m,
+                    &[0.2, 0.5, 0.8],
+                ),
+                Err(e) => println!("{}: {e}", f.display()),
+            }
+        }
+    }
+    divan::main();
+}
+
+/// Budget mode on 3DBenchy from the mesh: surface analysis, lattice profile,
+/// multiplier search and splice.
+#[divan::bench(args = [406, 257, 192])]
+fn budget_benchy(bencher: divan::Bencher, n: usize) {
+    let Some(mesh) = benchy() else { return };
+    bencher.bench(|| {
+        let es = ErrorSurface::new(mesh);
+        budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap()
+    });
+}
+
+/// The same with the facets already analysed.
+#[divan::bench(args = [406, 257, 192])]
+fn budget_benchy_solve(bencher: divan::Bencher, n: usize) {
+    let Some(mesh) = benchy() else { return };
+    let es = ErrorSurface::new(mesh);
+    bencher.bench(|| budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap());
+}
+
+/// Budget mode that also keeps the Q 0.5 bound.
+#[divan::bench(args = [406])]
+fn budget_benchy_keep_bound(bencher: divan::Bencher, n: usize) {
+    let Some(mesh) = benchy() else { return };
+    let es = ErrorSurface::new(mesh);
+    let q = Some(Metric::Volumetric { quality: 0.5 });
+    bencher.bench(|| budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, q, &[]));
+}
+
+/// The exact mean error of the paper's stack (the report's main figure).
+#[divan::bench]
+fn mean_error_benchy(bencher: divan::Bencher) {
+    let Some(mesh) = benchy() else { return };
+    let es = ErrorSurface::new(mesh);
+    let s = adaptive_stack(
+        &Surface::new(mesh),
+        &Metric::Volumetric { quality: 0.5 },
+        &PARAMS,
+    );
+    bencher.bench(|| es.mean_error(&s).unwrap());
+}

@@ -1,0 +1,229 @@
+//! Integration tests: the stack report and budget mode (issue 7), through the
+//! real binary and on real meshes.
+
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+use varilayer::{
+    adaptive_stack, budget_layer_count, budget_stack, fewest_layers_stack, shapes, uniform_stack,
+    write_binary_stl, ErrorSurface, Mesh, Metric, SliceParams, Surface, DEFAULT_LATTICE,
+};
+
+use crate::util::{bin, tempdir, testdata};
+
+#[path = "budget_mesh.rs"]
+mod budget_mesh;
+
+macro_rules! snap { ($name:expr, $v:expr) => {
+    insta::with_settings!({ snapshot_path => concat!(env!("CARGO_MANIFEST_DIR"), "/snapshots"),
+                            prepend_module_to_snapshot => false }, { insta::assert_snapshot!($name, $v); })
+}; }
+
+const PARAMS: SliceParams = SliceParams {
+    limits: varilayer::HeightLimits { min: 0.1, max: 0.3 },
+    first_layer: 0.2,
+};
+
+/// A solid with vertical, steep and shallow parts, written as binary STL.
+fn tower(dir: &Path) -> (PathBuf, Mesh) {
+    let mesh = shapes::fig6_tower(4.0, 1.5, 48);
+    let path = dir.join("tower.stl");
+    std::fs::write(&path, write_binary_stl(&mesh, "tower")).unwrap();
+    (path, mesh)
+}
+
+fn report_json(path: &Path, extra: &[&str]) -> Value {
+    let out = bin()
+        .arg("report")
+        .arg(path)
+        .args(extra)
+        .args(["--format", "json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn f(v: &Value, path: &[&str]) -> f64 {
+    let mut v = v;
+    for p in path {
+        v = &v[p];
+    }
+    v.as_f64().unwrap_or_else(|| panic!("{path:?} in {v}"))
+}
+
+#[test]
+fn report_of_the_adaptive_stack_matches_the_library() {
+    let dir = tempdir();
+    let (path, mesh) = tower(dir.path());
+    let r = report_json(&path, &["-q", "0.4"]);
+    let metric = Metric::Volumetric { quality: 0.4 };
+    let stack = adaptive_stack(&Surface::new(&mesh), &metric, &PARAMS);
+    let es = ErrorSurface::new(&mesh);
+    assert_eq!(f(&r, &["stack", "layers"]) as usize, stack.len());
+    assert_eq!(f(&r, &["uniform", "layers"]) as usize, stack.len());
+    let e = es.mean_error(&stack).unwrap();
+    assert!((f(&r, &["stack", "mean_error"]) - e).abs() < 2e-9);
+    // The paper's stack keeps its own bound; the uniform one at equal count does not.
+    assert_eq!(f(&r, &["stack", "violations"]), 0.0);
+    assert!(f(&r, &["uniform", "violations"]) > 0.0);
+    let (s, u) = (
+        f(&r, &["stack", "mean_error"]),
+        f(&r, &["uniform", "mean_error"]),
+    );
+    assert!((f(&r, &["relative_difference"]) - (s - u) / u).abs() < 1e-5);
+    assert!((f(&r, &["stack", "height_covered"]) - mesh.height()).abs() < 1e-6);
+}
+
+#[test]
+fn budget_layers_beats_the_paper_and_uniform_at_equal_count() {
+    let dir = tempdir();
+    let (path, _) = tower(dir.path());
+    let paper = report_json(&path, &["-q", "0.5"]);
+    let n = f(&paper, &["stack", "layers"]) as usize;
+    let budget = report_json(&path, &["--layers", &n.to_string()]);
+    assert_eq!(f(&budget, &["stack", "layers"]) as usize, n);
+    let eb = f(&budget, &["stack", "mean_error"]);
+    assert!(eb <= f(&paper, &["stack", "mean_error"]) + 1e-9);
+    assert!(eb < f(&budget, &["uniform", "mean_error"]));
+    assert!(f(&budget, &["stack", "min_height"]) >= 0.1 - 1e-9);
+    assert!(f(&budget, &["stack", "max_height"]) <= 0.3 + 1e-9);
+}
+
+#[test]
+fn budget_ratio_counts_against_the_uniform_stack() {
+    let dir = tempdir();
+    let (path, mesh) = tower(dir.path());
+    let r = report_json(&path, &["--budget", "0.8", "--layer-height", "0.2"]);
+    let uniform = uniform_stack(mesh.height(), 0.2, &PARAMS).len();
+    assert_eq!(
+        f(&r, &["stack", "layers"]) as usize,
+        budget_layer_count(0.8, uniform)
+    );
+}
+
+#[test]
+fn fewest_layers_keeps_the_bound() {
+    let dir = tempdir();
+    let (path, mesh) = tower(dir.path());
+    let r = report_json(&path, &["--fewest-layers", "-q", "0.3"]);
+    let metric = Metric::Volumetric { quality: 0.3 };
+    let few = fewest_layers_stack(
+        &ErrorSurface::new(&mesh),
+        &PARAMS,
+        &metric,
+        DEFAULT_LATTICE,
+        &[],
+    )
+    .unwrap();
+    assert_eq!(f(&r, &["stack", "layers"]) as usize, few.len());
+    assert_eq!(f(&r, &["stack", "violations"]), 0.0);
+}
+
+#[test]
+fn impossible_budgets_fail_with_one_line() {
+    let dir = tempdir();
+    let (path, _) = tower(dir.path());
+    let out = bin()
+        .args(["report", path.to_str().unwrap(), "--layers", "5"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("tower.stl") && err.contains("choose a count"),
+        "{err}"
+    );
+    // --budget without the uniform height it is measured against.
+    let out = bin()
+        .args(["report", path.to_str().unwrap(), "--budget", "0.8"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--layer-height"));
+}
+
+#[test]
+fn report_table_snapshot() {
+    let dir = tempdir();
+    let mesh = shapes::cone(40.0, 6.0, 32);
+    let path = dir.path().join("cone.stl");
+    std::fs::write(&path, write_binary_stl(&mesh, "cone")).unwrap();
+    let out = bin()
+        .args(["report", path.to_str().unwrap(), "--layers", "30"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    snap!(
+        "budget_report_cone_30_layers",
+        String::from_utf8(out.stdout).unwrap()
+    );
+}
+
+#[test]
+fn report_on_real_meshes() {
+    for name in [
+        "prusaslicer_shape_sphere.stl",
+        "curaengine_testModel.stl",
+        "uranium_sphere.obj",
+    ] {
+        let Some(path) = testdata(&format!("stl/{name}")) else {
+            return;
+        };
+        let mesh = varilayer::read_mesh(&path).unwrap();
+        let paper = report_json(&path, &[]);
+        let n = f(&paper, &["stack", "layers"]) as usize;
+        assert_eq!(
+            n,
+            adaptive_stack(
+                &Surface::new(&mesh),
+                &Metric::Volumetric { quality: 0.5 },
+                &PARAMS
+            )
+            .len()
+        );
+        let budget = report_json(&path, &["--layers", &n.to_string()]);
+        let eb = f(&budget, &["stack", "mean_error"]);
+        assert!(eb <= f(&paper, &["stack", "mean_error"]) + 1e-9, "{name}");
+        assert!(
+            eb <= f(&budget, &["uniform", "mean_error"]) + 1e-9,
+            "{name}"
+        );
+    }
+}
+
+/// 3DBenchy (extracted from the 3MF at run time): at the paper stack's layer
+/// count the budget stack beats both the paper's stack and uniform.
+#[test]
+fn benchy_budget_beats_paper_and_uniform() {
+    let Some(path) = testdata("3mf/prusaslicer_seam_test_object_benchy.3mf") else {
+        return;
+    };
+    let mesh = budget_mesh::read_3mf_mesh(&path).unwrap();
+    assert_eq!(mesh.len(), 225_154);
+    let es = ErrorSurface::new(&mesh);
+    assert!((es.height - 48.0).abs() < 0.01, "{}", es.height);
+    let paper = adaptive_stack(
+        &Surface::new(&mesh),
+        &Metric::Volumetric { quality: 0.5 },
+        &PARAMS,
+    );
+    let n = paper.len();
+    let budget = budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap();
+    assert_eq!(budget.len(), n);
+    let uniform = varilayer::uniform_with_count(es.height, n, 0.2);
+    let (eb, ep, eu) = (
+        es.mean_error(&budget).unwrap(),
+        es.mean_error(&paper).unwrap(),
+        es.mean_error(&uniform).unwrap(),
+    );
+    eprintln!("3DBenchy at {n} layers: budget {eb:.5}, paper {ep:.5}, uniform {eu:.5}");
+    assert!(eb < ep && ep < eu);
+    // The issue's claim: at least 21 % below uniform.
+    assert!(eb < 0.79 * eu, "{eb} vs {eu}");
+}
