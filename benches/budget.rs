@@ -8,12 +8,15 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use varilayer::{
-    adaptive_stack, budget_stack, fewest_layers_stack, uniform_with_count, ErrorSurface,
-    LayerStack, Mesh, Metric, SliceParams, Surface, DEFAULT_LATTICE,
+    adaptive_stack, budget_stack, fewest_layers_stack, greedy_lattice_stack, uniform_with_count,
+    ErrorSurface, Lattice, LayerStack, Mesh, Metric, SliceParams, Surface,
 };
 
 #[path = "../tests/budget_mesh.rs"]
 mod budget_mesh;
+
+/// The adaptive qualities whose layer counts the comparison uses.
+const QUALITIES: &[f64] = &[0.25, 0.5, 0.75];
 
 const PARAMS: SliceParams = SliceParams {
     limits: varilayer::HeightLimits { min: 0.1, max: 0.3 },
@@ -51,17 +54,29 @@ fn compare(name: &str, mesh: &Mesh, qualities: &[f64]) {
         let n = paper.len();
         let uni = uniform_with_count(es.height, n, PARAMS.first_layer);
         let t = Instant::now();
-        let budget = budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]);
+        let budget = budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]);
         let ms = t.elapsed().as_secs_f64() * 1e3;
-        let few = fewest_layers_stack(&es, &PARAMS, &metric, DEFAULT_LATTICE, &[]);
+        let count = |s: Result<LayerStack, _>| s.map_or("-".to_string(), |s| s.len().to_string());
+        let few = count(fewest_layers_stack(
+            &es,
+            &PARAMS,
+            &metric,
+            Lattice::default(),
+            &[],
+        ));
+        let greedy = count(greedy_lattice_stack(
+            &es,
+            &PARAMS,
+            &metric,
+            Lattice::default(),
+            &[],
+        ));
+        let kept = budget_stack(&es, &PARAMS, n, Lattice::default(), Some(metric), &[])
+            .map_or("-".to_string(), |s| format!("{:.4}", err(&es, &s)));
         let (eu, ep) = (err(&es, &uni), err(&es, &paper));
-        let (eb, few_n) = match (&budget, &few) {
-            (Ok(b), Ok(f)) => (err(&es, b), f.len().to_string()),
-            (Ok(b), Err(_)) => (err(&es, b), "-".into()),
-            _ => (f64::NAN, "-".into()),
-        };
+        let eb = budget.as_ref().map_or(f64::NAN, |b| err(&es, b));
         println!(
-            "{name:<44} Q {q:.1} {n:>5} layers  uniform {eu:.4}  paper {ep:.4} ({:+.1} %)  budget {eb:.4} ({:+.1} %)  {ms:>6.1} ms  fewest-for-Q {few_n}",
+            "| {name} | {q:.2} | {n} | {eu:.4} | {ep:.4} ({:+.1} %) | {eb:.4} ({:+.1} %) | {ms:.1} | {kept} | {greedy} | {few} |",
             100.0 * (ep - eu) / eu,
             100.0 * (eb - eu) / eu,
         );
@@ -78,21 +93,23 @@ fn main() {
             es.area
         );
         let surface = Surface::new(mesh);
-        for q in [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8] {
+        for q in [0.2, 0.25, 0.3, 0.5, 0.7, 0.75, 0.8] {
             let s = adaptive_stack(&surface, &Metric::Volumetric { quality: q }, &PARAMS);
             print!("Q {q}: {}  ", s.len());
         }
         println!();
         for n in [406, 257, 192] {
-            let b = budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap();
+            let b = budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]).unwrap();
             let u = uniform_with_count(es.height, n, PARAMS.first_layer);
             println!(
-                "3DBenchy at {n} layers: budget {:.4}, uniform {:.4}",
+                "3DBenchy at {n} layers: budget {:.5}, uniform {:.5}",
                 err(&es, &b),
                 err(&es, &u)
             );
         }
-        compare("3DBenchy", mesh, &[0.2, 0.5, 0.8]);
+        println!("| mesh | Q | layers | uniform | paper | budget | budget ms | budget+keep-bound | greedy lattice layers | fewest lattice layers |");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
+        compare("3DBenchy", mesh, QUALITIES);
     } else {
         println!("skipping 3DBenchy: ../shared/testdata is absent");
     }
@@ -104,11 +121,7 @@ fn main() {
         files.sort();
         for f in files {
             match varilayer::read_mesh(&f) {
-                Ok(m) => compare(
-                    f.file_name().unwrap().to_str().unwrap(),
-                    &m,
-                    &[0.2, 0.5, 0.8],
-                ),
+                Ok(m) => compare(f.file_name().unwrap().to_str().unwrap(), &m, QUALITIES),
                 Err(e) => println!("{}: {e}", f.display()),
             }
         }
@@ -123,7 +136,7 @@ fn budget_benchy(bencher: divan::Bencher, n: usize) {
     let Some(mesh) = benchy() else { return };
     bencher.bench(|| {
         let es = ErrorSurface::new(mesh);
-        budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap()
+        budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]).unwrap()
     });
 }
 
@@ -132,7 +145,7 @@ fn budget_benchy(bencher: divan::Bencher, n: usize) {
 fn budget_benchy_solve(bencher: divan::Bencher, n: usize) {
     let Some(mesh) = benchy() else { return };
     let es = ErrorSurface::new(mesh);
-    bencher.bench(|| budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap());
+    bencher.bench(|| budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]).unwrap());
 }
 
 /// Budget mode that also keeps the Q 0.5 bound.
@@ -141,7 +154,7 @@ fn budget_benchy_keep_bound(bencher: divan::Bencher, n: usize) {
     let Some(mesh) = benchy() else { return };
     let es = ErrorSurface::new(mesh);
     let q = Some(Metric::Volumetric { quality: 0.5 });
-    bencher.bench(|| budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, q, &[]));
+    bencher.bench(|| budget_stack(&es, &PARAMS, n, Lattice::default(), q, &[]));
 }
 
 /// The exact mean error of the paper's stack (the report's main figure).

@@ -46,8 +46,42 @@ use crate::report::{AreaProfile, ErrorSurface, Locator};
 use crate::slicing::SliceParams;
 use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
 
-/// The default lattice of layer tops when no printer Z step is given, mm.
+/// The default lattice step when no printer Z step is given, mm.
 pub const DEFAULT_LATTICE: f64 = 0.01;
+
+/// Where layer tops may lie.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lattice {
+    /// Tops on multiples of this, mm (from the object's bottom).
+    pub step: f64,
+    /// Also allow a top at the height of every horizontal facet, so a layer
+    /// boundary can reproduce a flat face exactly (as the paper's sweep does
+    /// by ending layers at facet bottoms). Off for a printer Z step, whose
+    /// grid is a hard constraint.
+    pub flats: bool,
+}
+
+impl Default for Lattice {
+    /// The 0.01 mm lattice plus the flats.
+    fn default() -> Self {
+        Lattice {
+            step: DEFAULT_LATTICE,
+            flats: true,
+        }
+    }
+}
+
+impl Lattice {
+    /// A printer's Z step as the lattice: multiples of `step` only.
+    pub fn z_step(step: f64) -> Self {
+        Lattice { step, flats: false }
+    }
+
+    /// The given z-step, or the default lattice with flats.
+    pub fn from_z_step(z_step: Option<f64>) -> Self {
+        z_step.map_or_else(Lattice::default, Lattice::z_step)
+    }
+}
 
 /// Lattice points closer than this to a fixed top are dropped: they would
 /// only make layers thinner than any printer's `h_min`.
@@ -185,13 +219,19 @@ impl Graph {
     fn build(
         surface: &ErrorSurface,
         params: &SliceParams,
-        step: f64,
+        lattice: Lattice,
         keep_bound: Option<&Metric>,
         fixed: &[FixedRun],
     ) -> Result<Graph, BudgetError> {
+        let step = lattice.step;
         if !(step >= 1e-4 && step.is_finite()) {
             return Err(BudgetError::BadLattice(step));
         }
+        let flats = if lattice.flats {
+            flat_levels(surface)
+        } else {
+            Vec::new()
+        };
         let top = surface.height;
         let first = params.first_layer;
         // As in the adaptive sweep, an object no taller than the first layer
@@ -210,18 +250,28 @@ impl Graph {
         let mut cursor = first;
         let free_segment = |positions: &mut Vec<f64>, nodes: &mut Vec<Node>, a: f64, b: f64| {
             let from = positions.len() - 1;
-            let k0 = ((a + END_GAP) / step).floor() as i64 + 1;
-            let mut k = k0.max(1);
+            let inside = |z: f64| z > a + END_GAP && z < b - END_GAP;
+            let mut f = flats.partition_point(|&z| z <= a + END_GAP);
+            let mut k = (((a + END_GAP) / step).floor() as i64 + 1).max(1);
             loop {
                 let z = k as f64 * step;
-                if z >= b - END_GAP {
-                    break;
+                let flat = flats.get(f).copied().filter(|&z| inside(z));
+                // Merge the lattice with the flats; a lattice point next to a flat yields to it.
+                match flat {
+                    Some(fz) if fz <= z + END_GAP => {
+                        positions.push(fz);
+                        f += 1;
+                        if z <= fz + END_GAP {
+                            k += 1;
+                        }
+                    }
+                    _ if inside(z) => {
+                        positions.push(z);
+                        k += 1;
+                    }
+                    _ => break,
                 }
-                if z > a + END_GAP {
-                    positions.push(z);
-                    nodes.push(Node::Free { from });
-                }
-                k += 1;
+                nodes.push(Node::Free { from });
             }
             positions.push(b);
             nodes.push(Node::Free { from });
@@ -443,6 +493,19 @@ impl Graph {
     }
 }
 
+/// Heights of the horizontal facets, ascending, one per flat (within the touch tolerance).
+fn flat_levels(surface: &ErrorSurface) -> Vec<f64> {
+    let mut levels: Vec<f64> = surface
+        .facets
+        .iter()
+        .filter(|f| f.is_horizontal())
+        .map(|f| f.level())
+        .collect();
+    levels.sort_unstable_by(f64::total_cmp);
+    levels.dedup_by(|b, a| *b - *a <= TOUCH_EPS);
+    levels
+}
+
 /// Least allowed height per elementary lattice interval and per lattice point,
 /// with the touch rule of [`crate::violations`]: a facet meets the layer
 /// `(a, b)` when `z_min < b − ε` and `z_max > a + ε`, i.e. when it meets one of
@@ -491,16 +554,20 @@ pub fn budget_stack(
     surface: &ErrorSurface,
     params: &SliceParams,
     layers: usize,
-    lattice: f64,
+    lattice: Lattice,
     keep_bound: Option<Metric>,
     fixed: &[FixedRun],
 ) -> Result<LayerStack, BudgetError> {
     let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
     if g.nodes.len() == 2 {
-        return single_layer(&g, layers, lattice);
+        return single_layer(&g, layers, lattice.step);
     }
-    let mut p = g.solve(Rank::FEWEST).ok_or_else(|| g.no_stack(lattice))?;
-    let mut q = g.solve(Rank::MOST).ok_or_else(|| g.no_stack(lattice))?;
+    let mut p = g
+        .solve(Rank::FEWEST)
+        .ok_or_else(|| g.no_stack(lattice.step))?;
+    let mut q = g
+        .solve(Rank::MOST)
+        .ok_or_else(|| g.no_stack(lattice.step))?;
     let wanted = layers.saturating_sub(1);
     if wanted < p.count() || wanted > q.count() {
         return Err(BudgetError::Count {
@@ -509,7 +576,7 @@ pub fn budget_stack(
             max: q.count() + 1,
             h_min: g.h_min,
             h_max: g.h_max,
-            step: lattice,
+            step: lattice.step,
         });
     }
     for _ in 0..200 {
@@ -545,7 +612,9 @@ pub fn budget_stack(
     // Not reached on Monge costs; kept so a rounding surprise degrades to slow, not wrong.
     #[cfg(test)]
     tests::FALLBACKS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let path = g.solve_exact(wanted).ok_or_else(|| g.no_stack(lattice))?;
+    let path = g
+        .solve_exact(wanted)
+        .ok_or_else(|| g.no_stack(lattice.step))?;
     Ok(g.stack(&path))
 }
 
@@ -555,13 +624,13 @@ pub fn exact_budget_stack(
     surface: &ErrorSurface,
     params: &SliceParams,
     layers: usize,
-    lattice: f64,
+    lattice: Lattice,
     keep_bound: Option<Metric>,
     fixed: &[FixedRun],
 ) -> Result<LayerStack, BudgetError> {
     let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
     if g.nodes.len() == 2 {
-        return single_layer(&g, layers, lattice);
+        return single_layer(&g, layers, lattice.step);
     }
     let path = g.solve_exact(layers.saturating_sub(1)).ok_or_else(|| {
         match (g.solve(Rank::FEWEST), g.solve(Rank::MOST)) {
@@ -571,9 +640,9 @@ pub fn exact_budget_stack(
                 max: q.count() + 1,
                 h_min: g.h_min,
                 h_max: g.h_max,
-                step: lattice,
+                step: lattice.step,
             },
-            _ => g.no_stack(lattice),
+            _ => g.no_stack(lattice.step),
         }
     })?;
     Ok(g.stack(&path))
@@ -588,14 +657,16 @@ pub fn fewest_layers_stack(
     surface: &ErrorSurface,
     params: &SliceParams,
     metric: &Metric,
-    lattice: f64,
+    lattice: Lattice,
     fixed: &[FixedRun],
 ) -> Result<LayerStack, BudgetError> {
     let g = Graph::build(surface, params, lattice, Some(metric), fixed)?;
     if g.nodes.len() == 2 {
         return Ok(LayerStack::from_tops(vec![g.pos(1)]));
     }
-    let p = g.solve(Rank::FEWEST).ok_or_else(|| g.no_stack(lattice))?;
+    let p = g
+        .solve(Rank::FEWEST)
+        .ok_or_else(|| g.no_stack(lattice.step))?;
     Ok(g.stack(&p))
 }
 
@@ -606,7 +677,7 @@ pub fn greedy_lattice_stack(
     surface: &ErrorSurface,
     params: &SliceParams,
     metric: &Metric,
-    lattice: f64,
+    lattice: Lattice,
     fixed: &[FixedRun],
 ) -> Result<LayerStack, BudgetError> {
     let g = Graph::build(surface, params, lattice, Some(metric), fixed)?;
@@ -629,7 +700,7 @@ pub fn greedy_lattice_stack(
         }
     }
     if !reach[1] {
-        return Err(g.no_stack(lattice));
+        return Err(g.no_stack(lattice.step));
     }
     let mut nodes = vec![1];
     while *nodes.last().unwrap() != last {
@@ -699,6 +770,10 @@ mod tests {
         first_layer: 0.2,
     };
     const STEP: f64 = 0.05;
+    const LAT: Lattice = Lattice {
+        step: STEP,
+        flats: true,
+    };
 
     /// How often [`budget_stack`] fell back to the count-constrained DP.
     pub(super) static FALLBACKS: std::sync::atomic::AtomicUsize =
@@ -726,15 +801,24 @@ mod tests {
 
     /// Every lattice stack, by depth-first search: tops on multiples of STEP
     /// (and the object's top), heights in range, the `run` kept as given.
-    fn all_stacks(height: f64, run: Option<&FixedRun>) -> Vec<Vec<f64>> {
-        let mut cands: Vec<f64> = (1..)
+    fn all_stacks(height: f64, flats: &[f64], run: Option<&FixedRun>) -> Vec<Vec<f64>> {
+        let lattice = (1..)
             .map(|k| k as f64 * STEP)
             .take_while(|&z| z < height - 1e-9)
+            .filter(|z| flats.iter().all(|f| (f - z).abs() > END_GAP));
+        let mut cands: Vec<f64> = lattice
+            .chain(
+                flats
+                    .iter()
+                    .copied()
+                    .filter(|&f| f > 1e-9 && f < height - 1e-9),
+            )
             .filter(|&z| z > PARAMS.first_layer + 1e-9)
             .filter(|&z| {
                 run.is_none_or(|r| z <= r.bottom + 1e-9 || z > r.tops.last().unwrap() + 1e-9)
             })
             .collect();
+        cands.sort_by(f64::total_cmp);
         cands.push(height);
         let mut out = Vec::new();
         let mut tops = vec![PARAMS.first_layer];
@@ -786,7 +870,7 @@ mod tests {
         let s = Surface::new(mesh);
         let mut any = vec![f64::INFINITY; 64];
         let mut bounded = vec![f64::INFINITY; 64];
-        for tops in all_stacks(es.height, run) {
+        for tops in all_stacks(es.height, &flat_levels(&es), run) {
             let stack = LayerStack::from_tops(tops);
             let e = es.mean_error(&stack).unwrap();
             let n = stack.len();
@@ -822,15 +906,15 @@ mod tests {
         for (table, bound) in [(&any, None), (&bounded, Some(Q))] {
             let Some(lo) = (0..64).find(|&n| table[n].is_finite()) else {
                 assert!(matches!(
-                    budget_stack(&es, &PARAMS, feasible[0], STEP, bound, &fixed),
+                    budget_stack(&es, &PARAMS, feasible[0], LAT, bound, &fixed),
                     Err(BudgetError::NoStack { .. })
                 ));
                 continue;
             };
             let hi = (0..64).rev().find(|&n| table[n].is_finite()).unwrap();
             for n in lo.saturating_sub(1)..=hi + 1 {
-                let fast = budget_stack(&es, &PARAMS, n, STEP, bound, &fixed);
-                let slow = exact_budget_stack(&es, &PARAMS, n, STEP, bound, &fixed);
+                let fast = budget_stack(&es, &PARAMS, n, LAT, bound, &fixed);
+                let slow = exact_budget_stack(&es, &PARAMS, n, LAT, bound, &fixed);
                 if !table[n].is_finite() {
                     assert!(
                         matches!(fast, Err(BudgetError::Count { min, max, .. }) if min == lo && max == hi),
@@ -857,9 +941,9 @@ mod tests {
                 }
             }
             if bound.is_some() {
-                let few = fewest_layers_stack(&es, &PARAMS, &Q, STEP, &fixed).unwrap();
+                let few = fewest_layers_stack(&es, &PARAMS, &Q, LAT, &fixed).unwrap();
                 assert_eq!(few.len(), lo, "fewest layers");
-                let greedy = greedy_lattice_stack(&es, &PARAMS, &Q, STEP, &fixed).unwrap();
+                let greedy = greedy_lattice_stack(&es, &PARAMS, &Q, LAT, &fixed).unwrap();
                 assert!(greedy.len() >= lo);
                 GREEDY_EXTRA.fetch_add(greedy.len() - lo, std::sync::atomic::Ordering::Relaxed);
                 let e = es.mean_error(&few).unwrap();
@@ -910,7 +994,7 @@ mod tests {
     fn bad_input_is_reported() {
         let es = ErrorSurface::new(&shapes::cuboid(2.0, 2.0, 2.0));
         assert_eq!(
-            budget_stack(&es, &PARAMS, 10, 0.0, None, &[]),
+            budget_stack(&es, &PARAMS, 10, Lattice::z_step(0.0), None, &[]),
             Err(BudgetError::BadLattice(0.0))
         );
         let overlap = [
@@ -924,18 +1008,18 @@ mod tests {
             },
         ];
         assert!(matches!(
-            budget_stack(&es, &PARAMS, 10, 0.01, None, &overlap),
+            budget_stack(&es, &PARAMS, 10, Lattice::default(), None, &overlap),
             Err(BudgetError::BadFixed { index: 2, .. })
         ));
         // A 0.25 mm object is one layer.
         let flat = ErrorSurface::new(&shapes::cuboid(2.0, 2.0, 0.25));
         assert_eq!(
-            budget_stack(&flat, &PARAMS, 1, 0.01, None, &[])
+            budget_stack(&flat, &PARAMS, 1, Lattice::default(), None, &[])
                 .unwrap()
                 .len(),
             1
         );
-        assert!(budget_stack(&flat, &PARAMS, 2, 0.01, None, &[]).is_err());
+        assert!(budget_stack(&flat, &PARAMS, 2, Lattice::default(), None, &[]).is_err());
         assert_eq!(budget_layer_count(0.5, 101), 51);
     }
 
@@ -944,7 +1028,7 @@ mod tests {
         let mesh = shapes::sphere(10.0, 48, 48);
         let es = ErrorSurface::new(&mesh);
         for n in [80, 120, 180] {
-            let b = budget_stack(&es, &PARAMS, n, 0.01, None, &[]).unwrap();
+            let b = budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]).unwrap();
             let u = crate::report::uniform_with_count(es.height, n, 0.2);
             let (eb, eu) = (es.mean_error(&b).unwrap(), es.mean_error(&u).unwrap());
             assert_eq!(b.len(), n);

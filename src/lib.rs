@@ -45,7 +45,7 @@ pub use surface::{Facet, Surface};
 // Stack report and budget mode (issue 7).
 pub use budget::{
     budget_layer_count, budget_stack, exact_budget_stack, fewest_layers_stack, fixed_runs,
-    greedy_lattice_stack, BudgetError, FixedRun, DEFAULT_LATTICE,
+    greedy_lattice_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
 };
 pub use report::{
     stack_figures, stack_report, uniform_with_count, AreaProfile, ErrorFacet, ErrorSurface,

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 use varilayer::{
     adaptive_stack, budget_layer_count, budget_stack, fewest_layers_stack, shapes, uniform_stack,
-    write_binary_stl, ErrorSurface, Mesh, Metric, SliceParams, Surface, DEFAULT_LATTICE,
+    write_binary_stl, ErrorSurface, Lattice, Mesh, Metric, SliceParams, Surface,
 };
 
 use crate::util::{bin, tempdir, testdata};
@@ -116,7 +116,7 @@ fn fewest_layers_keeps_the_bound() {
         &ErrorSurface::new(&mesh),
         &PARAMS,
         &metric,
-        DEFAULT_LATTICE,
+        Lattice::default(),
         &[],
     )
     .unwrap();
@@ -214,7 +214,7 @@ fn benchy_budget_beats_paper_and_uniform() {
         &PARAMS,
     );
     let n = paper.len();
-    let budget = budget_stack(&es, &PARAMS, n, DEFAULT_LATTICE, None, &[]).unwrap();
+    let budget = budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]).unwrap();
     assert_eq!(budget.len(), n);
     let uniform = varilayer::uniform_with_count(es.height, n, 0.2);
     let (eb, ep, eu) = (

@@ -5,7 +5,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 use varilayer::{
     budget_layer_count, budget_stack, fewest_layers_stack, uniform_stack, ErrorSurface, FixedRun,
-    LayerStack, Mesh, Metric, SliceParams, DEFAULT_LATTICE,
+    Lattice, LayerStack, Mesh, Metric, SliceParams,
 };
 
 /// Budget mode: the least mean volumetric error for a layer count, or the
@@ -78,7 +78,7 @@ impl BudgetArgs {
             return Ok(None);
         }
         let surface = ErrorSurface::new(mesh);
-        let lattice = z_step.unwrap_or(DEFAULT_LATTICE);
+        let lattice = Lattice::from_z_step(z_step);
         let stack = if self.fewest_layers {
             fewest_layers_stack(&surface, params, metric, lattice, fixed)?
         } else {
