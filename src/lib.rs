@@ -22,9 +22,12 @@
 //! ```
 
 mod mesh;
+// Stack report and budget mode (issue 7).
+mod budget;
 mod metric;
 pub mod numbers;
 mod recipe;
+mod report;
 pub mod shapes;
 mod slicing;
 mod stack;
@@ -66,4 +69,14 @@ pub use gcode::{
     gcode_layers, is_hook_run, options_from_env, regrade_bytes, regrade_file, write_atomically,
     EModeRule, GcodeError, GcodeLayer, HookEnv, LayerMarker, RegradeOptions, RegradeSummary,
     BGCODE_MAGIC, MAX_LINE,
+};
+
+// Stack report and budget mode (issue 7).
+pub use budget::{
+    budget_layer_count, budget_stack, exact_budget_stack, fewest_layers_stack, fixed_runs,
+    greedy_lattice_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
+};
+pub use report::{
+    stack_figures, stack_report, uniform_with_count, AreaProfile, ErrorFacet, ErrorSurface,
+    ReportError, StackFigures, StackReport, HORIZONTAL_EPS,
 };

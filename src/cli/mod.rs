@@ -1,10 +1,12 @@
 //! Subcommands, one file each; shared stack options in `stack_args`.
 
 mod apply;
+mod budget_args;
 mod layers;
-mod show;
 mod plot;
 mod regrade;
+mod report;
+mod show;
 mod stack_args;
 
 use std::process::ExitCode;
@@ -31,6 +33,8 @@ enum Cmd {
     Plot(plot::Args),
     /// Put every layer of finished G-code on the printer's Z step and rescale extrusion (in place without -o).
     Regrade(regrade::Args),
+    /// Report a stack: layer count, heights, bound violations and the exact mean volumetric error, next to a uniform stack with the same layer count.
+    Report(report::Args),
 }
 
 /// Runs the parsed command.
@@ -41,6 +45,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Show(a) => show::run(a),
         Cmd::Plot(a) => plot::run(a),
         Cmd::Regrade(a) => regrade::run(a),
+        Cmd::Report(a) => report::run(a),
     }
 }
 
