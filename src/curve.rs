@@ -435,7 +435,9 @@ impl<'a> BoundCap<'a> {
 struct CapSweep<'c, 'a> {
     cap: &'c BoundCap<'a>,
     next: usize,
-    active: Vec<usize>,
+    /// `(z_max, allowed)` of the facets crossing the sweep's z, kept by value
+    /// so the per-layer passes read one contiguous array.
+    active: Vec<(f64, f64)>,
 }
 
 impl<'c, 'a> CapSweep<'c, 'a> {
@@ -455,8 +457,8 @@ impl<'c, 'a> CapSweep<'c, 'a> {
         self.advance(z);
         let (f, allowed) = (self.cap.facets, &self.cap.allowed);
         let mut h = self.cap.h_max;
-        for &k in &self.active {
-            h = h.min(allowed[k]);
+        for &(_, a) in &self.active {
+            h = h.min(a);
         }
         // Half the touch tolerance: a layer ending there still only touches.
         let mut j = self.next;
@@ -472,12 +474,14 @@ impl<'c, 'a> CapSweep<'c, 'a> {
     /// Moves the sweep to layers starting at `z`: the active facets are
     /// those starting at or below `z` and ending above it.
     fn advance(&mut self, z: f64) {
-        let f = self.cap.facets;
+        let (f, allowed) = (self.cap.facets, &self.cap.allowed);
         while self.next < f.len() && f[self.next].z_min <= z {
-            self.active.push(self.next);
+            if f[self.next].z_max > z + TOUCH_EPS {
+                self.active.push((f[self.next].z_max, allowed[self.next]));
+            }
             self.next += 1;
         }
-        self.active.retain(|&k| f[k].z_max > z + TOUCH_EPS);
+        self.active.retain(|&(z_max, _)| z_max > z + TOUCH_EPS);
     }
 
     /// Whether the layer `[b, t]` respects every facet it crosses; the sweep
@@ -485,12 +489,13 @@ impl<'c, 'a> CapSweep<'c, 'a> {
     fn fits(&self, b: f64, t: f64) -> bool {
         let (f, allowed) = (self.cap.facets, &self.cap.allowed);
         let h = t - b;
-        let upcoming = (self.next..f.len()).take_while(|&k| f[k].z_min < t - TOUCH_EPS);
-        self.active.iter().copied().chain(upcoming).all(|k| {
-            f[k].z_min >= t - TOUCH_EPS
-                || f[k].z_max <= b + TOUCH_EPS
-                || h <= allowed[k] * (1.0 + 1e-12)
-        })
+        let fits = |a: f64| h <= a * (1.0 + 1e-12);
+        // Active facets start at or below b and end above it: they cross
+        // [b, t] unless the layer is thinner than the touch tolerance.
+        (t - b <= TOUCH_EPS || self.active.iter().all(|&(_, a)| fits(a)))
+            && (self.next..f.len())
+                .take_while(|&k| f[k].z_min < t - TOUCH_EPS)
+                .all(|k| f[k].z_max <= b + TOUCH_EPS || fits(allowed[k]))
     }
 }
 

@@ -284,14 +284,15 @@ pub fn plot_svg(p: &PlotInput) -> String {
     }
     let _ = writeln!(s, "</g>");
 
-    // The curve, sampled every pixel of z above the first layer.
+    // The curve as the layers see it (clamped to the printer's limits),
+    // sampled every pixel of z above the first layer.
     if let Some(c) = p.curve {
         let z0 = p.stack.tops.first().copied().unwrap_or(0.0).min(height);
         let n = plot_h.ceil() as usize;
         let mut pts = String::new();
         for i in 0..=n {
             let z = z0 + (height - z0) * i as f64 / n as f64;
-            let _ = write!(pts, "{},{} ", f(px(c.eval(z).max(0.0))), f(py(z)));
+            let _ = write!(pts, "{},{} ", f(px(p.limits.clamp(c.eval(z)))), f(py(z)));
         }
         let _ = writeln!(
             s,

@@ -44,11 +44,41 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         edits: &recipe.edits,
         silhouette: Some(&sil),
         limits: params.limits,
-        title: format!("{name}: {} layers", b.stack.len()),
+        title: title(&name, &recipe, b.stack.len()),
     });
     write_atomically(&a.output, svg.as_bytes())
         .with_context(|| format!("writing {}", a.output.display()))?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// `name: N layers (Q 0.5, 0.1–0.3 mm, smooth 2 mm, keep bound, Z step 0.04 mm)`.
+fn title(name: &str, r: &varilayer::Recipe, layers: usize) -> String {
+    use varilayer::numbers::trimmed;
+    let mut parts = vec![match (r.uniform, &r.metric) {
+        (Some(h), _) => format!("uniform {} mm", trimmed(h, 4)),
+        (None, Some(varilayer::Metric::Volumetric { quality })) => {
+            format!("Q {}", trimmed(*quality, 3))
+        }
+        (None, Some(varilayer::Metric::Cusp { c_max })) => {
+            format!("cusp {} mm", trimmed(*c_max, 4))
+        }
+        (None, Some(varilayer::Metric::Roughness { ra_um })) => {
+            format!("Ra {} µm", trimmed(*ra_um, 2))
+        }
+        (None, None) => String::new(),
+    }];
+    let l = r.params.limits;
+    parts.push(format!("{}–{} mm", trimmed(l.min, 4), trimmed(l.max, 4)));
+    if r.smoothing > 0.0 {
+        parts.push(format!("smooth {} mm", trimmed(r.smoothing, 3)));
+    }
+    if r.keep_bound {
+        parts.push("keep bound".into());
+    }
+    if let Some(s) = r.z_step {
+        parts.push(format!("Z step {} mm", trimmed(s, 6)));
+    }
+    format!("{name}: {layers} layers ({})", parts.join(", "))
 }
 
 /// Writes a temporary file next to `path`, then renames it over `path`, so a
