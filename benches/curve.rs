@@ -95,3 +95,11 @@ fn grade_to_0_04(b: Bencher) {
     let p = SliceParams::default();
     b.bench(|| grade(black_box(stack), 0.04, &p.limits).unwrap());
 }
+
+/// The keep-the-bound cap alone: each facet's allowed height.
+#[divan::bench]
+fn bound_cap_new(b: Bencher) {
+    let (surface, _) = setup();
+    let p = SliceParams::default();
+    b.bench(|| BoundCap::new(black_box(surface), &Q05, &p.limits));
+}

@@ -212,6 +212,45 @@ fn recipe_round_trips_through_json_and_rebuilds_the_same_stack() {
 }
 
 #[test]
+fn keep_bound_holds_on_many_shapes_and_yields_to_edits() {
+    let limits = SliceParams::default().limits;
+    let shapes = [
+        shapes::sphere(8.0, 40, 40),
+        shapes::cone(20.0, 12.0, 40),
+        shapes::fig6_tower(4.0, 0.8, 40),
+        shapes::merge(&[shapes::sphere(5.0, 24, 24), shapes::prism(3.0, 14.0, 24)]),
+    ];
+    for (i, mesh) in shapes.iter().enumerate() {
+        let surface = Surface::new(mesh);
+        for (s, step) in [
+            (0.7, None),
+            (2.5, None),
+            (4.0, Some(0.02)),
+            (1.0, Some(0.04)),
+        ] {
+            let b = build(&surface, &recipe(s, true, step, vec![])).unwrap();
+            let v = violations(&surface, &b.stack, &Q05, &limits);
+            assert_eq!(v.pairs, 0, "shape {i}, S={s}, step {step:?}: {v:?}");
+        }
+    }
+    // Inside an edit's range the user's value wins over the bound.
+    let surface = Surface::new(&shapes::sphere(10.0, 48, 48));
+    let edit = Edit::Linear {
+        from: 1.0,
+        to: 3.0,
+        h: 0.3,
+    };
+    let b = build(&surface, &recipe(2.0, true, None, vec![edit])).unwrap();
+    let thick = b
+        .stack
+        .layers()
+        .filter(|&(lo, hi)| lo >= 1.0 && hi < 3.0 && (hi - lo - 0.3).abs() < 1e-9)
+        .count();
+    assert!(thick >= 4, "{thick}");
+    assert!(violations(&surface, &b.stack, &Q05, &limits).pairs > 0);
+}
+
+#[test]
 fn graded_build_is_on_the_grid() {
     let surface = Surface::new(&shapes::sphere(10.0, 32, 48));
     let b = build(&surface, &recipe(2.0, true, Some(0.04), vec![])).unwrap();
