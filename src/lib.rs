@@ -21,6 +21,13 @@
 //! assert!((stack.top() - 10.0).abs() < 1e-9);
 //! ```
 
+// Binary G-code (.bgcode) reading and writing.
+mod bgcode;
+pub use bgcode::{
+    is_bgcode, map_gcode, read_bgcode, BgCode, BgcodeError, Block, BlockKind, ChecksumType,
+    Compression, GcodeEncoding,
+};
+
 mod mesh;
 mod metric;
 pub mod numbers;

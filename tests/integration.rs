@@ -3,6 +3,7 @@
 
 mod util;
 
+mod bgcode;
 mod core;
 mod curve;
 mod gcode;

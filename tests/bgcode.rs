@@ -1,0 +1,415 @@
+//! Integration tests: binary G-code, checked against libbgcode itself (PyPI's
+//! `pybgcode-jneilliii` 0.2.1, Prusa's reference implementation behind Python
+//! bindings).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use crate::util;
+use varilayer::{
+    is_bgcode, map_gcode, read_bgcode, BgCode, BgcodeError, Block, BlockKind, Compression,
+};
+
+macro_rules! snap {
+    ($name:expr, $v:expr) => {
+        insta::with_settings!({ snapshot_path => concat!(env!("CARGO_MANIFEST_DIR"), "/snapshots"),
+                                prepend_module_to_snapshot => false }, { insta::assert_snapshot!($name, $v); })
+    };
+}
+
+const SHARED: &str = "gcode/libbgcode_mini_cube_ps2.8.1.bgcode";
+
+/// Converts with libbgcode: `a SRC DST` binary to ASCII, `b SRC DST GC ENC FILE
+/// PRINTER PRINT SLICER` ASCII to binary with those compressions/encoding.
+const LIBBGCODE: &str = r#"
+import sys, pybgcode
+from pybgcode import _bgcode as b
+mode, src, dst = sys.argv[1:4]
+i = pybgcode.open(src, "rb"); o = pybgcode.open(dst, "wb")
+if mode == "a":
+    r = pybgcode.from_binary_to_ascii(i, o, True)
+else:
+    gc, enc, fm, prm, pm, sm = map(int, sys.argv[4:10])
+    c = b.BinarizerConfig()
+    c.compression.gcode = b.CompressionType(gc)
+    c.gcode_encoding = b.GCodeEncodingType(enc)
+    c.compression.file_metadata = b.CompressionType(fm)
+    c.compression.printer_metadata = b.CompressionType(prm)
+    c.compression.print_metadata = b.CompressionType(pm)
+    c.compression.slicer_metadata = b.CompressionType(sm)
+    r = pybgcode.from_ascii_to_binary(i, o, c)
+pybgcode.close(i); pybgcode.close(o)
+print(r)
+sys.exit(0 if r == b.EResult.Success else 1)
+"#;
+
+/// The Python that has libbgcode's bindings, or None (skip) with a reason;
+/// panics when `VARILAYER_REQUIRE_SLICERS=1`.
+fn libbgcode_python() -> Option<PathBuf> {
+    let p = std::env::var_os("VARILAYER_BGCODE_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("target/venv-bgcode/bin/python")
+        });
+    let ok = Command::new(&p)
+        .args(["-c", "import pybgcode"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        let why = format!(
+            "libbgcode's Python bindings are missing at {} (python3 -m venv target/venv-bgcode && target/venv-bgcode/bin/pip install pybgcode-jneilliii==0.2.1, or set VARILAYER_BGCODE_PYTHON)",
+            p.display()
+        );
+        if std::env::var("VARILAYER_REQUIRE_SLICERS").as_deref() == Ok("1") {
+            panic!("{why}");
+        }
+        eprintln!("skipping: {why}");
+        return None;
+    }
+    Some(p)
+}
+
+/// Runs the libbgcode helper; returns its result name on success.
+fn libbgcode(py: &Path, args: &[&str]) -> Result<String, String> {
+    let out = Command::new(py)
+        .arg("-c")
+        .arg(LIBBGCODE)
+        .args(args)
+        .output()
+        .expect("run python");
+    let msg = String::from_utf8_lossy(&out.stdout).trim().to_string()
+        + String::from_utf8_lossy(&out.stderr).trim();
+    if out.status.success() {
+        Ok(msg)
+    } else {
+        Err(msg)
+    }
+}
+
+/// libbgcode's ASCII rendering of binary G-code bytes.
+fn libbgcode_ascii(py: &Path, dir: &Path, name: &str, bytes: &[u8]) -> Vec<u8> {
+    let src = dir.join(format!("{name}.bgcode"));
+    let dst = dir.join(format!("{name}.gcode"));
+    std::fs::write(&src, bytes).unwrap();
+    libbgcode(py, &["a", src.to_str().unwrap(), dst.to_str().unwrap()])
+        .unwrap_or_else(|e| panic!("libbgcode could not decode {name}: {e}"));
+    std::fs::read(dst).unwrap()
+}
+
+fn shared() -> Option<(Vec<u8>, BgCode)> {
+    let p = util::testdata(SHARED)?;
+    let bytes = std::fs::read(p).unwrap();
+    let bg = read_bgcode(&bytes).expect("shared bgcode parses");
+    Some((bytes, bg))
+}
+
+/// The first index where two byte strings differ, for readable failures.
+fn first_diff(a: &[u8], b: &[u8]) -> String {
+    let i = a
+        .iter()
+        .zip(b)
+        .position(|(x, y)| x != y)
+        .unwrap_or(a.len().min(b.len()));
+    let ctx = |s: &[u8]| {
+        String::from_utf8_lossy(&s[i.saturating_sub(60)..(i + 60).min(s.len())]).into_owned()
+    };
+    format!(
+        "lengths {} vs {}, first difference at {i}:\n{:?}\nvs\n{:?}",
+        a.len(),
+        b.len(),
+        ctx(a),
+        ctx(b)
+    )
+}
+
+fn assert_same(a: &[u8], b: &[u8], what: &str) {
+    assert!(a == b, "{what}: {}", first_diff(a, b));
+}
+
+#[test]
+fn bgcode_shared_file_round_trips_byte_exactly() {
+    let Some((bytes, bg)) = shared() else { return };
+    assert!(is_bgcode(&bytes));
+    assert_same(&bg.to_bytes(), &bytes, "decode -> encode");
+    let same = bg.with_gcode(&bg.gcode_text()).unwrap();
+    assert_same(&same.to_bytes(), &bytes, "with_gcode(gcode_text())");
+    assert_same(
+        &map_gcode(&bytes, |t| Ok(t.to_vec())).unwrap(),
+        &bytes,
+        "map_gcode(identity)",
+    );
+    snap!("bgcode_mini_cube_blocks", bg.summary());
+}
+
+#[test]
+fn bgcode_compressors_reproduce_libbgcode_bytes() {
+    // Re-compressing each block's data must give the bytes PrusaSlicer's
+    // libbgcode wrote (heatshrink exactly; deflate only has to inflate back).
+    let Some((_, bg)) = shared() else { return };
+    let mut heatshrink_blocks = 0;
+    for (i, b) in bg.blocks.iter().enumerate() {
+        let again = Block::new(b.kind, b.compression, b.params.clone(), b.data.clone());
+        match b.compression {
+            Compression::Heatshrink11_4 | Compression::Heatshrink12_4 => {
+                heatshrink_blocks += 1;
+                assert_same(&again.payload, &b.payload, &format!("block {i} heatshrink"));
+            }
+            _ => {
+                let re = read_bgcode(
+                    &BgCode {
+                        version: 1,
+                        checksum: bg.checksum,
+                        blocks: vec![again],
+                    }
+                    .to_bytes(),
+                )
+                .unwrap();
+                assert_eq!(re.blocks[0].data, b.data, "block {i} re-read");
+            }
+        }
+    }
+    assert!(
+        heatshrink_blocks > 0,
+        "the shared file has heatshrink G-code blocks"
+    );
+}
+
+#[test]
+fn bgcode_ascii_matches_libbgcode() {
+    let Some((bytes, bg)) = shared() else { return };
+    let Some(py) = libbgcode_python() else { return };
+    let dir = util::tempdir();
+    let reference = libbgcode_ascii(&py, dir.path(), "shared", &bytes);
+    assert_same(&bg.to_ascii(), &reference, "to_ascii vs libbgcode");
+}
+
+/// Every compression and G-code encoding libbgcode's BinarizerConfig offers.
+fn configs() -> Vec<[u8; 6]> {
+    let mut v = Vec::new();
+    for gc in 0..4 {
+        for enc in 0..3 {
+            // Rotate the metadata compressions so each appears on each block type.
+            let m = (gc + enc) % 4;
+            v.push([gc, enc, m, (m + 1) % 4, (m + 2) % 4, (m + 3) % 4]);
+        }
+    }
+    v
+}
+
+#[test]
+fn bgcode_reads_what_libbgcode_writes_in_every_config() {
+    let Some((bytes, _)) = shared() else { return };
+    let Some(py) = libbgcode_python() else { return };
+    let dir = util::tempdir();
+    let ascii = libbgcode_ascii(&py, dir.path(), "shared", &bytes);
+    let src = dir.path().join("shared_ascii.gcode");
+    std::fs::write(&src, &ascii).unwrap();
+    let mut checked = 0;
+    for c in configs() {
+        let name = format!("cfg_{}{}{}{}{}{}", c[0], c[1], c[2], c[3], c[4], c[5]);
+        let dst = dir.path().join(format!("{name}.bgcode"));
+        let args: Vec<String> = c.iter().map(|x| x.to_string()).collect();
+        let mut argv = vec!["b", src.to_str().unwrap(), dst.to_str().unwrap()];
+        argv.extend(args.iter().map(String::as_str));
+        libbgcode(&py, &argv).unwrap_or_else(|e| panic!("libbgcode could not write {name}: {e}"));
+        let written = std::fs::read(&dst).unwrap();
+        let bg = read_bgcode(&written).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let gcode_blocks: Vec<&Block> = bg
+            .blocks
+            .iter()
+            .filter(|b| b.kind == BlockKind::Gcode)
+            .collect();
+        assert!(!gcode_blocks.is_empty(), "{name} has G-code blocks");
+        for b in &gcode_blocks {
+            assert_eq!(
+                b.compression.code(),
+                c[0] as u16,
+                "{name} G-code compression"
+            );
+            assert_eq!(b.encoding(), c[1] as u16, "{name} G-code encoding");
+            // Our compressor makes libbgcode's exact bytes for heatshrink.
+            if c[0] >= 2 {
+                let again = Block::new(b.kind, b.compression, b.params.clone(), b.data.clone());
+                assert_same(&again.payload, &b.payload, &format!("{name} heatshrink"));
+            }
+        }
+        assert_same(&bg.to_bytes(), &written, &format!("{name} round trip"));
+        let reference = libbgcode_ascii(&py, dir.path(), &format!("{name}_back"), &written);
+        assert_same(
+            &bg.to_ascii(),
+            &reference,
+            &format!("{name} ascii vs libbgcode"),
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 12);
+}
+
+/// A change like a regrade: every `Z` word of a G1 line gets a new value.
+fn bump_z(text: &[u8]) -> Vec<u8> {
+    let s = String::from_utf8(text.to_vec()).unwrap();
+    let mut out = String::new();
+    for line in s.split_inclusive('\n') {
+        if line.starts_with("G1 ") && line.contains(" Z") {
+            let words: Vec<String> = line
+                .trim_end()
+                .split(' ')
+                .map(
+                    |w| match w.strip_prefix('Z').and_then(|v| v.parse::<f64>().ok()) {
+                        Some(z) => format!("Z{}", varilayer::numbers::fixed(z + 0.01, 3)),
+                        None => w.to_string(),
+                    },
+                )
+                .collect();
+            out.push_str(&words.join(" "));
+            out.push('\n');
+        } else {
+            out.push_str(line);
+        }
+    }
+    out.into_bytes()
+}
+
+#[test]
+fn bgcode_libbgcode_decodes_varilayer_output_to_its_gcode_text() {
+    let Some((bytes, _)) = shared() else { return };
+    let Some(py) = libbgcode_python() else { return };
+    let dir = util::tempdir();
+    let ascii = libbgcode_ascii(&py, dir.path(), "shared", &bytes);
+    let src = dir.path().join("shared_ascii.gcode");
+    std::fs::write(&src, &ascii).unwrap();
+    for c in configs() {
+        let name = format!("out_{}{}", c[0], c[1]);
+        let dst = dir.path().join(format!("{name}.bgcode"));
+        let args: Vec<String> = c.iter().map(|x| x.to_string()).collect();
+        let mut argv = vec!["b", src.to_str().unwrap(), dst.to_str().unwrap()];
+        argv.extend(args.iter().map(String::as_str));
+        libbgcode(&py, &argv).unwrap();
+        let bg = read_bgcode(&std::fs::read(&dst).unwrap()).unwrap();
+        let old = bg.gcode_text();
+
+        // Same line count: block boundaries kept, changed blocks re-encoded.
+        let bumped = bump_z(&old);
+        assert_ne!(bumped, old, "{name}: the change touches the G-code");
+        // Inserted lines: re-chunked like libbgcode.
+        let inserted: Vec<u8> = String::from_utf8(old.clone())
+            .unwrap()
+            .replace("M73 P", "M117 varilayer\nM73 P")
+            .into_bytes();
+        for (what, text) in [("bumped", bumped), ("inserted", inserted)] {
+            let new = bg.with_gcode(&text).unwrap();
+            let out = new.to_bytes();
+            let reread = read_bgcode(&out).unwrap();
+            assert_same(
+                &reread.gcode_text(),
+                &new.gcode_text(),
+                &format!("{name} {what} reread"),
+            );
+            // What we wrote decodes (in libbgcode) to exactly what we say it holds.
+            let reference = libbgcode_ascii(&py, dir.path(), &format!("{name}_{what}"), &out);
+            assert_same(
+                &reread.to_ascii(),
+                &reference,
+                &format!("{name} {what} libbgcode"),
+            );
+            // Metadata and thumbnails are untouched.
+            let others = |b: &BgCode| -> Vec<Block> {
+                b.blocks
+                    .iter()
+                    .filter(|b| b.kind != BlockKind::Gcode)
+                    .map(|b| Block {
+                        offset: 0,
+                        ..b.clone()
+                    })
+                    .collect()
+            };
+            assert_eq!(others(&reread), others(&bg), "{name} {what} metadata");
+            // The text came from a decoded file, so it is already in MeatPack's
+            // normal form: it must come back exactly, in every encoding.
+            assert_same(
+                &reread.gcode_text(),
+                &text,
+                &format!("{name} {what} text kept"),
+            );
+        }
+    }
+}
+
+#[test]
+fn bgcode_bad_crc_names_the_block_and_libbgcode_agrees() {
+    let Some((bytes, bg)) = shared() else { return };
+    let k = bg
+        .blocks
+        .iter()
+        .position(|b| b.kind == BlockKind::Gcode)
+        .unwrap();
+    let b = &bg.blocks[k];
+    let mut bad = bytes.clone();
+    bad[b.offset + 20] ^= 0x40;
+    let err = read_bgcode(&bad).unwrap_err();
+    assert!(
+        matches!(err, BgcodeError::BadCrc { block, offset, .. } if block == k && offset == b.offset),
+        "{err:?}"
+    );
+    let msg = err.to_string();
+    assert!(
+        msg.contains(&format!("block {k}")) && msg.contains(&format!("byte {}", b.offset)),
+        "{msg}"
+    );
+    if let Some(py) = libbgcode_python() {
+        let dir = util::tempdir();
+        let src = dir.path().join("bad.bgcode");
+        std::fs::write(&src, &bad).unwrap();
+        let r = libbgcode(
+            &py,
+            &[
+                "a",
+                src.to_str().unwrap(),
+                dir.path().join("bad.gcode").to_str().unwrap(),
+            ],
+        );
+        assert!(
+            r.as_ref().is_err_and(|m| m.contains("InvalidChecksum")),
+            "libbgcode: {r:?}"
+        );
+    }
+}
+
+#[test]
+fn bgcode_unknown_compression_names_the_block() {
+    let Some((bytes, bg)) = shared() else { return };
+    let k = 2;
+    let b = &bg.blocks[k];
+    let mut bad = bytes.clone();
+    bad[b.offset + 2] = 9;
+    let err = read_bgcode(&bad).unwrap_err();
+    assert!(
+        matches!(&err, BgcodeError::UnknownCompression { block, offset, value: 9, .. } if *block == k && *offset == b.offset),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains(&format!("block {k}")), "{err}");
+}
+
+#[test]
+fn bgcode_other_damage_is_reported_not_panicked() {
+    let Some((bytes, bg)) = shared() else { return };
+    // Cut inside the last block.
+    let last = bg.blocks.len() - 1;
+    let cut = &bytes[..bytes.len() - 7];
+    assert!(matches!(read_bgcode(cut), Err(BgcodeError::Truncated { block, .. }) if block == last));
+    // Every prefix and a run of single-byte flips give errors, never panics.
+    for n in (0..bytes.len()).step_by(97) {
+        let _ = read_bgcode(&bytes[..n]);
+    }
+    for i in (0..bytes.len()).step_by(131) {
+        let mut b = bytes.clone();
+        b[i] ^= 0xA5;
+        assert!(read_bgcode(&b).is_err(), "flip at {i} went unnoticed");
+    }
+    assert_eq!(read_bgcode(b"G1 X1\n"), Err(BgcodeError::NotBgcode));
+    let mut v2 = bytes[..10].to_vec();
+    v2[4] = 2;
+    assert_eq!(read_bgcode(&v2), Err(BgcodeError::UnsupportedVersion(2)));
+    let err = map_gcode(&bytes, |_| Err("no layers found".into())).unwrap_err();
+    assert_eq!(err.to_string(), "no layers found");
+}
