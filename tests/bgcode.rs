@@ -8,6 +8,7 @@ use std::process::Command;
 use crate::util;
 use varilayer::{
     is_bgcode, map_gcode, read_bgcode, BgCode, BgcodeError, Block, BlockKind, Compression,
+    GcodeEncoding,
 };
 
 macro_rules! snap {
@@ -412,4 +413,108 @@ fn bgcode_other_damage_is_reported_not_panicked() {
     assert_eq!(read_bgcode(&v2), Err(BgcodeError::UnsupportedVersion(2)));
     let err = map_gcode(&bytes, |_| Err("no layers found".into())).unwrap_err();
     assert_eq!(err.to_string(), "no layers found");
+}
+
+/// A many-block file written by libbgcode from the larger shared G-code.
+fn many_blocks(py: &Path, dir: &Path, cfg: [u8; 6]) -> Option<BgCode> {
+    let src = util::testdata("gcode/libbgcode_mini_cube_a_prusaslicer260.gcode")?;
+    let dst = dir.join("many.bgcode");
+    let args: Vec<String> = cfg.iter().map(|x| x.to_string()).collect();
+    let mut argv = vec!["b", src.to_str().unwrap(), dst.to_str().unwrap()];
+    argv.extend(args.iter().map(String::as_str));
+    libbgcode(py, &argv).unwrap();
+    Some(read_bgcode(&std::fs::read(dst).unwrap()).unwrap())
+}
+
+fn gcode_blocks(bg: &BgCode) -> Vec<&Block> {
+    bg.blocks
+        .iter()
+        .filter(|b| b.kind == BlockKind::Gcode)
+        .collect()
+}
+
+#[test]
+fn bgcode_rechunking_follows_libbgcode_block_size() {
+    let Some(py) = libbgcode_python() else { return };
+    let dir = util::tempdir();
+    // Plain text blocks hold the original lines, so re-chunking the same text
+    // plus one line must rebuild every block but the last exactly.
+    let Some(bg) = many_blocks(&py, dir.path(), [3, 0, 0, 0, 1, 1]) else {
+        return;
+    };
+    let old = gcode_blocks(&bg);
+    assert!(old.len() > 5, "{} G-code blocks", old.len());
+    let mut text = bg.gcode_text();
+    text.extend(b"M117 done\n");
+    let new = bg.with_gcode(&text).unwrap();
+    let new_blocks = gcode_blocks(&new);
+    assert_eq!(new_blocks.len(), old.len());
+    for (i, (a, b)) in old.iter().zip(&new_blocks).enumerate().take(old.len() - 1) {
+        assert_same(&b.payload, &a.payload, &format!("block {i}"));
+    }
+    assert_ne!(
+        new_blocks.last().unwrap().payload,
+        old.last().unwrap().payload
+    );
+}
+
+#[test]
+fn bgcode_same_line_count_keeps_untouched_blocks_verbatim() {
+    let Some(py) = libbgcode_python() else { return };
+    let dir = util::tempdir();
+    let Some(bg) = many_blocks(&py, dir.path(), [3, 2, 0, 0, 1, 1]) else {
+        return;
+    };
+    let old = gcode_blocks(&bg);
+    assert!(old.len() > 5);
+    // Change one line in the middle block only.
+    let mid = old.len() / 2;
+    let before: usize = old[..mid]
+        .iter()
+        .map(|b| b.gcode_text().unwrap().len())
+        .sum();
+    let mut text = bg.gcode_text();
+    let nl = before + text[before..].iter().position(|&c| c == b'\n').unwrap();
+    text.splice(before..nl, b"G1 Z7.77 F720".iter().copied());
+    let new = bg.with_gcode(&text).unwrap();
+    let new_blocks = gcode_blocks(&new);
+    assert_eq!(new_blocks.len(), old.len());
+    for (i, (a, b)) in old.iter().zip(&new_blocks).enumerate() {
+        assert_eq!(
+            a.payload == b.payload,
+            i != mid,
+            "block {i} kept iff untouched"
+        );
+    }
+    let out = new.to_bytes();
+    let reference = libbgcode_ascii(&py, dir.path(), "mid", &out);
+    assert_same(
+        &read_bgcode(&out).unwrap().to_ascii(),
+        &reference,
+        "libbgcode view",
+    );
+    assert!(String::from_utf8_lossy(&reference).contains("\nG1 Z7.77 F720\n"));
+}
+
+#[test]
+fn bgcode_meatpack_encoder_reproduces_libbgcode_bytes() {
+    let Some(py) = libbgcode_python() else { return };
+    let dir = util::tempdir();
+    // libbgcode chunks the original lines the same way whatever the encoding,
+    // so plain block i holds the text that MeatPack block i encodes.
+    let Some(plain) = many_blocks(&py, dir.path(), [0, 0, 0, 0, 0, 0]) else {
+        return;
+    };
+    for (enc, encoding) in [
+        (1, GcodeEncoding::MeatPack),
+        (2, GcodeEncoding::MeatPackComments),
+    ] {
+        let packed = many_blocks(&py, dir.path(), [0, enc, 0, 0, 0, 0]).unwrap();
+        let (a, b) = (gcode_blocks(&plain), gcode_blocks(&packed));
+        assert_eq!(a.len(), b.len());
+        for (i, (p, m)) in a.iter().zip(&b).enumerate() {
+            let ours = Block::gcode(&p.data, Compression::None, encoding);
+            assert_same(&ours.data, &m.data, &format!("encoding {enc} block {i}"));
+        }
+    }
 }
