@@ -5,6 +5,7 @@ mod util;
 
 mod bgcode;
 mod core;
+mod cura;
 mod curve;
 mod gcode;
 mod threemf;
