@@ -164,7 +164,7 @@ pub(crate) fn decode(src: &[u8]) -> Vec<u8> {
     let mut signals = 0usize;
     let mut cmd_active = false;
     for &b in src {
-        let mut chars: Vec<u8> = Vec::with_capacity(2);
+        let mut chars = Chars::default();
         if b == SIGNAL {
             if signals > 0 {
                 cmd_active = true;
@@ -182,7 +182,7 @@ pub(crate) fn decode(src: &[u8]) -> Vec<u8> {
             }
             raw.rx(b, &mut chars);
         }
-        for c in chars {
+        for &c in chars.as_slice() {
             let at_line_start = out.last().is_none_or(|&p| p == b'\n');
             let mut new_line = false;
             if c == b'G' && at_line_start {
@@ -201,6 +201,24 @@ pub(crate) fn decode(src: &[u8]) -> Vec<u8> {
         }
     }
     out
+}
+
+/// Up to two characters produced by one input byte.
+#[derive(Default)]
+struct Chars {
+    buf: [u8; 2],
+    n: usize,
+}
+
+impl Chars {
+    fn push(&mut self, c: u8) {
+        self.buf[self.n] = c;
+        self.n += 1;
+    }
+
+    fn as_slice(&self) -> &[u8] {
+        &self.buf[..self.n]
+    }
 }
 
 /// The byte-level MeatPack state machine (before the space/newline clean-up).
@@ -225,7 +243,7 @@ impl Rawer {
         }
     }
 
-    fn rx(&mut self, b: u8, out: &mut Vec<u8>) {
+    fn rx(&mut self, b: u8, out: &mut Chars) {
         if !self.packing {
             out.push(b);
             return;
