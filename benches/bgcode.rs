@@ -17,9 +17,11 @@ fn testdata(rel: &str) -> Option<Vec<u8>> {
     .ok()
 }
 
-/// (file bytes, parsed file, its G-code text with one changed line per block).
-fn input() -> &'static Option<(Vec<u8>, BgCode, Vec<u8>)> {
-    static INPUT: OnceLock<Option<(Vec<u8>, BgCode, Vec<u8>)>> = OnceLock::new();
+/// File bytes, the parsed file, and its G-code text with every `G1 Z` changed.
+type Input = (Vec<u8>, BgCode, Vec<u8>);
+
+fn input() -> &'static Option<Input> {
+    static INPUT: OnceLock<Option<Input>> = OnceLock::new();
     INPUT.get_or_init(|| {
         let shell = read_bgcode(&testdata("gcode/libbgcode_mini_cube_ps2.8.1.bgcode")?).ok()?;
         let text = testdata("gcode/libbgcode_mini_cube_a_prusaslicer260.gcode")?;
