@@ -38,6 +38,17 @@ class VarilayerError(RuntimeError):
     """The regrade failed; Cura logs this and keeps the G-code unchanged."""
 
 
+def notify(text: str) -> None:
+    """Shows `text` in Cura's message area; best effort (Cura itself only
+    writes a script's exception to cura.log)."""
+    try:
+        from UM.Message import Message
+
+        Message(text, title="Varilayer regrade").show()
+    except Exception:  # no GUI (tests, command line): the exception still says why
+        pass
+
+
 def find_varilayer(setting: str) -> Optional[str]:
     """Where the binary is: the script's setting, then $VARILAYER, then PATH,
     then the usual `cargo install` location."""
@@ -163,15 +174,21 @@ class VarilayerRegrade(Script):
         z_step = float(self.getSettingValueByKey("z_step"))
         exe = find_varilayer(self.getSettingValueByKey("varilayer_path") or "")
         if exe is None:
-            raise VarilayerError(
+            message = (
                 "varilayer was not found: set 'varilayer binary' in the script's "
                 "settings, set VARILAYER, or put varilayer on PATH"
             )
+            notify(message)
+            raise VarilayerError(message)
         extra = (self.getSettingValueByKey("extra_args") or "").split()
         marker = ";VARILAYER_CHUNK " + uuid.uuid4().hex
         text, added = join_chunks(data, marker)
-        regraded = regrade_text(text, exe, z_step, extra, timeout=600)
-        result = split_chunks(regraded, marker, added)
+        try:
+            regraded = regrade_text(text, exe, z_step, extra, timeout=600)
+            result = split_chunks(regraded, marker, added)
+        except VarilayerError as e:
+            notify(str(e) + " The G-code was saved without regrading.")
+            raise
         if Logger is not None:
             Logger.log("i", "VarilayerRegrade: %d chunks regraded to a %s mm lattice", len(result), z_step)
         return result

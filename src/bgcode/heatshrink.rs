@@ -251,4 +251,14 @@ mod tests {
             Err(DecodeError::TooShort { expected: 100, .. })
         ));
     }
+
+    proptest::proptest! {
+        #[test]
+        fn any_bytes_round_trip(data in proptest::collection::vec(0u8..8, 0..3000), big in proptest::bool::ANY) {
+            // A small alphabet makes long matches, zeros and window wrap-around likely.
+            let p = if big { P12 } else { P11 };
+            let c = compress(&data, p);
+            proptest::prop_assert_eq!(decompress(&c, p, data.len()).unwrap(), data);
+        }
+    }
 }

@@ -319,4 +319,18 @@ mod tests {
         let once = decode(&encode(text, true));
         assert_eq!(decode(&encode(&once, true)), once);
     }
+
+    proptest::proptest! {
+        #[test]
+        fn normal_form_is_a_fixed_point(
+            // Lines start with a word: a whitespace-only first line decodes to a
+            // lone newline (libbgcode does the same), which re-encoding drops.
+            lines in proptest::collection::vec("(G1|G0|M104|;|G92|T0)[ XYZEFSxe0-9.;-]{0,30}", 0..40),
+            keep in proptest::bool::ANY,
+        ) {
+            let text: String = lines.iter().map(|l| format!("{l}\n")).collect();
+            let once = decode(&encode(text.as_bytes(), keep));
+            proptest::prop_assert_eq!(decode(&encode(&once, keep)), once);
+        }
+    }
 }
