@@ -312,12 +312,13 @@ fn cura_regrade_keeps_layer_chunks_and_puts_layers_on_the_lattice() {
     assert_eq!(r["ok"], true, "{r}");
     let out = strings(&r);
     assert_eq!(out.len(), chunks.len());
+    // Chunks that start with a marker comment (";LAYER:n", ";FLAVOR:") still
+    // do; G-code lines may legitimately change (absolute E is rescaled).
     for (a, b) in chunks.iter().zip(&out) {
-        assert_eq!(
-            a.lines().next(),
-            b.lines().next(),
-            "chunks start where they did"
-        );
+        let first = a.lines().next().unwrap_or("");
+        if first.starts_with(';') {
+            assert_eq!(Some(first), b.lines().next(), "chunks start where they did");
+        }
     }
     // Same result as running the hook command on the whole file.
     let direct = dir.path().join("direct.gcode");
