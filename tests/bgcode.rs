@@ -87,6 +87,15 @@ fn libbgcode(py: &Path, args: &[&str]) -> Result<String, String> {
     }
 }
 
+/// libbgcode's `from_ascii_to_binary` of `src` into `dst` with `cfg` =
+/// [G-code compression, G-code encoding, file, printer, print, slicer metadata compression].
+fn libbgcode_binarize(py: &Path, src: &Path, dst: &Path, cfg: [u8; 6]) {
+    let args: Vec<String> = cfg.iter().map(|x| x.to_string()).collect();
+    let mut argv = vec!["b", src.to_str().unwrap(), dst.to_str().unwrap()];
+    argv.extend(args.iter().map(String::as_str));
+    libbgcode(py, &argv).unwrap_or_else(|e| panic!("libbgcode could not write {cfg:?}: {e}"));
+}
+
 /// libbgcode's ASCII rendering of binary G-code bytes.
 fn libbgcode_ascii(py: &Path, dir: &Path, name: &str, bytes: &[u8]) -> Vec<u8> {
     let src = dir.join(format!("{name}.bgcode"));
@@ -209,10 +218,7 @@ fn bgcode_reads_what_libbgcode_writes_in_every_config() {
     for c in configs() {
         let name = format!("cfg_{}{}{}{}{}{}", c[0], c[1], c[2], c[3], c[4], c[5]);
         let dst = dir.path().join(format!("{name}.bgcode"));
-        let args: Vec<String> = c.iter().map(|x| x.to_string()).collect();
-        let mut argv = vec!["b", src.to_str().unwrap(), dst.to_str().unwrap()];
-        argv.extend(args.iter().map(String::as_str));
-        libbgcode(&py, &argv).unwrap_or_else(|e| panic!("libbgcode could not write {name}: {e}"));
+        libbgcode_binarize(&py, &src, &dst, c);
         let written = std::fs::read(&dst).unwrap();
         let bg = read_bgcode(&written).unwrap_or_else(|e| panic!("{name}: {e}"));
         let gcode_blocks: Vec<&Block> = bg
@@ -282,10 +288,7 @@ fn bgcode_libbgcode_decodes_varilayer_output_to_its_gcode_text() {
     for c in configs() {
         let name = format!("out_{}{}", c[0], c[1]);
         let dst = dir.path().join(format!("{name}.bgcode"));
-        let args: Vec<String> = c.iter().map(|x| x.to_string()).collect();
-        let mut argv = vec!["b", src.to_str().unwrap(), dst.to_str().unwrap()];
-        argv.extend(args.iter().map(String::as_str));
-        libbgcode(&py, &argv).unwrap();
+        libbgcode_binarize(&py, &src, &dst, c);
         let bg = read_bgcode(&std::fs::read(&dst).unwrap()).unwrap();
         let old = bg.gcode_text();
 
@@ -407,6 +410,27 @@ fn bgcode_other_damage_is_reported_not_panicked() {
         b[i] ^= 0xA5;
         assert!(read_bgcode(&b).is_err(), "flip at {i} went unnoticed");
     }
+    // A damaged size field (with a matching CRC) is an error, not a 4 GiB allocation.
+    let k = bg
+        .blocks
+        .iter()
+        .position(|b| b.kind == BlockKind::Gcode)
+        .unwrap();
+    let o = bg.blocks[k].offset;
+    let mut huge = bytes.clone();
+    huge[o + 4..o + 8].copy_from_slice(&u32::MAX.to_le_bytes());
+    let crc_at = o + 12 + 2 + bg.blocks[k].payload.len();
+    let crc = crc32_reference(&huge[o..crc_at]);
+    huge[crc_at..crc_at + 4].copy_from_slice(&crc.to_le_bytes());
+    let err = read_bgcode(&huge).unwrap_err();
+    assert!(
+        matches!(err, BgcodeError::Decompress { block, .. } if block == k),
+        "{err:?}"
+    );
+    assert!(
+        err.to_string().contains("heatshrink data expands to"),
+        "{err}"
+    );
     assert_eq!(read_bgcode(b"G1 X1\n"), Err(BgcodeError::NotBgcode));
     let mut v2 = bytes[..10].to_vec();
     v2[4] = 2;
@@ -419,10 +443,7 @@ fn bgcode_other_damage_is_reported_not_panicked() {
 fn many_blocks(py: &Path, dir: &Path, cfg: [u8; 6]) -> Option<BgCode> {
     let src = util::testdata("gcode/libbgcode_mini_cube_a_prusaslicer260.gcode")?;
     let dst = dir.join("many.bgcode");
-    let args: Vec<String> = cfg.iter().map(|x| x.to_string()).collect();
-    let mut argv = vec!["b", src.to_str().unwrap(), dst.to_str().unwrap()];
-    argv.extend(args.iter().map(String::as_str));
-    libbgcode(py, &argv).unwrap();
+    libbgcode_binarize(py, &src, &dst, cfg);
     Some(read_bgcode(&std::fs::read(dst).unwrap()).unwrap())
 }
 
@@ -517,4 +538,20 @@ fn bgcode_meatpack_encoder_reproduces_libbgcode_bytes() {
             assert_same(&ours.data, &m.data, &format!("encoding {enc} block {i}"));
         }
     }
+}
+
+/// CRC32 (IEEE), written out here so the test does not trust the code under test.
+fn crc32_reference(data: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in data {
+        crc ^= b as u32;
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
 }

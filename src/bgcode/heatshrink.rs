@@ -29,7 +29,9 @@ pub(crate) enum DecodeError {
 
 /// Expands `input` to exactly `expected` bytes.
 pub(crate) fn decompress(input: &[u8], p: Params, expected: usize) -> Result<Vec<u8>, DecodeError> {
-    let mut out: Vec<u8> = Vec::with_capacity(expected);
+    // A back-reference of 17 bits yields at most 16 bytes, so the data bounds
+    // the output; a damaged size field must not make us reserve gigabytes.
+    let mut out: Vec<u8> = Vec::with_capacity(expected.min(input.len() * 8 + 16));
     let mut bits = BitReader::new(input);
     while let Some(tag) = bits.take(1) {
         if tag == 1 {

@@ -37,6 +37,9 @@ pub const VERSION: u32 = 1;
 /// take its text past this many bytes (`Binarizer::m_gcode_cache_size`).
 pub const GCODE_BLOCK_TEXT_SIZE: usize = 65536;
 
+/// The most a block's declared size may make us reserve up front.
+const RESERVE_LIMIT: usize = 64 << 20;
+
 /// Whether `bytes` is binary G-code (starts with the `GCDE` magic).
 pub fn is_bgcode(bytes: &[u8]) -> bool {
     bytes.starts_with(MAGIC)
@@ -262,8 +265,12 @@ impl Compression {
         match self {
             Self::None => Ok(payload.to_vec()),
             Self::Deflate => {
-                let mut out = Vec::with_capacity(size);
+                // Reserve what the header claims only up to a sane bound, and
+                // never inflate past one byte more than it claims: a damaged
+                // size must give an error, not an out-of-memory abort.
+                let mut out = Vec::with_capacity(size.min(RESERVE_LIMIT));
                 flate2::read::ZlibDecoder::new(payload)
+                    .take(size as u64 + 1)
                     .read_to_end(&mut out)
                     .map_err(|e| format!("deflate data is invalid ({e})"))?;
                 if out.len() != size {
@@ -398,7 +405,15 @@ impl Block {
     /// The first parameter: the encoding (metadata, G-code) or image format
     /// (thumbnail: 0 PNG, 1 JPG, 2 QOI).
     pub fn encoding(&self) -> u16 {
-        u16::from_le_bytes([self.params[0], self.params[1]])
+        self.param(0)
+    }
+
+    /// The u16 parameter at `index` (0 when the parameters are too short).
+    fn param(&self, index: usize) -> u16 {
+        match self.params.get(2 * index..2 * index + 2) {
+            Some(b) => u16::from_le_bytes([b[0], b[1]]),
+            None => 0,
+        }
     }
 
     /// The G-code encoding of a G-code block.
@@ -415,12 +430,7 @@ impl Block {
 
     /// Thumbnail width and height.
     pub fn thumbnail_size(&self) -> Option<(u16, u16)> {
-        (self.kind == BlockKind::Thumbnail).then(|| {
-            (
-                u16::from_le_bytes([self.params[2], self.params[3]]),
-                u16::from_le_bytes([self.params[4], self.params[5]]),
-            )
-        })
+        (self.kind == BlockKind::Thumbnail).then(|| (self.param(1), self.param(2)))
     }
 
     /// The block as written: header, parameters, data, and a CRC32 when asked.
