@@ -149,6 +149,24 @@ fn bgcode_shared_file_round_trips_byte_exactly() {
         "map_gcode(identity)",
     );
     snap!("bgcode_mini_cube_blocks", bg.summary());
+    // The slicer's settings are in the slicer metadata block.
+    let slicer = bg.metadata(BlockKind::SlicerMetadata);
+    let get = |k: &str| {
+        slicer
+            .iter()
+            .find(|(key, _)| key == k)
+            .map(|(_, v)| v.as_str())
+    };
+    assert_eq!(get("z_offset"), Some("0"));
+    assert_eq!(get("use_relative_e_distances"), Some("1"));
+    assert_eq!(get("gcode_flavor"), Some("marlin2"));
+    assert!(slicer.len() > 300, "{} slicer settings", slicer.len());
+    let printer = bg.metadata(BlockKind::PrinterMetadata);
+    assert_eq!(
+        printer[0],
+        ("printer_model".to_string(), "MK4S".to_string())
+    );
+    assert!(bg.metadata(BlockKind::Gcode).is_empty());
 }
 
 #[test]

@@ -5,7 +5,7 @@
 use super::{BgCode, Block, BlockKind};
 
 /// Metadata pairs of an INI-encoded block (`key=value` lines).
-fn ini_pairs(b: &Block) -> Vec<(&[u8], &[u8])> {
+pub(super) fn ini_pairs(b: &Block) -> Vec<(&[u8], &[u8])> {
     b.data
         .split(|&c| c == b'\n')
         .filter_map(|line| {

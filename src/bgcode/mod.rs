@@ -688,6 +688,30 @@ impl BgCode {
         })
     }
 
+    /// The `key=value` pairs of the first metadata block of `kind`, in order.
+    /// In binary G-code the slicer's configuration (`z_offset`,
+    /// `use_relative_e_distances`, `gcode_flavor`, …) lives in the slicer
+    /// metadata block, not in `; key = value` comments of the G-code.
+    pub fn metadata(&self, kind: BlockKind) -> Vec<(String, String)> {
+        self.blocks
+            .iter()
+            .find(|b| {
+                b.kind == kind && b.kind != BlockKind::Gcode && b.kind != BlockKind::Thumbnail
+            })
+            .map(|b| {
+                ascii::ini_pairs(b)
+                    .into_iter()
+                    .map(|(k, v)| {
+                        (
+                            String::from_utf8_lossy(k).into_owned(),
+                            String::from_utf8_lossy(v).into_owned(),
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
     /// The file's bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(
