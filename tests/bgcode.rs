@@ -270,6 +270,24 @@ fn bgcode_reads_what_libbgcode_writes_in_every_config() {
     assert_eq!(checked, 12);
 }
 
+/// Text without the lines libbgcode's ASCII output leaves out (blank, or a
+/// bare `;` once spaces and tabs are trimmed).
+fn without_empty_lines(text: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    for line in text.split(|&c| c == b'\n') {
+        let t = String::from_utf8_lossy(line);
+        let t = t.trim_matches([' ', '\t']);
+        let t = t
+            .strip_prefix(';')
+            .map_or(t, |r| r.trim_matches([' ', '\t']));
+        if !t.is_empty() {
+            out.extend(line);
+            out.push(b'\n');
+        }
+    }
+    out
+}
+
 /// A change like a regrade: every `Z` word of a G1 line gets a new value.
 fn bump_z(text: &[u8]) -> Vec<u8> {
     let s = String::from_utf8(text.to_vec()).unwrap();
@@ -333,6 +351,15 @@ fn bgcode_libbgcode_decodes_varilayer_output_to_its_gcode_text() {
                 &reread.to_ascii(),
                 &reference,
                 &format!("{name} {what} libbgcode"),
+            );
+            // In particular libbgcode's G-code section is our gcode_text(), less
+            // the blank and bare ";" lines it never prints.
+            let shown = without_empty_lines(&reread.gcode_text());
+            assert!(
+                reference
+                    .windows(shown.len())
+                    .any(|w| w == shown.as_slice()),
+                "{name} {what}: libbgcode's text lacks our G-code"
             );
             // Metadata and thumbnails are untouched.
             let others = |b: &BgCode| -> Vec<Block> {
