@@ -111,7 +111,9 @@ def regrade_text(text: str, exe: str, z_step: float, extra: List[str], timeout: 
             f.write(text)
         cmd = [exe, "regrade", "--z-step", repr(float(z_step))] + extra + [path]
         try:
-            run = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+            # No console window flashing up on Windows.
+            flags = {"creationflags": 0x08000000} if os.name == "nt" else {}
+            run = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **flags)
         except FileNotFoundError:
             raise VarilayerError(
                 "varilayer was not found at '{}': set 'varilayer binary' in the "
