@@ -4,7 +4,9 @@
 mod util;
 
 mod budget;
+mod bgcode;
 mod core;
+mod cura;
 mod curve;
 mod gcode;
 mod threemf;
