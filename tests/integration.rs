@@ -3,7 +3,10 @@
 
 mod util;
 
+mod budget;
+mod bgcode;
 mod core;
+mod cura;
 mod curve;
 mod gcode;
 mod threemf;
