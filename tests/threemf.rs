@@ -8,9 +8,8 @@ use std::path::Path;
 use std::process::Output;
 
 use varilayer::{
-    adaptive_stack, parse_profile_text, read_project, read_project_with, shapes, uniform_stack,
-    write_binary_stl, LayerStack, Limits, Mesh, Project, Surface, ThreeMfError, ORCA_PROFILE,
-    PRUSA_PROFILE, VARILAYER_META,
+    parse_profile_text, read_project, read_project_with, shapes, write_binary_stl, LayerStack,
+    Limits, Mesh, Project, Surface, ThreeMfError, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
 };
 
 use crate::util::{bin, slicer, tempdir, testdata};
@@ -171,11 +170,7 @@ fn stacks_from_recipes(project: &Project) -> Vec<LayerStack> {
         .iter()
         .map(|o| {
             let r = o.recipe.as_ref().expect("apply stores a recipe");
-            match (r.uniform, r.metric) {
-                (Some(h), _) => uniform_stack(o.height, h, &r.params),
-                (None, Some(m)) => adaptive_stack(&Surface::new(&o.mesh), &m, &r.params),
-                (None, None) => panic!("recipe without metric"),
-            }
+            varilayer::build_stack(&Surface::new(&o.mesh), r).unwrap()
         })
         .collect()
 }
@@ -320,8 +315,10 @@ fn prusa_reproduces_each_prusaslicer_and_superslicer_project() {
         let o = run(&["apply", p(&input), "-o", p(&out)]);
         assert!(o.status.success(), "{name}: {}", stderr(&o));
         if name.starts_with("superslicer") {
-            // SuperSlicer rounds heights to its printer's z_step (0.005 mm here).
+            // SuperSlicer rounds heights to its printer's z_step (0.005 mm
+            // here): the project's step becomes the gradation step.
             assert!(stderr(&o).contains("z_step 0.005"), "{}", stderr(&o));
+            assert!(!stderr(&o).contains("not multiples"), "{}", stderr(&o));
         }
         let added = assert_raw_copies(&input, &out, &[PRUSA_PROFILE]);
         assert!(
@@ -332,6 +329,18 @@ fn prusa_reproduces_each_prusaslicer_and_superslicer_project() {
         );
         let project = read_project(&out).unwrap();
         let stacks = stacks_from_recipes(&project);
+        if let Some(step) = project.settings.z_step() {
+            assert_eq!(
+                project.objects[0].recipe.as_ref().unwrap().z_step,
+                Some(step)
+            );
+            for h in stacks[0].heights() {
+                assert!(
+                    ((h / step).round() * step - h).abs() < 1e-6,
+                    "{h} is off the {step} grid"
+                );
+            }
+        }
         // Projects without a print config slice with PrusaSlicer's defaults, whose
         // first layer (0.35) is not varilayer's default (0.2).
         let extra: &[&str] = if project.settings.source.is_none() {

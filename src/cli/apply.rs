@@ -9,8 +9,7 @@ use clap::ValueEnum;
 use varilayer::numbers::fixed;
 use varilayer::{
     profile_from_stack, read_project, slicer_layers, slicer_warnings, write_new_project_from_mesh,
-    write_project_with, LayerStack, ObjectProfile, Recipe, SliceParams, SlicerModel, SlicerTarget,
-    WriteOptions,
+    write_project_with, LayerStack, ObjectProfile, SlicerModel, SlicerTarget, WriteOptions,
 };
 
 use super::stack_args::StackArgs;
@@ -45,22 +44,6 @@ pub struct Args {
     /// Overwrite an existing profile entry that is malformed (otherwise that is an error).
     #[arg(long)]
     pub replace_malformed: bool,
-}
-
-/// The recipe stored with a profile: how to recompute it.
-fn recipe(args: &StackArgs, params: &SliceParams) -> anyhow::Result<Recipe> {
-    Ok(Recipe {
-        metric: match args.uniform {
-            Some(_) => None,
-            None => Some(args.metric()?),
-        },
-        uniform: args.uniform,
-        params: *params,
-        smoothing: 0.0,
-        keep_bound: false,
-        z_step: None,
-        edits: Vec::new(),
-    })
 }
 
 fn summary(index: usize, name: &str, stack: &LayerStack) -> String {
@@ -129,6 +112,22 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             a.input.display()
         );
     }
+    // SuperSlicer projects carry the printer's Z step: grade to it unless the
+    // command line chose a step.
+    let mut stack_args = a.stack.clone();
+    if stack_args.z_step.is_none() && stack_args.z_steps_per_mm.is_none() {
+        if let Some(step) = project.settings.z_step() {
+            eprintln!(
+                "varilayer: note: using the printer's z_step {} mm from the project (SuperSlicer rounds every layer to it)",
+                fixed(step, 4)
+            );
+            stack_args.z_step = Some(step);
+        }
+    }
+    let a = Args {
+        stack: stack_args,
+        ..a
+    };
     let params = a.stack.params(project.settings.slice_params())?;
     let limits = project.slicer_limits();
     if limits.is_none() {
@@ -170,7 +169,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         profiles.push(ObjectProfile {
             index: obj.index,
             points,
-            recipe: Some(recipe(&a.stack, &params)?),
+            recipe: Some(a.stack.recipe(&params)?),
         });
     }
     let output = a.output.clone().unwrap_or_else(|| a.input.clone());
@@ -225,7 +224,7 @@ fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
             output.display()
         );
     }
-    let r = recipe(&a.stack, &params)?;
+    let r = a.stack.recipe(&params)?;
     write_new_project_from_mesh(&mesh, &name, &output, &points, &params, Some(&r))?;
     println!("{}", summary(1, &name, &stack));
     println!("wrote {} ({})", output.display(), varilayer::PRUSA_PROFILE);
