@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use divan::counter::BytesCount;
 use divan::Bencher;
 use varilayer::{
-    adaptive_stack, profile_from_stack, read_project, write_project, Metric, ObjectProfile,
+    build_stack, profile_from_stack, read_project, write_project, Metric, ObjectProfile, Recipe,
     SlicerTarget, Surface,
 };
 
@@ -70,11 +70,17 @@ fn apply_benchy(b: Bencher) {
             .objects
             .iter()
             .map(|o| {
-                let stack = adaptive_stack(
-                    &Surface::new(&o.mesh),
-                    &Metric::Volumetric { quality: 0.5 },
-                    &params,
-                );
+                // What `apply` runs with default options.
+                let recipe = Recipe {
+                    metric: Some(Metric::Volumetric { quality: 0.5 }),
+                    uniform: None,
+                    params,
+                    smoothing: 0.0,
+                    keep_bound: false,
+                    z_step: None,
+                    edits: Vec::new(),
+                };
+                let stack = build_stack(&Surface::new(&o.mesh), &recipe).unwrap();
                 ObjectProfile {
                     index: o.index,
                     points: profile_from_stack(&stack),
