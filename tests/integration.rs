@@ -3,8 +3,8 @@
 
 mod util;
 
-mod bgcode;
 mod budget;
+mod bgcode;
 mod core;
 mod cura;
 mod curve;
