@@ -173,7 +173,7 @@ impl StackArgs {
     }
 }
 
-/// Reads a model file (STL or OBJ).
+/// Reads a model file: STL, OBJ, or a 3MF project with one object.
 pub fn load_mesh(path: &Path) -> anyhow::Result<Mesh> {
-    varilayer::read_mesh(path).context("reading the model")
+    varilayer::load_model(path).context("reading the model")
 }
