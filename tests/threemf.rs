@@ -296,6 +296,59 @@ fn prusa_reproduces_a_project_made_from_a_generated_mesh() {
     );
 }
 
+/// Issue 4's proof: a graded (0.04 mm), smoothed, edited stack written into a
+/// 3MF comes back layer for layer from PrusaSlicer, every top on the grid.
+#[test]
+fn prusa_reproduces_graded_and_edited_stacks() {
+    let Some(ps) = slicer("prusa-slicer") else {
+        return;
+    };
+    let dir = tempdir();
+    let stl = dir.path().join("tower.stl");
+    let mesh = shapes::merge(&[shapes::sphere(8.02, 40, 48), shapes::cone(30.0, 8.0, 48)]);
+    std::fs::write(&stl, write_binary_stl(&mesh, "generated")).unwrap();
+    for (k, extra) in [
+        vec!["--z-step", "0.04"],
+        vec!["--z-step", "0.04", "--smooth", "2", "--keep-bound"],
+        vec![
+            "--z-step",
+            "0.04",
+            "--edit",
+            "quadratic:z=6,r=2,h=0.12",
+            "--edit",
+            "linear:from=10,to=12,h=0.28",
+        ],
+    ]
+    .iter()
+    .enumerate()
+    {
+        let out = dir.path().join(format!("graded{k}.3mf"));
+        let mut args = vec!["apply", p(&stl), "-o", p(&out), "--quality", "0.4"];
+        args.extend(extra.iter().copied());
+        let o = run(&args);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        let project = read_project(&out).unwrap();
+        let stacks = stacks_from_recipes(&project);
+        // The last top is the object's height (f32 in the STL: 16.040001),
+        // which the profile must end at; every other top is on the grid.
+        let tops = &stacks[0].tops;
+        assert!((tops[tops.len() - 1] - project.objects[0].height).abs() < 1e-9);
+        for t in &tops[..tops.len() - 1] {
+            let steps = t / 0.04;
+            assert!(
+                (steps - steps.round()).abs() < 1e-6,
+                "{extra:?}: top {t} off the grid"
+            );
+        }
+        let z = prusa_slice(&ps, &out, &[]);
+        let worst = assert_same_layers(&z, &stacks);
+        eprintln!(
+            "graded {extra:?}: {} layers, worst |dz| {worst:.2e} mm",
+            z.len()
+        );
+    }
+}
+
 #[test]
 fn prusa_reproduces_each_prusaslicer_and_superslicer_project() {
     let Some(ps) = slicer("prusa-slicer") else {
