@@ -79,6 +79,7 @@ fn apply_benchy(b: Bencher) {
                     keep_bound: false,
                     z_step: None,
                     edits: Vec::new(),
+                    budget: None,
                 };
                 let stack = build_stack(&Surface::new(&o.mesh), &recipe).unwrap();
                 ObjectProfile {

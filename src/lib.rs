@@ -69,7 +69,7 @@ pub use curve::{layers_from_curve, BoundCap, CurveError, HeightCurve};
 pub use edit::{apply_to_points, parse_edit, parse_edits_json, read_edits_file, EditError};
 pub use grade::{grade, grade_with, graded_limits, GradeError};
 pub use plot::{plot_svg, silhouette, PlotInput, Silhouette};
-pub use recipe::{build, build_stack, Build, RecipeError};
+pub use recipe::{build, build_stack, build_stack_for_mesh, Budget, Build, RecipeError};
 
 // G-code regrading (issue 5) and the Slic3r-family post-processing hook (issue 6).
 mod gcode;

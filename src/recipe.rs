@@ -56,6 +56,20 @@ pub struct Recipe {
     /// Edits in the order they apply.
     #[serde(default)]
     pub edits: Vec<Edit>,
+    /// Budget mode (issue 7): the stack is chosen on the lattice for the least
+    /// mean volumetric error instead of greedily; edited regions keep their layers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<Budget>,
+}
+
+/// Which budget-mode stack a recipe asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Budget {
+    /// Exactly this many layers (first layer included), least mean error.
+    Layers(usize),
+    /// The fewest lattice layers that keep the metric's bound, least error among them.
+    FewestLayers,
 }
 
 /// Why a recipe cannot be built.
@@ -86,6 +100,9 @@ pub enum RecipeError {
     /// Gradation is impossible with these limits.
     #[error(transparent)]
     Grade(#[from] crate::grade::GradeError),
+    /// No budget stack exists for these constraints.
+    #[error(transparent)]
+    Budget(#[from] crate::budget::BudgetError),
 }
 
 /// Every stage of a built recipe, for plots and reports.
@@ -167,4 +184,44 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
 /// The final stack of a recipe (see [`build`]).
 pub fn build_stack(surface: &Surface, recipe: &Recipe) -> Result<LayerStack, RecipeError> {
     build(surface, recipe).map(|b| b.stack)
+}
+
+/// Runs a recipe on a mesh, budget mode included: the budget needs each
+/// facet's exact area between two planes, so it takes the mesh, not only the
+/// [`Surface`]. Without a budget this is [`build_stack`]. With edits, the
+/// layers of the edited stack that overlap an edit's range are kept and the
+/// budget is spent on the rest.
+pub fn build_stack_for_mesh(
+    mesh: &crate::Mesh,
+    recipe: &Recipe,
+) -> Result<LayerStack, RecipeError> {
+    let surface = Surface::new(mesh);
+    let Some(budget) = recipe.budget else {
+        return build_stack(&surface, recipe);
+    };
+    let metric = recipe.metric.ok_or(RecipeError::KeepBoundNeedsMetric)?;
+    let fixed = if recipe.edits.is_empty() {
+        Vec::new()
+    } else {
+        let edited = build_stack(
+            &surface,
+            &Recipe {
+                budget: None,
+                ..recipe.clone()
+            },
+        )?;
+        let ranges: Vec<(f64, f64)> = recipe.edits.iter().map(|e| e.range()).collect();
+        crate::budget::fixed_runs(&edited, &ranges)
+    };
+    let errors = crate::report::ErrorSurface::new(mesh);
+    let lattice = crate::budget::Lattice::from_z_step(recipe.z_step);
+    Ok(match budget {
+        Budget::FewestLayers => {
+            crate::budget::fewest_layers_stack(&errors, &recipe.params, &metric, lattice, &fixed)?
+        }
+        Budget::Layers(n) => {
+            let bound = recipe.keep_bound.then_some(metric);
+            crate::budget::budget_stack(&errors, &recipe.params, n, lattice, bound, &fixed)?
+        }
+    })
 }

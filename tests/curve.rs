@@ -29,6 +29,7 @@ fn recipe(smoothing: f64, keep_bound: bool, z_step: Option<f64>, edits: Vec<Edit
         keep_bound,
         z_step,
         edits,
+        budget: None,
     }
 }
 

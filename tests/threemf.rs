@@ -9,7 +9,7 @@ use std::process::Output;
 
 use varilayer::{
     parse_profile_text, read_project, read_project_with, shapes, write_binary_stl, LayerStack,
-    Limits, Mesh, Project, Surface, ThreeMfError, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
+    Limits, Mesh, Project, ThreeMfError, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
 };
 
 use crate::util::{bin, slicer, tempdir, testdata};
@@ -170,7 +170,7 @@ fn stacks_from_recipes(project: &Project) -> Vec<LayerStack> {
         .iter()
         .map(|o| {
             let r = o.recipe.as_ref().expect("apply stores a recipe");
-            varilayer::build_stack(&Surface::new(&o.mesh), r).unwrap()
+            varilayer::build_stack_for_mesh(&o.mesh, r).unwrap()
         })
         .collect()
 }
@@ -297,7 +297,8 @@ fn prusa_reproduces_a_project_made_from_a_generated_mesh() {
 }
 
 /// Issue 4's proof: a graded (0.04 mm), smoothed, edited stack written into a
-/// 3MF comes back layer for layer from PrusaSlicer, every top on the grid.
+/// 3MF comes back layer for layer from PrusaSlicer, every top on the grid;
+/// and issue 7's: so does a budget stack of exactly 90 layers.
 #[test]
 fn prusa_reproduces_graded_and_edited_stacks() {
     let Some(ps) = slicer("prusa-slicer") else {
@@ -318,6 +319,8 @@ fn prusa_reproduces_graded_and_edited_stacks() {
             "--edit",
             "linear:from=10,to=12,h=0.28",
         ],
+        // Issue 7: the budget stack goes everywhere a stack goes.
+        vec!["--z-step", "0.04", "--layers", "90"],
     ]
     .iter()
     .enumerate()

@@ -169,7 +169,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         profiles.push(ObjectProfile {
             index: obj.index,
             points,
-            recipe: Some(a.stack.recipe(&params)?),
+            recipe: Some(a.stack.recipe(&obj.mesh, &params)?),
         });
     }
     let output = a.output.clone().unwrap_or_else(|| a.input.clone());
@@ -224,7 +224,7 @@ fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
             output.display()
         );
     }
-    let r = a.stack.recipe(&params)?;
+    let r = a.stack.recipe(&mesh, &params)?;
     write_new_project_from_mesh(&mesh, &name, &output, &points, &params, Some(&r))?;
     println!("{}", summary(1, &name, &stack));
     println!("wrote {} ({})", output.display(), varilayer::PRUSA_PROFILE);

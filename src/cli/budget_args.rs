@@ -3,10 +3,7 @@
 
 use anyhow::{bail, Context};
 use clap::Args;
-use varilayer::{
-    budget_layer_count, budget_stack, fewest_layers_stack, uniform_stack, ErrorSurface, FixedRun,
-    Lattice, LayerStack, Mesh, Metric, SliceParams,
-};
+use varilayer::{budget_layer_count, uniform_stack, SliceParams};
 
 /// Budget mode: the least mean volumetric error for a layer count, or the
 /// fewest layers that keep the quality bound.
@@ -60,34 +57,5 @@ impl BudgetArgs {
         }
         let uniform = uniform_stack(height, lh, params).len();
         Ok(Some(budget_layer_count(r, uniform)))
-    }
-
-    /// The budget stack, or `None` when no budget option is given. `keep_bound`
-    /// restricts every layer to what `metric` allows; `z_step` is the lattice
-    /// (default 0.01 mm); `fixed` are edited layers to keep.
-    pub fn stack(
-        &self,
-        mesh: &Mesh,
-        params: &SliceParams,
-        metric: &Metric,
-        keep_bound: bool,
-        z_step: Option<f64>,
-        fixed: &[FixedRun],
-    ) -> anyhow::Result<Option<LayerStack>> {
-        if !self.is_set() {
-            return Ok(None);
-        }
-        let surface = ErrorSurface::new(mesh);
-        let lattice = Lattice::from_z_step(z_step);
-        let stack = if self.fewest_layers {
-            fewest_layers_stack(&surface, params, metric, lattice, fixed)?
-        } else {
-            let n = self
-                .layer_count(surface.height, params)?
-                .expect("a budget option is set");
-            let bound = keep_bound.then_some(*metric);
-            budget_stack(&surface, params, n, lattice, bound, fixed)?
-        };
-        Ok(Some(stack))
     }
 }

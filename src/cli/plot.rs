@@ -29,7 +29,7 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mesh = load_mesh(&a.model)?;
     let params = a.stack.params(None)?;
-    let recipe = a.stack.recipe(&params)?;
+    let recipe = a.stack.recipe(&mesh, &params)?;
     let surface = Surface::new(&mesh);
     let b = build(&surface, &recipe)?;
     let sil = silhouette(&mesh, a.silhouette_samples);

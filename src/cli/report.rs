@@ -12,7 +12,6 @@ use serde_json::{json, Value};
 use varilayer::numbers::fixed;
 use varilayer::{stack_report, ErrorSurface, StackFigures, StackReport, Surface};
 
-use super::budget_args::BudgetArgs;
 use super::stack_args::{load_mesh, StackArgs};
 
 /// Output format of `report`.
@@ -31,9 +30,6 @@ pub struct Args {
     pub input: PathBuf,
     #[command(flatten)]
     pub stack: StackArgs,
-    // Until the lead flattens BudgetArgs into StackArgs; then this field goes.
-    #[command(flatten)]
-    pub budget: BudgetArgs,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
@@ -44,17 +40,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mesh = load_mesh(&a.input)?;
     let params = a.stack.params(None)?;
     let metric = a.stack.metric()?;
-    if a.budget.is_set() && a.stack.uniform.is_some() {
-        anyhow::bail!("--uniform and the budget options (--layers, --budget, --fewest-layers) choose different stacks; give one");
-    }
-    let budget = a
-        .budget
-        .stack(&mesh, &params, &metric, false, None, &[])
-        .with_context(|| format!("{}: budget stack", a.input.display()))?;
-    let stack = match budget {
-        Some(s) => s,
-        None => a.stack.stack(&mesh, &params)?,
-    };
+    let stack = a
+        .stack
+        .stack(&mesh, &params)
+        .with_context(|| format!("{}: computing the stack", a.input.display()))?;
     let errors = ErrorSurface::new(&mesh);
     let surface = Surface::new(&mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;

@@ -5,9 +5,11 @@ use std::path::Path;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use varilayer::{
-    build_stack, read_edits_file, Edit, HeightLimits, LayerStack, Mesh, Metric, Recipe,
-    SliceParams, Surface,
+    build_stack_for_mesh, read_edits_file, Budget, Edit, HeightLimits, LayerStack, Mesh, Metric,
+    Recipe, SliceParams,
 };
+
+use super::budget_args::BudgetArgs;
 
 /// Which error metric limits the layer height.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -47,6 +49,8 @@ pub struct StackArgs {
     /// Uniform layers of this height instead of adaptive ones, mm.
     #[arg(long)]
     pub uniform: Option<f64>,
+    #[command(flatten)]
+    pub budget: BudgetArgs,
     /// Edit the height curve (repeatable, applied in order): `quadratic:z=Z,r=R,h=H` (left-drag: pull heights within R of Z toward H with a quadratic falloff) or `linear:from=A,to=B,h=H` (right-drag: heights in [A, B) set to H); all in mm.
     #[arg(long = "edit", value_name = "EDIT", value_parser = parse_edit_arg)]
     pub edits: Vec<Edit>,
@@ -128,7 +132,7 @@ impl StackArgs {
 
     /// The recipe the options describe, for the given printer parameters
     /// (reads the edits file).
-    pub fn recipe(&self, params: &SliceParams) -> anyhow::Result<Recipe> {
+    pub fn recipe(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<Recipe> {
         let mut edits = match &self.edits_file {
             Some(p) => read_edits_file(p)?,
             None => Vec::new(),
@@ -162,14 +166,32 @@ impl StackArgs {
             keep_bound: self.keep_bound,
             z_step,
             edits,
+            budget: self.budget_choice(mesh, params)?,
         })
     }
 
+    /// The budget-mode choice, with `--budget R` resolved against the uniform
+    /// stack of this mesh.
+    fn budget_choice(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<Option<Budget>> {
+        if !self.budget.is_set() {
+            return Ok(None);
+        }
+        if self.uniform.is_some() {
+            bail!("--uniform and the budget options (--layers, --budget, --fewest-layers) choose different stacks; give one");
+        }
+        if self.budget.fewest_layers {
+            return Ok(Some(Budget::FewestLayers));
+        }
+        Ok(self
+            .budget
+            .layer_count(mesh.height(), params)?
+            .map(Budget::Layers))
+    }
+
     /// Computes the stack for a mesh (adaptive or uniform, then the curve,
-    /// smoothing, edits and gradation the options ask for).
+    /// smoothing, edits and gradation the options ask for, or a budget stack).
     pub fn stack(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<LayerStack> {
-        let surface = Surface::new(mesh);
-        Ok(build_stack(&surface, &self.recipe(params)?)?)
+        Ok(build_stack_for_mesh(mesh, &self.recipe(mesh, params)?)?)
     }
 }
 
