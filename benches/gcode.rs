@@ -1,5 +1,123 @@
 //! Benchmarks (divan): `cargo bench --bench gcode`.
+//!
+//! Issue 5's speed target: regrading a 50+ MB file takes no longer than
+//! `sed -E 's/Z([0-9.]+)/Z\1/'` over the same file, measured in the same run.
+//! The file is the shared Benchy G-code concatenated 26 times (about 53 MB),
+//! or, when the shared test data is absent, generated layered G-code of the
+//! same size.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::OnceLock;
+
+use varilayer::{regrade_bytes, regrade_file, RegradeOptions};
 
 fn main() {
     divan::main();
+}
+
+const TARGET: usize = 50 << 20;
+
+fn synthetic() -> Vec<u8> {
+    let mut g = String::from("M83\n");
+    let mut z = 0.0;
+    let mut layer = 0;
+    while g.len() < 2 << 20 {
+        layer += 1;
+        let h = 0.07 + 0.01 * f64::from(layer % 20);
+        z += h;
+        g += &format!(";LAYER_CHANGE\n;Z:{z:.3}\n;HEIGHT:{h:.3}\nG1 Z{z:.3} F7800\n");
+        for i in 0..200 {
+            let a = f64::from(i) * 0.0314;
+            g += &format!(
+                "G1 X{:.3} Y{:.3} E{:.5}\n",
+                100.0 + 20.0 * a.cos(),
+                100.0 + 20.0 * a.sin(),
+                0.0314 * h * 1.5
+            );
+        }
+    }
+    g.into_bytes()
+}
+
+/// The big input file (built once per run in a temp dir).
+fn big() -> &'static (PathBuf, Vec<u8>) {
+    static BIG: OnceLock<(PathBuf, Vec<u8>)> = OnceLock::new();
+    BIG.get_or_init(|| {
+        let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/testdata/gcode/gcodepreview_benchy_prusaslicer261.gcode");
+        let one = std::fs::read(&src).unwrap_or_else(|_| synthetic());
+        let mut all = Vec::with_capacity(TARGET + one.len());
+        while all.len() < TARGET {
+            all.extend_from_slice(&one);
+        }
+        let dir = std::env::temp_dir().join(format!("varilayer-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("big.gcode");
+        std::fs::write(&p, &all).unwrap();
+        eprintln!("bench input: {} ({} bytes)", p.display(), all.len());
+        (p, all)
+    })
+}
+
+fn opts() -> RegradeOptions {
+    RegradeOptions {
+        z_step: 0.04,
+        ..RegradeOptions::default()
+    }
+}
+
+/// The baseline: sed with one regex over every line, output discarded.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn sed_z_regex() {
+    let (p, _) = big();
+    let st = Command::new("sed")
+        .arg("-E")
+        .arg(r"s/Z([0-9.]+)/Z\1/")
+        .arg(p)
+        .stdout(Stdio::null())
+        .status()
+        .expect("sed");
+    assert!(st.success());
+}
+
+/// Both passes from disk, writing the result (temp file, fsync, rename).
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_file_50mb() {
+    let (p, _) = big();
+    let out = p.with_file_name("out.gcode");
+    divan::black_box(regrade_file(p, &out, &opts()).unwrap());
+}
+
+/// Both passes in memory.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_bytes_50mb() {
+    let (_, bytes) = big();
+    divan::black_box(regrade_bytes(bytes, &opts()).unwrap());
+}
+
+/// The varilayer binary as a slicer would run it (in place on a copy).
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_cli_in_place_50mb(b: divan::Bencher) {
+    let (p, _) = big();
+    let copy = p.with_file_name("copy.gcode");
+    let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/varilayer");
+    let exe = std::env::var_os("CARGO_TARGET_DIR")
+        .map_or(exe, |d| PathBuf::from(d).join("release/varilayer"));
+    if !exe.is_file() {
+        eprintln!(
+            "skipping CLI bench: {} not built (cargo build --release)",
+            exe.display()
+        );
+        return;
+    }
+    b.with_inputs(|| std::fs::copy(p, &copy).unwrap())
+        .bench_values(|_| {
+            let st = Command::new(&exe)
+                .args(["regrade", "--z-step", "0.04", "-q"])
+                .arg(&copy)
+                .status()
+                .unwrap();
+            assert!(st.success());
+        });
 }

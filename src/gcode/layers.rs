@@ -3,7 +3,7 @@
 //! moving in XY — taken from the moves, never from comments, which carry more
 //! decimals than the moves (PrusaSlicer writes `;Z:2.8455`, then `G1 Z2.846`).
 
-use super::lexer::{comment_text, lex, tag_value, Lexed, Word};
+use super::lexer::{comment_text, lex_with, tag_value, Lexed, Word};
 use super::machine::{EModeRule, Machine, Step};
 use super::GcodeError;
 
@@ -108,14 +108,28 @@ pub(crate) fn marker_of(b: &[u8], lexed: &Lexed) -> Option<LayerMarker> {
 }
 
 /// The layer's height comment (`;HEIGHT:`, `; LAYER_HEIGHT:`).
+/// The first byte of a comment line's text (after `;` and blanks): a cheap
+/// filter before the tag comparisons, which run on every comment line.
+fn head(b: &[u8], lexed: &Lexed) -> u8 {
+    match (lexed.code, lexed.comment) {
+        (None, Some(c)) => b[c + 1..]
+            .iter()
+            .copied()
+            .find(|&x| x != b' ' && x != b'\t')
+            .unwrap_or(0),
+        _ => 0,
+    }
+}
+
 pub(crate) fn height_tag(
     b: &[u8],
     lexed: &Lexed,
 ) -> Option<(f64, usize, usize, super::lexer::Spelling)> {
-    if lexed.code.is_some() {
-        return None;
+    match head(b, lexed) {
+        b'H' => tag_value(b, lexed, b"HEIGHT"),
+        b'L' => tag_value(b, lexed, b"LAYER_HEIGHT"),
+        _ => None,
     }
-    tag_value(b, lexed, b"HEIGHT").or_else(|| tag_value(b, lexed, b"LAYER_HEIGHT"))
 }
 
 /// The layer's Z comment (`;Z:`, `; Z_HEIGHT:`).
@@ -123,7 +137,7 @@ pub(crate) fn z_tag(
     b: &[u8],
     lexed: &Lexed,
 ) -> Option<(f64, usize, usize, super::lexer::Spelling)> {
-    if lexed.code.is_some() {
+    if head(b, lexed) != b'Z' {
         return None;
     }
     tag_value(b, lexed, b"Z").or_else(|| tag_value(b, lexed, b"Z_HEIGHT"))
@@ -131,7 +145,7 @@ pub(crate) fn z_tag(
 
 /// `;WIPE_START` (Some(true)) / `;WIPE_END` (Some(false)).
 pub(crate) fn wipe_tag(b: &[u8], lexed: &Lexed) -> Option<bool> {
-    if lexed.code.is_some() {
+    if head(b, lexed) != b'W' {
         return None;
     }
     match comment_text(b, lexed)? {
@@ -172,7 +186,7 @@ impl Analyzer {
 
     /// Feeds one line (without its ending).
     pub fn feed(&mut self, b: &[u8]) -> Result<(), GcodeError> {
-        let lexed = lex(b, &mut self.words);
+        let lexed = lex_with(b, &mut self.words, self.machine.relative_xyz());
         let line = self.line;
         self.line += 1;
         if let Some(m) = marker_of(b, &lexed) {
@@ -243,7 +257,11 @@ impl Analyzer {
                     self.generator = Some(t.chars().take(80).collect());
                 }
             }
-            if let Some(eq) = text.windows(3).position(|w| w == b" = ") {
+            if let Some(eq) = memchr::memchr(b'=', text)
+                .is_some()
+                .then(|| text.windows(3).position(|w| w == b" = "))
+                .flatten()
+            {
                 let key = text[..eq].trim_ascii();
                 let value = std::str::from_utf8(text[eq + 3..].trim_ascii())
                     .ok()

@@ -44,6 +44,8 @@ pub struct Code {
 /// What the lexer found on one line (the words go to a reused buffer).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Lexed {
+    /// Bit `letter - 'A'` is set for every word letter present.
+    pub letters: u32,
     /// The command, if the line has one.
     pub code: Option<Code>,
     /// Byte offset of the `;` that starts the trailing comment.
@@ -68,6 +70,13 @@ impl Code {
         self.letter == b'G' && !self.sub && matches!(self.number, 0..=3 | 10 | 92)
     }
 }
+
+/// Powers of ten up to 10^18: a table lookup instead of `powi` (a libcall
+/// that took 8 % of a regrade's time).
+pub const POW10: [f64; 19] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18,
+];
 
 fn skip_blank(b: &[u8], mut i: usize) -> usize {
     while i < b.len() && (b[i] == b' ' || b[i] == b'\t') {
@@ -123,10 +132,10 @@ pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
     }
     let mut v = mant as f64;
     if int_digits > 18 {
-        v *= 10f64.powi(int_digits as i32 - 18);
+        v *= POW10[(int_digits - 18).min(18)];
     }
     if decimals > 0 {
-        v /= 10f64.powi(i32::from(decimals));
+        v /= POW10[usize::from(decimals.min(18))];
     }
     let spelling = Spelling {
         decimals,
@@ -139,7 +148,16 @@ pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
 /// Lexes one line (without its line ending). Words are read only for G0-G3,
 /// G10 and G92; every other command (M486 names, Klipper `NAME=VALUE`
 /// commands) is left opaque, so free text is never mistaken for words.
+/// Only Z and E numbers are parsed (X and Y too when `xy`, for relative
+/// positioning); other words are only noted in [`Lexed::letters`], which
+/// keeps the lexer near memory speed.
+#[cfg(test)]
 pub fn lex(b: &[u8], words: &mut Vec<Word>) -> Lexed {
+    lex_with(b, words, false)
+}
+
+/// [`lex`], also parsing X and Y when `xy`.
+pub fn lex_with(b: &[u8], words: &mut Vec<Word>, xy: bool) -> Lexed {
     words.clear();
     let mut out = Lexed::default();
     let mut i = skip_blank(b, 0);
@@ -179,7 +197,7 @@ pub fn lex(b: &[u8], words: &mut Vec<Word>) -> Lexed {
         };
         out.code = Some(code);
         if code.wants_words() {
-            words_from(b, j, words, &mut out);
+            words_from(b, j, words, &mut out, xy || code.number == 92);
         } else {
             out.comment = find_comment(b, j);
             out.star = find_star(b, j, out.comment);
@@ -204,7 +222,7 @@ fn find_star(b: &[u8], from: usize, comment: Option<usize>) -> Option<usize> {
         .map(|p| p + from)
 }
 
-fn words_from(b: &[u8], mut i: usize, words: &mut Vec<Word>, out: &mut Lexed) {
+fn words_from(b: &[u8], mut i: usize, words: &mut Vec<Word>, out: &mut Lexed, xy: bool) {
     while i < b.len() {
         let c = b[i];
         match c {
@@ -225,18 +243,27 @@ fn words_from(b: &[u8], mut i: usize, words: &mut Vec<Word>, out: &mut Lexed) {
                 return;
             }
             _ if c.is_ascii_alphabetic() => {
+                let letter = c.to_ascii_uppercase();
+                out.letters |= 1 << (letter - b'A');
                 let k = skip_blank(b, i + 1);
-                if let Some((value, end, spelling)) = parse_number(b, k) {
-                    words.push(Word {
-                        letter: c.to_ascii_uppercase(),
-                        value,
-                        start: k,
-                        end,
-                        spelling,
-                    });
-                    i = end;
+                if matches!(letter, b'Z' | b'E') || (xy && matches!(letter, b'X' | b'Y')) {
+                    if let Some((value, end, spelling)) = parse_number(b, k) {
+                        words.push(Word {
+                            letter,
+                            value,
+                            start: k,
+                            end,
+                            spelling,
+                        });
+                        i = end;
+                    } else {
+                        i += 1;
+                    }
                 } else {
-                    i += 1;
+                    i = k;
+                    while i < b.len() && matches!(b[i], b'0'..=b'9' | b'.' | b'-' | b'+') {
+                        i += 1;
+                    }
                 }
             }
             _ => i += 1,
@@ -326,8 +353,11 @@ mod tests {
             })
         );
         let letters: Vec<u8> = w.iter().map(|w| w.letter).collect();
-        assert_eq!(letters, b"XYZEF");
-        let z = w[2];
+        assert_eq!(letters, b"ZE", "only Z and E are parsed");
+        for c in b"XYZEF" {
+            assert!(l.letters & (1 << (c - b'A')) != 0);
+        }
+        let z = w[0];
         assert_eq!(&s[z.start..z.end], ".2");
         assert_eq!(comment_text(s.as_bytes(), &l), Some(&b"lift"[..]));
     }

@@ -68,13 +68,19 @@ impl Machine {
         self.pos[2]
     }
 
+    /// Whether X/Y words are relative (G91), so the lexer must parse them to
+    /// tell motion from a zero move.
+    pub fn relative_xyz(&self) -> bool {
+        self.g91
+    }
+
     /// Applies one lexed line.
     pub fn step(&mut self, lexed: &Lexed, words: &[Word]) -> Step {
         let mut s = Step::default();
         let Some(code) = lexed.code else { return s };
         if code.letter == b'G' && !code.sub {
             match code.number {
-                0..=3 => self.motion(code.number >= 2, words, &mut s),
+                0..=3 => self.motion(code.number >= 2, lexed.letters, words, &mut s),
                 90 | 91 => {
                     self.g91 = code.number == 91;
                     if self.rule == EModeRule::Smoothie {
@@ -93,8 +99,8 @@ impl Machine {
                 // G28 homes the named axes (all when none is named); only Z matters here.
                 28 => self.pos[2] = 0.0,
                 10 | 11 => {
-                    s.firmware_retract =
-                        !words.iter().any(|w| w.letter == b'P' || w.letter == b'S');
+                    let ps = 1 << (b'P' - b'A') | 1 << (b'S' - b'A');
+                    s.firmware_retract = lexed.letters & ps == 0;
                 }
                 _ => {}
             }
@@ -106,10 +112,13 @@ impl Machine {
         s
     }
 
-    fn motion(&mut self, arc: bool, words: &[Word], s: &mut Step) {
+    fn motion(&mut self, arc: bool, letters: u32, words: &[Word], s: &mut Step) {
         s.is_move = true;
         s.e_relative = self.e_relative();
-        let mut xy = arc;
+        // Absolute X/Y words are motion (slicers never repeat the position);
+        // relative ones are parsed and must be non-zero.
+        let xy_bits = 1 << (b'X' - b'A') | 1 << (b'Y' - b'A');
+        let mut xy = arc || (!self.g91 && letters & xy_bits != 0);
         for (i, w) in words.iter().enumerate() {
             let Some(a) = axis(w.letter) else { continue };
             match a {
@@ -154,7 +163,7 @@ fn axis(letter: u8) -> Option<usize> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::lexer::lex;
+    use super::super::lexer::lex_with;
     use super::*;
 
     fn run(m: &mut Machine, lines: &[&str]) -> Vec<Step> {
@@ -162,7 +171,7 @@ mod tests {
         lines
             .iter()
             .map(|l| {
-                let lx = lex(l.as_bytes(), &mut w);
+                let lx = lex_with(l.as_bytes(), &mut w, m.relative_xyz());
                 m.step(&lx, &w)
             })
             .collect()

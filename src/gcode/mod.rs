@@ -14,7 +14,7 @@ mod machine;
 mod regrade;
 
 use std::fs::File;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 pub use hook::{is_hook_run, options_from_env, write_atomically, HookEnv};
@@ -209,49 +209,103 @@ fn check_start(input: &[u8]) -> Result<(), GcodeError> {
     Ok(())
 }
 
-/// Calls `f(content, ending)` for each line of `input`.
+/// Calls `f(content, ending)` for each line of `input`; `line` counts lines
+/// across calls (for error positions).
 fn each_line(
     input: &[u8],
+    line: &mut u64,
     mut f: impl FnMut(&[u8], &[u8]) -> Result<(), GcodeError>,
 ) -> Result<(), GcodeError> {
-    for (n, line) in (1u64..).zip(input.split_inclusive(|&c| c == b'\n')) {
-        if line.len() > MAX_LINE {
-            return Err(GcodeError::LineTooLong { line: n });
+    let mut start = 0;
+    while start < input.len() {
+        let end = memchr::memchr(b'\n', &input[start..]).map_or(input.len(), |i| start + i + 1);
+        *line += 1;
+        if end - start > MAX_LINE {
+            return Err(GcodeError::LineTooLong { line: *line });
         }
-        let (c, e) = lexer::split_ending(line);
+        let (c, e) = lexer::split_ending(&input[start..end]);
         f(c, e)?;
+        start = end;
     }
     Ok(())
 }
 
-/// Streams the lines of a reader, each at most [`MAX_LINE`] long.
-fn each_line_read<R: BufRead>(
-    mut r: R,
-    path: &Path,
-    mut f: impl FnMut(&[u8], &[u8]) -> Result<(), GcodeError>,
+/// Pass two over a block of whole lines: unchanged lines are handed to
+/// `sink` in runs, as slices of the input, so most bytes are copied once.
+fn rewrite_block(
+    rw: &mut Rewriter,
+    block: &[u8],
+    line: &mut u64,
+    mut sink: impl FnMut(&[u8]) -> Result<(), GcodeError>,
 ) -> Result<(), GcodeError> {
+    let mut run = 0;
+    let mut start = 0;
+    while start < block.len() {
+        let end = memchr::memchr(b'\n', &block[start..]).map_or(block.len(), |i| start + i + 1);
+        *line += 1;
+        if end - start > MAX_LINE {
+            return Err(GcodeError::LineTooLong { line: *line });
+        }
+        let (c, e) = lexer::split_ending(&block[start..end]);
+        if let Some(new) = rw.feed(c) {
+            sink(&block[run..start])?;
+            sink(new)?;
+            sink(e)?;
+            run = end;
+        }
+        start = end;
+    }
+    sink(&block[run..])
+}
+
+/// Reads `path` in blocks of whole lines (the last may lack its ending), so
+/// memory stays at two megabytes whatever the file size. `f` returns the
+/// number of lines seen so far (for the position of a too-long line).
+fn each_block(
+    path: &Path,
+    mut f: impl FnMut(&[u8]) -> Result<u64, GcodeError>,
+) -> Result<(), GcodeError> {
+    const BLOCK: usize = 1 << 20;
     let io = |source| GcodeError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let mut buf = Vec::with_capacity(256);
-    let mut n = 0u64;
+    let mut file = File::open(path).map_err(io)?;
+    let mut buf = vec![0u8; BLOCK + MAX_LINE + 2];
+    let mut keep = 0;
+    let mut lines = 0u64;
     loop {
-        buf.clear();
-        let got = r
-            .by_ref()
-            .take(MAX_LINE as u64 + 2)
-            .read_until(b'\n', &mut buf)
-            .map_err(io)?;
-        if got == 0 {
-            return Ok(());
+        let mut filled = keep;
+        while filled < buf.len() {
+            match file.read(&mut buf[filled..]) {
+                Ok(0) => break,
+                Ok(n) => filled += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(io(e)),
+            }
+            if filled >= BLOCK {
+                break;
+            }
         }
-        n += 1;
-        if buf.len() > MAX_LINE {
-            return Err(GcodeError::LineTooLong { line: n });
+        if filled == keep {
+            if keep > MAX_LINE {
+                return Err(GcodeError::LineTooLong { line: lines + 1 });
+            }
+            return if keep > 0 {
+                f(&buf[..keep]).map(drop)
+            } else {
+                Ok(())
+            };
         }
-        let (c, e) = lexer::split_ending(&buf);
-        f(c, e)?;
+        match memchr::memrchr(b'\n', &buf[..filled]) {
+            Some(i) => {
+                lines = f(&buf[..=i])?;
+                buf.copy_within(i + 1..filled, 0);
+                keep = filled - i - 1;
+            }
+            None if filled > MAX_LINE => return Err(GcodeError::LineTooLong { line: lines + 1 }),
+            None => keep = filled,
+        }
     }
 }
 
@@ -286,30 +340,24 @@ pub fn regrade_bytes(
     check_start(input)?;
     let (rule, rel) = start_mode(opts);
     let mut an = Analyzer::new(rule, rel);
-    each_line(input, |c, _| an.feed(c))?;
+    each_line(input, &mut 0, |c, _| an.feed(c))?;
     let a = an.finish()?;
     let p = plan(&a, opts)?;
     let mut rw = Rewriter::new(&p, rule, rel);
     let mut out = Vec::with_capacity(input.len() + input.len() / 64);
-    each_line(input, |c, e| {
-        rw.feed(c, e, &mut out);
+    rewrite_block(&mut rw, input, &mut 0, |b| {
+        out.extend_from_slice(b);
         Ok(())
     })?;
     Ok((out, summary(&a, rw)))
 }
 
-fn open(path: &Path) -> Result<BufReader<File>, GcodeError> {
-    File::open(path)
-        .map(|f| BufReader::with_capacity(1 << 16, f))
-        .map_err(|source| GcodeError::Io {
-            path: path.to_path_buf(),
-            source,
-        })
-}
-
 fn sniff(path: &Path) -> Result<(), GcodeError> {
     let mut head = [0u8; 4];
-    let mut f = open(path)?;
+    let mut f = File::open(path).map_err(|source| GcodeError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let n = f.read(&mut head).map_err(|source| GcodeError::Io {
         path: path.to_path_buf(),
         source,
@@ -329,34 +377,23 @@ pub fn regrade_file(
     sniff(input)?;
     let (rule, rel) = start_mode(opts);
     let mut an = Analyzer::new(rule, rel);
-    each_line_read(open(input)?, input, |c, _| an.feed(c))?;
+    let mut line = 0;
+    each_block(input, |b| {
+        each_line(b, &mut line, |c, _| an.feed(c)).map(|_| line)
+    })?;
     let a = an.finish()?;
     let p = plan(&a, opts)?;
     let mut rw = Rewriter::new(&p, rule, rel);
     write_atomically(output, input, |w| {
-        let mut buf = Vec::with_capacity(1 << 12);
-        let mut werr = None;
-        let r = each_line_read(open(input)?, input, |c, e| {
-            rw.feed(c, e, &mut buf);
-            if buf.len() >= 1 << 15 {
-                if let Err(err) = w.write_all(&buf) {
-                    werr = Some(err);
-                    return Err(GcodeError::Empty);
-                }
-                buf.clear();
-            }
-            Ok(())
-        });
-        if let Some(err) = werr {
-            return Err(GcodeError::Io {
-                path: output.to_path_buf(),
-                source: err,
-            });
-        }
-        r?;
-        w.write_all(&buf).map_err(|source| GcodeError::Io {
-            path: output.to_path_buf(),
-            source,
+        let mut line = 0;
+        each_block(input, |b| {
+            rewrite_block(&mut rw, b, &mut line, |bytes| {
+                w.write_all(bytes).map_err(|source| GcodeError::Io {
+                    path: output.to_path_buf(),
+                    source,
+                })
+            })
+            .map(|_| line)
         })
     })?;
     Ok(summary(&a, rw))
@@ -367,7 +404,7 @@ pub fn regrade_file(
 pub fn gcode_layers(input: &[u8]) -> Result<Vec<GcodeLayer>, GcodeError> {
     check_start(input)?;
     let mut an = Analyzer::new(EModeRule::Marlin, false);
-    each_line(input, |c, _| an.feed(c))?;
+    each_line(input, &mut 0, |c, _| an.feed(c))?;
     let a = an.finish()?;
     let mut tops: Vec<f64> = a.regions.iter().filter_map(|r| r.top).collect();
     tops.sort_by(f64::total_cmp);

@@ -2,10 +2,12 @@
 //! rewrites only the numeric Z/E words and the layer comments.
 
 use super::layers::{height_tag, wipe_tag, z_tag, Analysis, Region};
-use super::lexer::{checksum, lex, Spelling, Word};
+use super::lexer::{checksum, lex_with, Spelling, Word, POW10};
 use super::machine::{EModeRule, Machine};
 use super::{GcodeError, RegradeSummary};
-use crate::numbers::{decimals_for_step, fixed};
+use crate::numbers::decimals_for_step;
+#[cfg(test)]
+use crate::numbers::fixed;
 
 /// Two Z words closer than this are the same height (they were printed from
 /// the same number; moves carry ≤ 6 decimals).
@@ -177,30 +179,73 @@ impl Plan {
     }
 }
 
-/// Formats `x` in the style of the number it replaces, with at least
-/// `min_decimals` digits.
-pub(crate) fn format_like(x: f64, sp: Spelling, min_decimals: usize) -> String {
-    let d = usize::from(sp.decimals).max(min_decimals);
-    let mut s = fixed(x, d);
-    if !sp.fixed && s.contains('.') {
-        let t = s.trim_end_matches('0').trim_end_matches('.').len();
-        s.truncate(t);
+/// Appends `x` in the style of the number it replaces, with at least
+/// `min_decimals` digits. Integer arithmetic on `round(|x|·10^d)`, several
+/// times faster than `format!` and free of float noise.
+pub(crate) fn push_like(out: &mut Vec<u8>, x: f64, sp: Spelling, min_decimals: usize) {
+    let d = usize::from(sp.decimals).max(min_decimals).min(18);
+    let scaled = x.abs() * POW10[d] + 0.5;
+    if !scaled.is_finite() || scaled >= 1.8e19 {
+        out.extend_from_slice(crate::numbers::trimmed(x, d).as_bytes());
+        return;
     }
-    if !sp.leading_zero {
-        if let Some(rest) = s.strip_prefix("0.") {
-            s = format!(".{rest}");
-        } else if let Some(rest) = s.strip_prefix("-0.") {
-            s = format!("-.{rest}");
+    // Truncating after + 0.5 rounds half up in one instruction; `f64::round`
+    // is a libm call on baseline x86-64.
+    let n = scaled as u64;
+    let unit = 10u64.pow(d as u32);
+    let (int, mut frac) = (n / unit, n % unit);
+    if x < 0.0 && n != 0 {
+        out.push(b'-');
+    }
+    let mut digits = d;
+    if !sp.fixed {
+        while digits > 0 && frac % 10 == 0 {
+            frac /= 10;
+            digits -= 1;
         }
     }
-    s
+    if int != 0 || sp.leading_zero || digits == 0 {
+        push_u64(out, int);
+    }
+    if digits > 0 {
+        out.push(b'.');
+        let at = out.len();
+        out.resize(at + digits, b'0');
+        let mut f = frac;
+        for k in (0..digits).rev() {
+            out[at + k] = b'0' + (f % 10) as u8;
+            f /= 10;
+        }
+    }
 }
 
-/// Replaces `old` only if the new value differs at the printed precision, so
-/// an already-graded file comes out byte for byte the same.
-fn changed(old: f64, new: f64, sp: Spelling, min_decimals: usize) -> Option<String> {
-    let d = usize::from(sp.decimals).max(min_decimals) as i32;
-    ((new - old).abs() >= 0.5 * 10f64.powi(-d)).then(|| format_like(new, sp, min_decimals))
+fn push_u64(out: &mut Vec<u8>, mut n: u64) {
+    let mut buf = [0u8; 20];
+    let mut i = buf.len();
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&buf[i..]);
+}
+
+#[cfg(test)]
+fn format_like(x: f64, sp: Spelling, min_decimals: usize) -> String {
+    let mut v = Vec::new();
+    push_like(&mut v, x, sp, min_decimals);
+    String::from_utf8(v).unwrap()
+}
+
+/// Whether `new` differs from `old` at the printed precision: equal values
+/// keep their original bytes, so an already-graded file comes out byte for
+/// byte the same.
+fn differs(old: f64, new: f64, sp: Spelling, min_decimals: usize) -> bool {
+    let d = usize::from(sp.decimals).max(min_decimals).min(18);
+    (new - old).abs() >= 0.5 / POW10[d]
 }
 
 /// E keeps at least PrusaSlicer's 5 decimals once it is rescaled.
@@ -211,7 +256,10 @@ pub(crate) struct Rewriter<'p> {
     plan: &'p Plan,
     machine: Machine,
     words: Vec<Word>,
-    edits: Vec<(usize, usize, String)>,
+    /// (start, end) in the line → (start, end) in `arena`.
+    edits: Vec<(usize, usize, usize, usize)>,
+    arena: Vec<u8>,
+    line_out: Vec<u8>,
     line: u64,
     next_region: usize,
     region: Option<usize>,
@@ -247,6 +295,8 @@ impl<'p> Rewriter<'p> {
             machine: Machine::new(rule, relative_e),
             words: Vec::new(),
             edits: Vec::new(),
+            arena: Vec::new(),
+            line_out: Vec::new(),
             line: 0,
             next_region: 0,
             region: None,
@@ -257,10 +307,12 @@ impl<'p> Rewriter<'p> {
         }
     }
 
-    /// Rewrites one line (content without ending) onto `out`.
-    pub fn feed(&mut self, b: &[u8], ending: &[u8], out: &mut Vec<u8>) {
+    /// Rewrites one line (content without its ending): `None` when the line
+    /// stays as it is (the caller copies runs of such lines in one go), else
+    /// the new content.
+    pub fn feed(&mut self, b: &[u8]) -> Option<&[u8]> {
         let plan = self.plan;
-        let lexed = lex(b, &mut self.words);
+        let lexed = lex_with(b, &mut self.words, self.machine.relative_xyz());
         while plan
             .regions
             .get(self.next_region)
@@ -277,6 +329,7 @@ impl<'p> Rewriter<'p> {
             .filter(|r| r.top.is_some());
         self.line += 1;
         self.edits.clear();
+        self.arena.clear();
         if lexed.code.is_none() && lexed.comment.is_some() {
             self.comment(b, &lexed, region);
         }
@@ -291,11 +344,14 @@ impl<'p> Rewriter<'p> {
         if step.is_move {
             if let (Some(i), true) = (step.z_word, in_print) {
                 let w = self.words[i];
-                if let Some(s) =
-                    changed(w.value, plan.map_z(w.value, region), w.spelling, plan.zdec)
-                {
-                    self.edits.push((w.start, w.end, s));
-                }
+                self.edit(
+                    w.start,
+                    w.end,
+                    w.value,
+                    plan.map_z(w.value, region),
+                    w.spelling,
+                    plan.zdec,
+                );
             }
             if let Some(i) = step.e_word {
                 let w = self.words[i];
@@ -324,12 +380,26 @@ impl<'p> Rewriter<'p> {
                     self.new_e += (self.machine.pos[3] - e_before) * scale;
                     self.new_e
                 };
-                if let Some(s) = changed(w.value, new, w.spelling, E_DECIMALS) {
-                    self.edits.push((w.start, w.end, s));
-                }
+                self.edit(w.start, w.end, w.value, new, w.spelling, E_DECIMALS);
             }
         }
-        self.emit(b, &lexed, ending, out);
+        self.emit(b, &lexed)
+    }
+
+    fn edit(
+        &mut self,
+        start: usize,
+        end: usize,
+        old: f64,
+        new: f64,
+        sp: Spelling,
+        min_decimals: usize,
+    ) {
+        if differs(old, new, sp, min_decimals) {
+            let at = self.arena.len();
+            push_like(&mut self.arena, new, sp, min_decimals);
+            self.edits.push((start, end, at, self.arena.len()));
+        }
     }
 
     fn comment(&mut self, b: &[u8], lexed: &super::lexer::Lexed, region: Option<&RegionPlan>) {
@@ -337,53 +407,47 @@ impl<'p> Rewriter<'p> {
             self.path_height = Some(h);
             if let Some((old, new)) = region.and_then(|r| r.stated) {
                 if (old - h).abs() <= RATIO_NOISE {
-                    if let Some(t) = changed(h, new, sp, self.plan.zdec) {
-                        self.edits.push((s, e, t));
-                    }
+                    self.edit(s, e, h, new, sp, self.plan.zdec);
                 }
             }
         } else if let Some((z, s, e, sp)) = z_tag(b, lexed) {
             if let Some((old, new)) = region.and_then(|r| r.top) {
-                if let Some(t) = changed(z, z + new - old, sp, self.plan.zdec) {
-                    self.edits.push((s, e, t));
-                }
+                self.edit(s, e, z, z + new - old, sp, self.plan.zdec);
             }
         } else if let Some(w) = wipe_tag(b, lexed) {
             self.in_wipe = w;
         }
     }
 
-    fn emit(&mut self, b: &[u8], lexed: &super::lexer::Lexed, ending: &[u8], out: &mut Vec<u8>) {
+    fn emit(&mut self, b: &[u8], lexed: &super::lexer::Lexed) -> Option<&[u8]> {
         if self.edits.is_empty() {
-            out.extend_from_slice(b);
-            out.extend_from_slice(ending);
-            return;
+            return None;
         }
         self.summary.lines_changed += 1;
-        self.edits.sort_by_key(|e| e.0);
-        let line_start = out.len();
+        self.edits.sort_unstable_by_key(|e| e.0);
+        let out = &mut self.line_out;
+        out.clear();
         let mut at = 0;
-        let star = lexed.star.filter(|_| lexed.numbered);
-        for (s, e, t) in &self.edits {
-            out.extend_from_slice(&b[at..*s]);
-            out.extend_from_slice(t.as_bytes());
-            at = *e;
+        for &(s, e, a0, a1) in &self.edits {
+            out.extend_from_slice(&b[at..s]);
+            out.extend_from_slice(&self.arena[a0..a1]);
+            at = e;
         }
-        match star {
+        match lexed.star.filter(|_| lexed.numbered) {
             Some(st) if st >= at => {
                 out.extend_from_slice(&b[at..st]);
-                let sum = checksum(&out[line_start..]);
+                let sum = checksum(out);
                 let digits_end = b[st + 1..]
                     .iter()
                     .position(|c| !c.is_ascii_digit())
                     .map_or(b.len(), |p| st + 1 + p);
                 out.push(b'*');
-                out.extend_from_slice(sum.to_string().as_bytes());
+                push_u64(out, u64::from(sum));
                 out.extend_from_slice(&b[digits_end..]);
             }
             _ => out.extend_from_slice(&b[at..]),
         }
-        out.extend_from_slice(ending);
+        Some(&self.line_out)
     }
 
     /// Closes the summary.
@@ -504,6 +568,9 @@ mod tests {
         assert_eq!(format_like(0.0324, sp(3, false, false), 5), ".0324");
         assert_eq!(format_like(-0.8, sp(1, false, false), 0), "-.8");
         assert_eq!(format_like(4.96, sp(0, true, false), 2), "4.96");
-        assert!(changed(0.2, 0.2000000001, sp(1, false, false), 2).is_none());
+        assert!(!differs(0.2, 0.2000000001, sp(1, false, false), 2));
+        assert_eq!(format_like(0.0, sp(1, false, false), 2), "0");
+        assert_eq!(format_like(-0.0001, sp(2, true, true), 2), "0.00");
+        assert_eq!(format_like(12.5, sp(5, true, false), 5), "12.5");
     }
 }
