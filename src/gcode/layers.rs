@@ -166,6 +166,8 @@ pub(crate) struct Analyzer {
     config: FileConfig,
     generator: Option<String>,
     last_extrusion: Option<u64>,
+    /// See [`Analyzer::fast_line`].
+    settled: bool,
 }
 
 impl Analyzer {
@@ -181,11 +183,17 @@ impl Analyzer {
             config: FileConfig::default(),
             generator: None,
             last_extrusion: None,
+            settled: false,
         }
     }
 
     /// Feeds one line (without its ending).
     pub fn feed(&mut self, b: &[u8]) -> Result<(), GcodeError> {
+        if self.settled && self.fast_line(b) {
+            self.line += 1;
+            return Ok(());
+        }
+        self.settled = false;
         let lexed = lex_with(b, &mut self.words, self.machine.relative_xyz());
         let line = self.line;
         self.line += 1;
@@ -226,8 +234,33 @@ impl Analyzer {
             for r in self.tracks.iter_mut().filter_map(|t| t.last_mut()) {
                 r.top = Some(r.top.map_or(z, |t: f64| t.max(z)));
             }
+            self.settled = step.e_relative && !self.machine.relative_xyz();
         }
         Ok(())
+    }
+
+    /// The fast path for the bulk of a layer: once the current region has
+    /// extruded at the current Z with relative E, a plain `G1` line without
+    /// Z, comment or lower-case letters can change nothing pass one records
+    /// except the last extruding line, so it is not lexed. (Half of pass
+    /// one's time on a 50 MB file.)
+    fn fast_line(&mut self, b: &[u8]) -> bool {
+        if !b.starts_with(b"G1 ")
+            || memchr::memchr3(b'Z', b';', b'z', b).is_some()
+            || memchr::memchr2(b'e', b'*', b).is_some()
+        {
+            return false;
+        }
+        if let Some(i) = memchr::memchr(b'E', b) {
+            let Some((e, ..)) = super::lexer::parse_number(b, i + 1) else {
+                return false;
+            };
+            self.machine.pos[3] += e;
+            if e > 1e-12 && memchr::memchr2(b'X', b'Y', b).is_some() && !self.in_wipe {
+                self.last_extrusion = Some(self.line);
+            }
+        }
+        true
     }
 
     fn comment(&mut self, b: &[u8], lexed: &Lexed, line: u64) {

@@ -211,7 +211,7 @@ pub fn lex_with(b: &[u8], words: &mut Vec<Word>, xy: bool) -> Lexed {
 }
 
 fn find_comment(b: &[u8], from: usize) -> Option<usize> {
-    b[from..].iter().position(|&c| c == b';').map(|p| p + from)
+    memchr::memchr(b';', &b[from..]).map(|p| p + from)
 }
 
 fn find_star(b: &[u8], from: usize, comment: Option<usize>) -> Option<usize> {

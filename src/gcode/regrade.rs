@@ -192,31 +192,41 @@ pub(crate) fn push_like(out: &mut Vec<u8>, x: f64, sp: Spelling, min_decimals: u
     // Truncating after + 0.5 rounds half up in one instruction; `f64::round`
     // is a libm call on baseline x86-64.
     let n = scaled as u64;
-    let unit = 10u64.pow(d as u32);
-    let (int, mut frac) = (n / unit, n % unit);
-    if x < 0.0 && n != 0 {
-        out.push(b'-');
-    }
-    let mut digits = d;
+    // Digits are written right to left into a stack buffer, then copied once.
+    let mut buf = [0u8; 48];
+    let mut i = buf.len();
+    let mut rest = n;
+    let mut frac_digits = d;
     if !sp.fixed {
-        while digits > 0 && frac % 10 == 0 {
-            frac /= 10;
-            digits -= 1;
+        while frac_digits > 0 && rest % 10 == 0 {
+            rest /= 10;
+            frac_digits -= 1;
         }
     }
-    if int != 0 || sp.leading_zero || digits == 0 {
-        push_u64(out, int);
+    for _ in 0..frac_digits {
+        i -= 1;
+        buf[i] = b'0' + (rest % 10) as u8;
+        rest /= 10;
     }
-    if digits > 0 {
-        out.push(b'.');
-        let at = out.len();
-        out.resize(at + digits, b'0');
-        let mut f = frac;
-        for k in (0..digits).rev() {
-            out[at + k] = b'0' + (f % 10) as u8;
-            f /= 10;
+    if frac_digits > 0 {
+        i -= 1;
+        buf[i] = b'.';
+    }
+    if rest != 0 || sp.leading_zero || frac_digits == 0 {
+        loop {
+            i -= 1;
+            buf[i] = b'0' + (rest % 10) as u8;
+            rest /= 10;
+            if rest == 0 {
+                break;
+            }
         }
     }
+    if x < 0.0 && n != 0 {
+        i -= 1;
+        buf[i] = b'-';
+    }
+    out.extend_from_slice(&buf[i..]);
 }
 
 fn push_u64(out: &mut Vec<u8>, mut n: u64) {
