@@ -81,6 +81,22 @@ fn sed_z_regex() {
     assert!(st.success());
 }
 
+/// The baseline as a post-processor runs: `sed -i` on a copy (temp file + rename, like varilayer).
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn sed_in_place(b: divan::Bencher) {
+    let (p, _) = big();
+    let copy = p.with_file_name("sed-copy.gcode");
+    b.with_inputs(|| std::fs::copy(p, &copy).unwrap())
+        .bench_values(|_| {
+            let st = Command::new("sed")
+                .args(["-i", "-E", r"s/Z([0-9.]+)/Z\1/"])
+                .arg(&copy)
+                .status()
+                .expect("sed");
+            assert!(st.success());
+        });
+}
+
 /// Both passes from disk, writing the result (temp file, fsync, rename).
 #[divan::bench(sample_count = 5, sample_size = 1)]
 fn regrade_file_50mb() {

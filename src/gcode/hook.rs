@@ -149,7 +149,9 @@ pub fn write_atomically(
         if let Some(m) = old.or_else(|| fs::metadata(like).ok()) {
             file.set_permissions(m.permissions()).map_err(io)?;
         }
-        file.sync_all().map_err(io)?;
+        // No fsync: the rename is atomic for every reader (the slicer copies the
+        // file right after), as with `sed -i` and the slicers' own G-code
+        // export; fsync doubled the wall time of a 50 MB regrade.
         drop(file);
         fs::rename(&tmp, output).map_err(io)
     })();

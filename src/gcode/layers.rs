@@ -245,18 +245,15 @@ impl Analyzer {
     /// except the last extruding line, so it is not lexed. (Half of pass
     /// one's time on a 50 MB file.)
     fn fast_line(&mut self, b: &[u8]) -> bool {
-        if !b.starts_with(b"G1 ")
-            || memchr::memchr3(b'Z', b';', b'z', b).is_some()
-            || memchr::memchr2(b'e', b'*', b).is_some()
-        {
+        let Some((e, xy)) = super::regrade::plain_g1(b) else {
             return false;
-        }
-        if let Some(i) = memchr::memchr(b'E', b) {
+        };
+        if let Some(i) = e {
             let Some((e, ..)) = super::lexer::parse_number(b, i + 1) else {
                 return false;
             };
             self.machine.pos[3] += e;
-            if e > 1e-12 && memchr::memchr2(b'X', b'Y', b).is_some() && !self.in_wipe {
+            if e > 1e-12 && xy && !self.in_wipe {
                 self.last_extrusion = Some(self.line);
             }
         }

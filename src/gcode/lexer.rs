@@ -90,6 +90,56 @@ fn skip_blank(b: &[u8], mut i: usize) -> usize {
 /// once by a power of ten, which is correctly rounded for the ≤ 15 significant
 /// digits G-code carries and several times faster than `str::parse`.
 pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
+    // Fast path for ≤ 18 digits (every number a slicer writes): one integer
+    // mantissa, one division.
+    let mut j = i;
+    let neg = match b.get(j) {
+        Some(b'-') => {
+            j += 1;
+            true
+        }
+        Some(b'+') => {
+            j += 1;
+            false
+        }
+        _ => false,
+    };
+    let int_start = j;
+    let mut mant: u64 = 0;
+    while let Some(d) = b.get(j).map(|c| c.wrapping_sub(b'0')).filter(|d| *d <= 9) {
+        mant = mant.wrapping_mul(10).wrapping_add(u64::from(d));
+        j += 1;
+    }
+    let int_digits = j - int_start;
+    let mut decimals = 0;
+    let mut last = b'0';
+    if b.get(j) == Some(&b'.') {
+        j += 1;
+        let frac_start = j;
+        while let Some(&c) = b.get(j).filter(|c| c.is_ascii_digit()) {
+            mant = mant.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
+            last = c;
+            j += 1;
+        }
+        decimals = j - frac_start;
+    }
+    if int_digits + decimals == 0 {
+        return None;
+    }
+    if int_digits + decimals > 18 {
+        return parse_number_long(b, i);
+    }
+    let v = mant as f64 / POW10[decimals];
+    let spelling = Spelling {
+        decimals: decimals as u8,
+        leading_zero: int_digits > 0,
+        fixed: decimals > 0 && last == b'0',
+    };
+    Some((if neg { -v } else { v }, j, spelling))
+}
+
+/// [`parse_number`] for more than 18 digits: the first 18 are kept.
+fn parse_number_long(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
     let mut j = i;
     let neg = match b.get(j) {
         Some(b'-') => {
@@ -338,6 +388,8 @@ mod tests {
         assert_eq!(parse_number(b"+1", 0).unwrap().0, 1.0);
         assert!(parse_number(b"-.", 0).is_none());
         assert_eq!(parse_number(b"2.846", 0).unwrap().0, 2.846);
+        let long = parse_number(b"1234567890.1234567890123", 0).unwrap();
+        assert!((long.0 - 1234567890.1234567).abs() < 1e-6 && long.1 == 24);
     }
 
     #[test]

@@ -59,7 +59,8 @@ impl Machine {
         }
     }
 
-    fn e_relative(&self) -> bool {
+    /// Whether E words are relative now.
+    pub fn e_relative(&self) -> bool {
         self.m83 || self.g91
     }
 

@@ -198,7 +198,7 @@ pub(crate) fn push_like(out: &mut Vec<u8>, x: f64, sp: Spelling, min_decimals: u
     let mut rest = n;
     let mut frac_digits = d;
     if !sp.fixed {
-        while frac_digits > 0 && rest % 10 == 0 {
+        while frac_digits > 0 && rest.is_multiple_of(10) {
             rest /= 10;
             frac_digits -= 1;
         }
@@ -258,6 +258,44 @@ fn differs(old: f64, new: f64, sp: Spelling, min_decimals: usize) -> bool {
     (new - old).abs() >= 0.5 / POW10[d]
 }
 
+/// Byte classes for [`plain_g1`]: 1 = needs the lexer, 2 = `E`, 3 = `X`/`Y`.
+const CLASS: [u8; 256] = {
+    let mut t = [0u8; 256];
+    let mut c = b'a';
+    while c <= b'z' {
+        t[c as usize] = 1;
+        c += 1;
+    }
+    t[b'Z' as usize] = 1;
+    t[b';' as usize] = 1;
+    t[b'*' as usize] = 1;
+    t[b'(' as usize] = 1;
+    t[b'E' as usize] = 2;
+    t[b'X' as usize] = 3;
+    t[b'Y' as usize] = 3;
+    t
+};
+
+/// A `G1` line whose words are only X, Y, E, F and the like — no Z, comment,
+/// checksum or lower case: `Some((position of E, has X or Y))`. One table
+/// pass, cheaper on 25-byte lines than several `memchr` calls.
+pub(crate) fn plain_g1(b: &[u8]) -> Option<(Option<usize>, bool)> {
+    if !b.starts_with(b"G1 ") {
+        return None;
+    }
+    let mut e = None;
+    let mut xy = false;
+    for (i, &c) in b.iter().enumerate().skip(3) {
+        match CLASS[c as usize] {
+            0 => {}
+            1 => return None,
+            2 => e = Some(i),
+            _ => xy = true,
+        }
+    }
+    Some((e, xy))
+}
+
 /// E keeps at least PrusaSlicer's 5 decimals once it is rescaled.
 const E_DECIMALS: usize = 5;
 
@@ -270,6 +308,8 @@ pub(crate) struct Rewriter<'p> {
     edits: Vec<(usize, usize, usize, usize)>,
     arena: Vec<u8>,
     line_out: Vec<u8>,
+    /// Relative E and absolute XYZ: plain `G1` lines take [`Rewriter::fast_line`].
+    fast: bool,
     line: u64,
     next_region: usize,
     region: Option<usize>,
@@ -307,6 +347,7 @@ impl<'p> Rewriter<'p> {
             edits: Vec::new(),
             arena: Vec::new(),
             line_out: Vec::new(),
+            fast: false,
             line: 0,
             next_region: 0,
             region: None,
@@ -322,7 +363,6 @@ impl<'p> Rewriter<'p> {
     /// the new content.
     pub fn feed(&mut self, b: &[u8]) -> Option<&[u8]> {
         let plan = self.plan;
-        let lexed = lex_with(b, &mut self.words, self.machine.relative_xyz());
         while plan
             .regions
             .get(self.next_region)
@@ -340,11 +380,18 @@ impl<'p> Rewriter<'p> {
         self.line += 1;
         self.edits.clear();
         self.arena.clear();
+        if self.fast {
+            if let Some((e, xy)) = plain_g1(b) {
+                return self.fast_line(b, e, xy, region, in_print);
+            }
+        }
+        let lexed = lex_with(b, &mut self.words, self.machine.relative_xyz());
         if lexed.code.is_none() && lexed.comment.is_some() {
             self.comment(b, &lexed, region);
         }
         let e_before = self.machine.pos[3];
         let step = self.machine.step(&lexed, &self.words);
+        self.fast = self.machine.e_relative() && !self.machine.relative_xyz();
         if step.firmware_retract {
             self.summary.firmware_retractions += 1;
         }
@@ -365,35 +412,74 @@ impl<'p> Rewriter<'p> {
             }
             if let Some(i) = step.e_word {
                 let w = self.words[i];
-                let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
-                    (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
-                    _ => false,
-                };
-                let scale = match region {
-                    Some(r) if in_print && step.extrudes && !self.in_wipe && !stated_differs => {
-                        r.ratio
-                    }
-                    _ => 1.0,
-                };
-                if step.extrudes {
-                    self.summary.e_before += step.e_delta;
-                    self.summary.e_after += step.e_delta * scale;
-                    if scale != 1.0 {
-                        self.summary.moves_scaled += 1;
-                    } else if stated_differs {
-                        self.summary.moves_kept += 1;
-                    }
-                }
-                let new = if step.e_relative {
-                    w.value * scale
-                } else {
-                    self.new_e += (self.machine.pos[3] - e_before) * scale;
-                    self.new_e
-                };
-                self.edit(w.start, w.end, w.value, new, w.spelling, E_DECIMALS);
+                let delta = self.machine.pos[3] - e_before;
+                self.e_word(w, step.extrudes, delta, step.e_relative, region, in_print);
             }
         }
         self.emit(b, &lexed)
+    }
+
+    /// The bulk of a print: `G1` with X/Y/E/F only (no Z, comment, checksum
+    /// or lower case) under relative E, which needs only its E word.
+    fn fast_line(
+        &mut self,
+        b: &[u8],
+        e: Option<usize>,
+        xy: bool,
+        region: Option<&RegionPlan>,
+        in_print: bool,
+    ) -> Option<&[u8]> {
+        let i = e?;
+        let (value, end, spelling) = super::lexer::parse_number(b, i + 1)?;
+        self.machine.pos[3] += value;
+        let extrudes = value > 1e-12 && xy;
+        let w = Word {
+            letter: b'E',
+            value,
+            start: i + 1,
+            end,
+            spelling,
+        };
+        self.e_word(w, extrudes, value, true, region, in_print);
+        self.emit(b, &super::lexer::Lexed::default())
+    }
+
+    fn e_word(
+        &mut self,
+        w: Word,
+        extrudes: bool,
+        delta: f64,
+        relative: bool,
+        region: Option<&RegionPlan>,
+        in_print: bool,
+    ) {
+        let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
+            (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
+            _ => false,
+        };
+        let scale = match region {
+            Some(r) if in_print && extrudes && !self.in_wipe && !stated_differs => r.ratio,
+            _ => 1.0,
+        };
+        if extrudes {
+            self.summary.e_before += delta;
+            self.summary.e_after += delta * scale;
+            if scale != 1.0 {
+                self.summary.moves_scaled += 1;
+            } else if stated_differs {
+                self.summary.moves_kept += 1;
+            }
+        }
+        let new = if relative {
+            w.value * scale
+        } else {
+            self.new_e += delta * scale;
+            self.new_e
+        };
+        if relative && scale == 1.0 {
+            return;
+        }
+        self.edit(w.start, w.end, w.value, new, w.spelling, E_DECIMALS);
     }
 
     fn edit(
