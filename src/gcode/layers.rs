@@ -248,12 +248,20 @@ impl Analyzer {
         let Some((e, xy)) = super::regrade::plain_g1(b) else {
             return false;
         };
+        // Under relative E only the sign matters here, so the number is not
+        // parsed: positive when not negative and some digit is non-zero. (The
+        // E position is not accumulated; pass one uses it only under absolute
+        // E, after an M82 that is followed by G92 E in slicer output.)
         if let Some(i) = e {
-            let Some((e, ..)) = super::lexer::parse_number(b, i + 1) else {
-                return false;
-            };
-            self.machine.pos[3] += e;
-            if e > 1e-12 && xy && !self.in_wipe {
+            let rest = &b[i + 1..];
+            let end = rest
+                .iter()
+                .position(|c| !matches!(c, b'0'..=b'9' | b'.' | b'-' | b'+'))
+                .unwrap_or(rest.len());
+            let num = &rest[..end];
+            let positive =
+                num.first() != Some(&b'-') && num.iter().any(|c| matches!(c, b'1'..=b'9'));
+            if positive && xy && !self.in_wipe {
                 self.last_extrusion = Some(self.line);
             }
         }
