@@ -541,6 +541,55 @@ mod tests {
     }
 
     #[test]
+    fn fast_paths_agree_with_the_lexer() {
+        // A trailing comment sends every line through the full lexer; the
+        // results must match the fast path's line for line.
+        let fast = "M83\n;LAYER_CHANGE\n;HEIGHT:0.2\nG1 Z.2\nG1 X1 Y1 E.5\nG1 X2 Y1 E-.8\nG1 X3 Y1 F1200\nG1 E.8\nG1 X4 Y2 E.25\n;LAYER_CHANGE\n;HEIGHT:0.09\nG1 Z.29\nG1 X1 Y1 E.09\nG1 X2 Y2 E-.8\nG1 X3 Y3 E.09\nM82\nG92 E0\nG1 X4 Y4 E.09\nG1 X5 Y5 E.18\n";
+        let slow: String = fast
+            .lines()
+            .map(|l| {
+                if l.starts_with("G1 ") {
+                    format!("{l} ;c\n")
+                } else {
+                    format!("{l}\n")
+                }
+            })
+            .collect();
+        let (a, sa) = regrade_bytes(fast.as_bytes(), &opts(0.04)).unwrap();
+        let (b, sb) = regrade_bytes(slow.as_bytes(), &opts(0.04)).unwrap();
+        let b: String = String::from_utf8(b)
+            .unwrap()
+            .lines()
+            .map(|l| format!("{}\n", l.trim_end_matches(" ;c")))
+            .collect();
+        assert_eq!(String::from_utf8(a).unwrap(), b);
+        assert!(
+            (sa.e_before - sb.e_before).abs() < 1e-12 && (sa.e_after - sb.e_after).abs() < 1e-12
+        );
+        assert_eq!(sa.moves_scaled, sb.moves_scaled);
+        assert!(sa.moves_scaled >= 4);
+    }
+
+    #[test]
+    fn plain_g1_classification() {
+        assert_eq!(
+            regrade::plain_g1(b"G1 X1 Y2 E.5 F300"),
+            Some((Some(9), true))
+        );
+        assert_eq!(regrade::plain_g1(b"G1 F300"), Some((None, false)));
+        for l in [
+            &b"G1 X1 Z2"[..],
+            b"G1 X1 ;c",
+            b"G1 x1 e1",
+            b"N1 G1 X1*3",
+            b"G1 (c) X1",
+            b"G0 X1",
+        ] {
+            assert_eq!(regrade::plain_g1(l), None, "{}", String::from_utf8_lossy(l));
+        }
+    }
+
+    #[test]
     fn layers_report() {
         let l = gcode_layers(PRUSA.as_bytes()).unwrap();
         assert_eq!(l.len(), 2);
