@@ -193,18 +193,29 @@ impl Analyzer {
             self.line += 1;
             return Ok(());
         }
+        let was_settled = self.settled;
         self.settled = false;
         let lexed = lex_with(b, &mut self.words, self.machine.relative_xyz());
         let line = self.line;
         self.line += 1;
-        if let Some(m) = marker_of(b, &lexed) {
+        let marker = marker_of(b, &lexed);
+        if let Some(m) = marker {
             self.tracks[m as usize].push(Region {
                 start: line,
                 ..Region::default()
             });
         }
-        if lexed.code.is_none() && lexed.comment.is_some() {
-            self.comment(b, &lexed, line);
+        if lexed.code.is_none() {
+            if lexed.comment.is_some() {
+                let wipe = self.in_wipe;
+                self.comment(b, &lexed, line);
+                // A comment that starts no layer and no wipe (`;TYPE:`, `;WIDTH:`,
+                // `;HEIGHT:`) changes nothing the fast path depends on.
+                self.settled = was_settled && marker.is_none() && wipe == self.in_wipe;
+            } else {
+                self.settled = was_settled;
+            }
+            return Ok(());
         }
         let z_before = self.machine.z();
         let step: Step = self.machine.step(&lexed, &self.words);
