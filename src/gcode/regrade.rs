@@ -135,7 +135,13 @@ impl Plan {
                 ratio: 1.0,
             };
         };
-        let i = self.anchor(top, SAME_Z).expect("every top is an anchor");
+        // Every top is an anchor (deduplicated within SAME_Z); the fallback
+        // only keeps this total.
+        let i = self.anchor(top, SAME_Z).unwrap_or_else(|| {
+            self.old
+                .partition_point(|&t| t < top)
+                .clamp(1, self.old.len() - 1)
+        });
         let new_top = self.new[i];
         let old_h = r
             .stated
