@@ -1,7 +1,12 @@
 //! Subcommands, one file each; shared stack options in `stack_args`.
 
+mod apply;
+mod budget_args;
 mod layers;
+mod plot;
 mod regrade;
+mod report;
+mod show;
 mod stack_args;
 
 use std::process::ExitCode;
@@ -20,15 +25,27 @@ pub struct Cli {
 enum Cmd {
     /// Compute the layer stack of a model and print each layer's top and height.
     Layers(layers::Args),
+    /// Write a variable layer-height profile per object into a 3MF project (or a new project from a mesh).
+    Apply(apply::Args),
+    /// Show a 3MF project's objects, heights, existing profiles, source slicer and settings.
+    Show(show::Args),
+    /// Plot layer height against z as SVG (paper Fig. 9): layers, height curve, edits, silhouette.
+    Plot(plot::Args),
     /// Put every layer of finished G-code on the printer's Z step and rescale extrusion (in place without -o).
     Regrade(regrade::Args),
+    /// Report a stack: layer count, heights, bound violations and the exact mean volumetric error, next to a uniform stack with the same layer count.
+    Report(report::Args),
 }
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Layers(a) => layers::run(a),
+        Cmd::Apply(a) => apply::run(a),
+        Cmd::Show(a) => show::run(a),
+        Cmd::Plot(a) => plot::run(a),
         Cmd::Regrade(a) => regrade::run(a),
+        Cmd::Report(a) => report::run(a),
     }
 }
 
