@@ -3,8 +3,8 @@
 
 mod util;
 
-mod budget;
 mod bgcode;
+mod budget;
 mod core;
 mod cura;
 mod curve;

@@ -419,7 +419,11 @@ impl<'p> Rewriter<'p> {
             if let Some(i) = step.e_word {
                 let w = self.words[i];
                 let delta = self.machine.pos[3] - e_before;
-                self.e_word(w, step.extrudes, delta, step.e_relative, region, in_print);
+                if let Some(new) =
+                    self.e_word(w, step.extrudes, delta, step.e_relative, region, in_print)
+                {
+                    self.edit(w.start, w.end, w.value, new, w.spelling, E_DECIMALS);
+                }
             }
         }
         self.emit(b, &lexed)
@@ -446,8 +450,17 @@ impl<'p> Rewriter<'p> {
             end,
             spelling,
         };
-        self.e_word(w, extrudes, value, true, region, in_print);
-        self.emit(b, &super::lexer::Lexed::default())
+        let new = self.e_word(w, extrudes, value, true, region, in_print)?;
+        if !differs(w.value, new, w.spelling, E_DECIMALS) {
+            return None;
+        }
+        // One edit and no checksum: write the line directly.
+        self.summary.lines_changed += 1;
+        self.line_out.clear();
+        self.line_out.extend_from_slice(&b[..w.start]);
+        push_like(&mut self.line_out, new, w.spelling, E_DECIMALS);
+        self.line_out.extend_from_slice(&b[w.end..]);
+        Some(&self.line_out)
     }
 
     fn e_word(
@@ -458,7 +471,7 @@ impl<'p> Rewriter<'p> {
         relative: bool,
         region: Option<&RegionPlan>,
         in_print: bool,
-    ) {
+    ) -> Option<f64> {
         let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
             (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
             _ => false,
@@ -482,10 +495,7 @@ impl<'p> Rewriter<'p> {
             self.new_e += delta * scale;
             self.new_e
         };
-        if relative && scale == 1.0 {
-            return;
-        }
-        self.edit(w.start, w.end, w.value, new, w.spelling, E_DECIMALS);
+        (!relative || scale != 1.0).then_some(new)
     }
 
     fn edit(
