@@ -6,10 +6,11 @@
 //! or, when the shared test data is absent, generated layered G-code of the
 //! same size.
 //!
-//! Measured (medians, 52.6 MB, shared 2-core machine, one run): regrade_bytes 233 ms,
-//! regrade_file 280 ms, CLI in place 345 ms; sed to /dev/null 244 ms, sed -i 298 ms.
+//! Measured (medians, 52.6 MB, shared 2-core machine, one run): regrade_bytes 305 ms,
+//! regrade_file 357 ms, CLI in place 370 ms; sed to /dev/null 332 ms, sed -i 439 ms.
 //! In memory varilayer beats sed; from disk it reads the file twice, which costs
-//! about 15 % over sed's single pass to /dev/null, and it beats `sed -i`.
+//! 5-10 % over sed's single pass to /dev/null (CPU 234 ms vs 214 ms), and it
+//! beats `sed -i` (267 ms CPU), which is what a post-processor is compared with.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
