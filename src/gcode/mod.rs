@@ -246,12 +246,12 @@ fn rewrite_block(
         if end - start > MAX_LINE {
             return Err(GcodeError::LineTooLong { line: *line });
         }
-        let (c, e) = lexer::split_ending(&block[start..end]);
+        let (c, _) = lexer::split_ending(&block[start..end]);
         if let Some(new) = rw.feed(c) {
             sink(&block[run..start])?;
             sink(new)?;
-            sink(e)?;
-            run = end;
+            // The line ending goes out with the next run.
+            run = start + c.len();
         }
         start = end;
     }
