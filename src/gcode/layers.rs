@@ -3,7 +3,7 @@
 //! moving in XY — taken from the moves, never from comments, which carry more
 //! decimals than the moves (PrusaSlicer writes `;Z:2.8455`, then `G1 Z2.846`).
 
-use super::lexer::{comment_text, lex, tag_value, Lexed, Word};
+use super::lexer::{comment_text, lex_with, tag_value, Lexed, Word};
 use super::machine::{EModeRule, Machine, Step};
 use super::GcodeError;
 
@@ -108,14 +108,28 @@ pub(crate) fn marker_of(b: &[u8], lexed: &Lexed) -> Option<LayerMarker> {
 }
 
 /// The layer's height comment (`;HEIGHT:`, `; LAYER_HEIGHT:`).
+/// The first byte of a comment line's text (after `;` and blanks): a cheap
+/// filter before the tag comparisons, which run on every comment line.
+fn head(b: &[u8], lexed: &Lexed) -> u8 {
+    match (lexed.code, lexed.comment) {
+        (None, Some(c)) => b[c + 1..]
+            .iter()
+            .copied()
+            .find(|&x| x != b' ' && x != b'\t')
+            .unwrap_or(0),
+        _ => 0,
+    }
+}
+
 pub(crate) fn height_tag(
     b: &[u8],
     lexed: &Lexed,
 ) -> Option<(f64, usize, usize, super::lexer::Spelling)> {
-    if lexed.code.is_some() {
-        return None;
+    match head(b, lexed) {
+        b'H' => tag_value(b, lexed, b"HEIGHT"),
+        b'L' => tag_value(b, lexed, b"LAYER_HEIGHT"),
+        _ => None,
     }
-    tag_value(b, lexed, b"HEIGHT").or_else(|| tag_value(b, lexed, b"LAYER_HEIGHT"))
 }
 
 /// The layer's Z comment (`;Z:`, `; Z_HEIGHT:`).
@@ -123,7 +137,7 @@ pub(crate) fn z_tag(
     b: &[u8],
     lexed: &Lexed,
 ) -> Option<(f64, usize, usize, super::lexer::Spelling)> {
-    if lexed.code.is_some() {
+    if head(b, lexed) != b'Z' {
         return None;
     }
     tag_value(b, lexed, b"Z").or_else(|| tag_value(b, lexed, b"Z_HEIGHT"))
@@ -131,7 +145,7 @@ pub(crate) fn z_tag(
 
 /// `;WIPE_START` (Some(true)) / `;WIPE_END` (Some(false)).
 pub(crate) fn wipe_tag(b: &[u8], lexed: &Lexed) -> Option<bool> {
-    if lexed.code.is_some() {
+    if head(b, lexed) != b'W' {
         return None;
     }
     match comment_text(b, lexed)? {
@@ -152,6 +166,8 @@ pub(crate) struct Analyzer {
     config: FileConfig,
     generator: Option<String>,
     last_extrusion: Option<u64>,
+    /// See [`Analyzer::fast_line`].
+    settled: bool,
 }
 
 impl Analyzer {
@@ -167,22 +183,39 @@ impl Analyzer {
             config: FileConfig::default(),
             generator: None,
             last_extrusion: None,
+            settled: false,
         }
     }
 
     /// Feeds one line (without its ending).
     pub fn feed(&mut self, b: &[u8]) -> Result<(), GcodeError> {
-        let lexed = lex(b, &mut self.words);
+        if self.settled && self.fast_line(b) {
+            self.line += 1;
+            return Ok(());
+        }
+        let was_settled = self.settled;
+        self.settled = false;
+        let lexed = lex_with(b, &mut self.words, self.machine.relative_xyz());
         let line = self.line;
         self.line += 1;
-        if let Some(m) = marker_of(b, &lexed) {
+        let marker = marker_of(b, &lexed);
+        if let Some(m) = marker {
             self.tracks[m as usize].push(Region {
                 start: line,
                 ..Region::default()
             });
         }
-        if lexed.code.is_none() && lexed.comment.is_some() {
-            self.comment(b, &lexed, line);
+        if lexed.code.is_none() {
+            if lexed.comment.is_some() {
+                let wipe = self.in_wipe;
+                self.comment(b, &lexed, line);
+                // A comment that starts no layer and no wipe (`;TYPE:`, `;WIDTH:`,
+                // `;HEIGHT:`) changes nothing the fast path depends on.
+                self.settled = was_settled && marker.is_none() && wipe == self.in_wipe;
+            } else {
+                self.settled = was_settled;
+            }
+            return Ok(());
         }
         let z_before = self.machine.z();
         let step: Step = self.machine.step(&lexed, &self.words);
@@ -212,8 +245,38 @@ impl Analyzer {
             for r in self.tracks.iter_mut().filter_map(|t| t.last_mut()) {
                 r.top = Some(r.top.map_or(z, |t: f64| t.max(z)));
             }
+            self.settled = step.e_relative && !self.machine.relative_xyz();
         }
         Ok(())
+    }
+
+    /// The fast path for the bulk of a layer: once the current region has
+    /// extruded at the current Z with relative E, a plain `G1` line without
+    /// Z, comment or lower-case letters can change nothing pass one records
+    /// except the last extruding line, so it is not lexed. (Half of pass
+    /// one's time on a 50 MB file.)
+    fn fast_line(&mut self, b: &[u8]) -> bool {
+        let Some((e, xy)) = super::regrade::plain_g1(b) else {
+            return false;
+        };
+        // Under relative E only the sign matters here, so the number is not
+        // parsed: positive when not negative and some digit is non-zero. (The
+        // E position is not accumulated; pass one uses it only under absolute
+        // E, after an M82 that is followed by G92 E in slicer output.)
+        if let Some(i) = e {
+            let rest = &b[i + 1..];
+            let end = rest
+                .iter()
+                .position(|c| !matches!(c, b'0'..=b'9' | b'.' | b'-' | b'+'))
+                .unwrap_or(rest.len());
+            let num = &rest[..end];
+            let positive =
+                num.first() != Some(&b'-') && num.iter().any(|c| matches!(c, b'1'..=b'9'));
+            if positive && xy && !self.in_wipe {
+                self.last_extrusion = Some(self.line);
+            }
+        }
+        true
     }
 
     fn comment(&mut self, b: &[u8], lexed: &Lexed, line: u64) {
@@ -243,7 +306,11 @@ impl Analyzer {
                     self.generator = Some(t.chars().take(80).collect());
                 }
             }
-            if let Some(eq) = text.windows(3).position(|w| w == b" = ") {
+            if let Some(eq) = memchr::memchr(b'=', text)
+                .is_some()
+                .then(|| text.windows(3).position(|w| w == b" = "))
+                .flatten()
+            {
                 let key = text[..eq].trim_ascii();
                 let value = std::str::from_utf8(text[eq + 3..].trim_ascii())
                     .ok()
