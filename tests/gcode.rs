@@ -400,24 +400,60 @@ fn every_testdata_file_snapshot_invariants_idempotence() {
 }
 
 #[test]
-fn binary_gcode_testdata_is_refused() {
+fn binary_gcode_is_regraded_in_place() {
     let Some(p) = testdata("gcode/libbgcode_mini_cube_ps2.8.1.bgcode") else {
         return;
     };
     let before = std::fs::read(&p).unwrap();
+    // The text API refuses binary input; the CLI decodes it.
     let err = regrade_bytes(&before, &opts(0.04)).unwrap_err();
     assert!(matches!(err, varilayer::GcodeError::Binary));
     let dir = tempdir();
+    // PrusaSlicer's temporary name ends in .gcode even for binary output.
     let q = dir.path().join("cube.gcode");
     std::fs::write(&q, &before).unwrap();
     let o = bin()
-        .args(["regrade", "--z-step", "0.04"])
+        .args(["regrade", "--z-step", "0.03"])
         .arg(&q)
         .output()
         .unwrap();
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("binary G-code"));
-    assert_eq!(std::fs::read(&q).unwrap(), before, "file untouched");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let after = std::fs::read(&q).unwrap();
+    assert_ne!(after, before, "the layers were moved");
+    let (old, new) = (
+        varilayer::read_bgcode(&before).unwrap(),
+        varilayer::read_bgcode(&after).unwrap(),
+    );
+    // Metadata and thumbnails byte for byte; G-code blocks keep their parameters.
+    let kinds = |b: &varilayer::BgCode| -> Vec<_> {
+        b.blocks
+            .iter()
+            .map(|x| (x.kind, x.compression, x.params.clone()))
+            .collect()
+    };
+    assert_eq!(kinds(&old), kinds(&new));
+    for (x, y) in old.blocks.iter().zip(&new.blocks) {
+        if x.kind != varilayer::BlockKind::Gcode {
+            assert_eq!(x.payload, y.payload, "{:?} block changed", x.kind);
+        }
+    }
+    // The regraded text passes the same invariant check as text G-code.
+    let (ot, nt) = (old.gcode_text(), new.gcode_text());
+    check(
+        &String::from_utf8_lossy(&ot),
+        &String::from_utf8_lossy(&nt),
+        0.03,
+        0.0,
+        false,
+    );
+    // Idempotent: a second run changes nothing.
+    let o = bin()
+        .args(["regrade", "--z-step", "0.03"])
+        .arg(&q)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert_eq!(std::fs::read(&q).unwrap(), after);
 }
 
 // ---------------------------------------------------------------------------

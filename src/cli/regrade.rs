@@ -83,6 +83,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             None => std::io::stdout().lock().write_all(&out)?,
         }
         summary
+    } else if starts_with_bgcode_magic(&a.input) {
+        regrade_binary(&a.input, a.output.as_deref(), &opts)?
     } else {
         let output = a.output.clone().unwrap_or_else(|| a.input.clone());
         regrade_file(&a.input, &output, &opts)
@@ -92,4 +94,45 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         eprintln!("varilayer: {}", summary.report());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// True when the file starts with binary G-code's `GCDE` magic. PrusaSlicer
+/// 2.7+ hands binary files to scripts under a `.gcode` name, so the content
+/// decides, never the name.
+fn starts_with_bgcode_magic(path: &std::path::Path) -> bool {
+    let mut magic = [0u8; 4];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut magic))
+        .is_ok()
+        && varilayer::is_bgcode(&magic)
+}
+
+/// Regrades binary G-code: its G-code blocks are decoded, regraded as text and
+/// written back with the same compression and encoding; metadata and
+/// thumbnail blocks are copied as they are. Held in memory (these files are a
+/// few MB: the text is compressed).
+fn regrade_binary(
+    input: &std::path::Path,
+    output: Option<&std::path::Path>,
+    opts: &varilayer::RegradeOptions,
+) -> anyhow::Result<varilayer::RegradeSummary> {
+    let bytes =
+        std::fs::read(input).with_context(|| format!("{}: cannot read", input.display()))?;
+    let mut summary = None;
+    let out = varilayer::map_gcode(&bytes, |text| {
+        let (new, s) = regrade_bytes(text, opts).map_err(|e| e.to_string())?;
+        summary = Some(s);
+        Ok(new)
+    })
+    .with_context(|| format!("regrade {} (binary G-code)", input.display()))?;
+    let target = output.unwrap_or(input);
+    varilayer::write_atomically(target, input, |w| {
+        w.write_all(&out)
+            .map_err(|source| varilayer::GcodeError::Io {
+                path: target.to_path_buf(),
+                source,
+            })
+    })
+    .with_context(|| format!("regrade {} -> {}", input.display(), target.display()))?;
+    Ok(summary.expect("map_gcode ran the regrade"))
 }
