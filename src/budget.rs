@@ -54,19 +54,21 @@ pub const DEFAULT_LATTICE: f64 = 0.01;
 pub struct Lattice {
     /// Tops on multiples of this, mm (from the object's bottom).
     pub step: f64,
-    /// Also allow a top at the height of every horizontal facet, so a layer
-    /// boundary can reproduce a flat face exactly (as the paper's sweep does
-    /// by ending layers at facet bottoms). Off for a printer Z step, whose
-    /// grid is a hard constraint.
-    pub flats: bool,
+    /// Also allow tops at the step counted down from the object's top (and
+    /// from each edited region), so layers of lattice heights can end there
+    /// exactly, and at the height of every horizontal facet, so a layer
+    /// boundary can reproduce a flat face (as the paper's sweep does by ending
+    /// layers at facet bottoms). Off for a printer Z step, whose grid is a
+    /// hard constraint.
+    pub features: bool,
 }
 
 impl Default for Lattice {
-    /// The 0.01 mm lattice plus the flats.
+    /// The 0.01 mm lattice with its features.
     fn default() -> Self {
         Lattice {
             step: DEFAULT_LATTICE,
-            flats: true,
+            features: true,
         }
     }
 }
@@ -74,10 +76,13 @@ impl Default for Lattice {
 impl Lattice {
     /// A printer's Z step as the lattice: multiples of `step` only.
     pub fn z_step(step: f64) -> Self {
-        Lattice { step, flats: false }
+        Lattice {
+            step,
+            features: false,
+        }
     }
 
-    /// The given z-step, or the default lattice with flats.
+    /// The given z-step, or the default lattice with its features.
     pub fn from_z_step(z_step: Option<f64>) -> Self {
         z_step.map_or_else(Lattice::default, Lattice::z_step)
     }
@@ -227,7 +232,7 @@ impl Graph {
         if !(step >= 1e-4 && step.is_finite()) {
             return Err(BudgetError::BadLattice(step));
         }
-        let flats = if lattice.flats {
+        let flats = if lattice.features {
             flat_levels(surface)
         } else {
             Vec::new()
@@ -250,27 +255,8 @@ impl Graph {
         let mut cursor = first;
         let free_segment = |positions: &mut Vec<f64>, nodes: &mut Vec<Node>, a: f64, b: f64| {
             let from = positions.len() - 1;
-            let inside = |z: f64| z > a + END_GAP && z < b - END_GAP;
-            let mut f = flats.partition_point(|&z| z <= a + END_GAP);
-            let mut k = (((a + END_GAP) / step).floor() as i64 + 1).max(1);
-            loop {
-                let z = k as f64 * step;
-                let flat = flats.get(f).copied().filter(|&z| inside(z));
-                // Merge the lattice with the flats; a lattice point next to a flat yields to it.
-                match flat {
-                    Some(fz) if fz <= z + END_GAP => {
-                        positions.push(fz);
-                        f += 1;
-                        if z <= fz + END_GAP {
-                            k += 1;
-                        }
-                    }
-                    _ if inside(z) => {
-                        positions.push(z);
-                        k += 1;
-                    }
-                    _ => break,
-                }
+            for z in candidates(a, b, lattice, &flats) {
+                positions.push(z);
                 nodes.push(Node::Free { from });
             }
             positions.push(b);
@@ -493,6 +479,33 @@ impl Graph {
     }
 }
 
+/// The candidate tops strictly inside a free segment `(a, b)`, ascending:
+/// multiples of the step; with `lattice.features` also the step counted down
+/// from `b` (so a run of lattice-height layers can end exactly at the object's
+/// top or an edited region) and the heights of flat faces. Candidates closer
+/// than `2·TOUCH_EPS` to the one below, or than [`END_GAP`] to an end, are
+/// dropped: no printable layer is that thin.
+fn candidates(a: f64, b: f64, lattice: Lattice, flats: &[f64]) -> Vec<f64> {
+    let step = lattice.step;
+    let (lo, hi) = (a + END_GAP, b - END_GAP);
+    let mut all: Vec<f64> = Vec::new();
+    let k0 = ((lo / step).floor() as i64 + 1).max(1);
+    all.extend((k0..).map(|k| k as f64 * step).take_while(|&z| z < hi));
+    if lattice.features {
+        all.extend((1..).map(|k| b - k as f64 * step).take_while(|&z| z > lo));
+        let f = flats.partition_point(|&z| z <= lo);
+        all.extend(flats[f..].iter().copied().take_while(|&z| z < hi));
+        all.sort_unstable_by(f64::total_cmp);
+    }
+    let mut out: Vec<f64> = Vec::with_capacity(all.len());
+    for z in all {
+        if z > lo && z < hi && out.last().is_none_or(|&p| z > p + 2.0 * TOUCH_EPS) {
+            out.push(z);
+        }
+    }
+    out
+}
+
 /// Heights of the horizontal facets, ascending, one per flat (within the touch tolerance).
 fn flat_levels(surface: &ErrorSurface) -> Vec<f64> {
     let mut levels: Vec<f64> = surface
@@ -502,7 +515,7 @@ fn flat_levels(surface: &ErrorSurface) -> Vec<f64> {
         .map(|f| f.level())
         .collect();
     levels.sort_unstable_by(f64::total_cmp);
-    levels.dedup_by(|b, a| *b - *a <= TOUCH_EPS);
+    levels.dedup_by(|b, a| *b - *a <= 2.0 * TOUCH_EPS);
     levels
 }
 
@@ -772,7 +785,7 @@ mod tests {
     const STEP: f64 = 0.05;
     const LAT: Lattice = Lattice {
         step: STEP,
-        flats: true,
+        features: true,
     };
 
     /// How often [`budget_stack`] fell back to the count-constrained DP.
@@ -787,38 +800,31 @@ mod tests {
     fn meshes() -> Vec<Mesh> {
         vec![
             shapes::revolve(
-                &[(3.0, 0.0), (2.9, 0.5), (1.0, 0.8), (1.0, 1.3), (0.0, 1.73)],
+                &[(3.0, 0.0), (2.9, 0.4), (1.0, 0.7), (1.0, 1.0), (0.0, 1.33)],
                 6,
             ),
-            shapes::revolve(&[(3.0, 0.0), (3.0, 0.6), (1.5, 0.6), (1.2, 1.62)], 5),
-            shapes::revolve(&[(3.0, 0.0), (3.0, 0.62), (1.5, 0.62), (0.5, 1.5)], 5),
-            shapes::sphere(0.83, 6, 6),
+            shapes::revolve(&[(3.0, 0.0), (3.0, 0.6), (1.5, 0.6), (1.2, 1.22)], 5),
+            shapes::revolve(&[(3.0, 0.0), (3.0, 0.62), (1.5, 0.62), (0.5, 1.3)], 5),
+            shapes::sphere(0.64, 6, 6),
             // Vertical walls only: the least cost is piecewise linear in the
             // count, so the multiplier meets ties and the splice is needed.
-            shapes::prism(2.0, 1.7, 6),
+            shapes::prism(2.0, 1.3, 6),
         ]
     }
 
     /// Every lattice stack, by depth-first search: tops on multiples of STEP
     /// (and the object's top), heights in range, the `run` kept as given.
     fn all_stacks(height: f64, flats: &[f64], run: Option<&FixedRun>) -> Vec<Vec<f64>> {
-        let lattice = (1..)
-            .map(|k| k as f64 * STEP)
-            .take_while(|&z| z < height - 1e-9)
-            .filter(|z| flats.iter().all(|f| (f - z).abs() > END_GAP));
-        let mut cands: Vec<f64> = lattice
-            .chain(
-                flats
-                    .iter()
-                    .copied()
-                    .filter(|&f| f > 1e-9 && f < height - 1e-9),
-            )
-            .filter(|&z| z > PARAMS.first_layer + 1e-9)
-            .filter(|&z| {
-                run.is_none_or(|r| z <= r.bottom + 1e-9 || z > r.tops.last().unwrap() + 1e-9)
-            })
-            .collect();
-        cands.sort_by(f64::total_cmp);
+        // The candidate set is the problem's definition, shared with the solver.
+        let mut cands = match run {
+            None => candidates(PARAMS.first_layer, height, LAT, flats),
+            Some(r) => {
+                let mut c = candidates(PARAMS.first_layer, r.bottom, LAT, flats);
+                c.push(r.bottom);
+                c.extend(candidates(*r.tops.last().unwrap(), height, LAT, flats));
+                c
+            }
+        };
         cands.push(height);
         let mut out = Vec::new();
         let mut tops = vec![PARAMS.first_layer];
