@@ -488,22 +488,35 @@ impl Graph {
 fn candidates(a: f64, b: f64, lattice: Lattice, flats: &[f64]) -> Vec<f64> {
     let step = lattice.step;
     let (lo, hi) = (a + END_GAP, b - END_GAP);
-    let mut all: Vec<f64> = Vec::new();
     let k0 = ((lo / step).floor() as i64 + 1).max(1);
-    all.extend((k0..).map(|k| k as f64 * step).take_while(|&z| z < hi));
-    if lattice.features {
-        all.extend((1..).map(|k| b - k as f64 * step).take_while(|&z| z > lo));
-        let f = flats.partition_point(|&z| z <= lo);
-        all.extend(flats[f..].iter().copied().take_while(|&z| z < hi));
-        all.sort_unstable_by(f64::total_cmp);
+    let grid: Vec<f64> = (k0..)
+        .map(|k| k as f64 * step)
+        .take_while(|&z| z < hi)
+        .filter(|&z| z > lo)
+        .collect();
+    if !lattice.features {
+        return grid;
     }
-    let mut out: Vec<f64> = Vec::with_capacity(all.len());
-    for z in all {
-        if z > lo && z < hi && out.last().is_none_or(|&p| z > p + 2.0 * TOUCH_EPS) {
-            out.push(z);
-        }
-    }
-    out
+    // A grid point within the touch tolerance already reproduces a flat or
+    // stands for the top-anchored point, and it keeps lattice heights exact.
+    let near_grid = |z: f64| {
+        let k = grid.partition_point(|&g| g < z);
+        (k < grid.len() && grid[k] - z <= 2.0 * TOUCH_EPS)
+            || (k > 0 && z - grid[k - 1] <= 2.0 * TOUCH_EPS)
+    };
+    let mut extra: Vec<f64> = (1..)
+        .map(|k| b - k as f64 * step)
+        .take_while(|&z| z > lo)
+        .filter(|&z| z < hi)
+        .collect();
+    extra.reverse();
+    let f = flats.partition_point(|&z| z <= lo);
+    extra.extend(flats[f..].iter().copied().take_while(|&z| z < hi));
+    let mut all = grid.clone();
+    all.extend(extra.into_iter().filter(|&z| !near_grid(z)));
+    all.sort_unstable_by(f64::total_cmp);
+    all.dedup_by(|z, p| *z - *p <= 2.0 * TOUCH_EPS);
+    all
 }
 
 /// Heights of the horizontal facets, ascending, one per flat (within the touch tolerance).
