@@ -227,3 +227,24 @@ fn benchy_budget_beats_paper_and_uniform() {
     // The claim: at least 21 % below uniform.
     assert!(eb < 0.79 * eu, "{eb} vs {eu}");
 }
+
+/// The fewest lattice layers that keep the bound can beat the paper's greedy
+/// stack (which is not rounded to any lattice) by many layers: both keep the
+/// bound, the lattice stack is shorter.
+#[test]
+fn fewest_layers_beat_the_greedy_stack() {
+    let Some(path) = testdata("stl/prusaslicer_shape_sphere.stl") else {
+        return;
+    };
+    let mesh = varilayer::read_mesh(&path).unwrap();
+    let metric = Metric::Volumetric { quality: 0.25 };
+    let surface = Surface::new(&mesh);
+    let paper = adaptive_stack(&surface, &metric, &PARAMS);
+    let es = ErrorSurface::new(&mesh);
+    let few = fewest_layers_stack(&es, &PARAMS, &metric, Lattice::default(), &[]).unwrap();
+    let v = |s| varilayer::violations(&surface, s, &metric, &PARAMS.limits).pairs;
+    assert_eq!(v(&paper), 0);
+    assert_eq!(v(&few), 0);
+    eprintln!("sphere Q 0.25: paper {} layers, fewest {}", paper.len(), few.len());
+    assert!(few.len() < paper.len());
+}
