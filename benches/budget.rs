@@ -101,10 +101,29 @@ fn main() {
         for n in [406, 257, 192] {
             let b = budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]).unwrap();
             let u = uniform_with_count(es.height, n, PARAMS.first_layer);
+            // The paper's stack with this layer count: bisect Q (count falls as Q grows).
+            let (mut lo, mut hi) = (0.0, 1.0);
+            let mut paper = None;
+            for _ in 0..40 {
+                let q = 0.5 * (lo + hi);
+                let s = adaptive_stack(&surface, &Metric::Volumetric { quality: q }, &PARAMS);
+                if s.len() == n {
+                    paper = Some((q, err(&es, &s)));
+                    break;
+                }
+                if s.len() > n {
+                    lo = q;
+                } else {
+                    hi = q;
+                }
+            }
             println!(
-                "3DBenchy at {n} layers: budget {:.5}, uniform {:.5}",
+                "3DBenchy at {n} layers: budget {:.5}, uniform {:.5}, paper {}",
                 err(&es, &b),
-                err(&es, &u)
+                err(&es, &u),
+                paper.map_or("(no Q gives this count)".into(), |(q, e)| format!(
+                    "{e:.5} at Q {q:.4}"
+                ))
             );
         }
         println!("| mesh | Q | layers | uniform | paper | budget | budget ms | budget+keep-bound | greedy lattice layers | fewest lattice layers |");

@@ -245,6 +245,10 @@ fn fewest_layers_beat_the_greedy_stack() {
     let v = |s| varilayer::violations(&surface, s, &metric, &PARAMS.limits).pairs;
     assert_eq!(v(&paper), 0);
     assert_eq!(v(&few), 0);
-    eprintln!("sphere Q 0.25: paper {} layers, fewest {}", paper.len(), few.len());
+    eprintln!(
+        "sphere Q 0.25: paper {} layers, fewest {}",
+        paper.len(),
+        few.len()
+    );
     assert!(few.len() < paper.len());
 }
