@@ -455,3 +455,45 @@ pub fn layer_zs(text: &str) -> Vec<f64> {
     }
     zs
 }
+
+/// `report` reads a stack from G-code and from a 3MF's profile: PrusaSlicer
+/// 2.5 sliced the shared sphere project into the shared G-code, so both
+/// sources must give the same layers: 231 in the G-code, whose last top is
+/// 30.945; the profile's model may add the layer at the sphere's tip, which
+/// PrusaSlicer drops from the G-code because it has nothing to print.
+#[test]
+fn report_reads_gcode_and_profile_stacks() {
+    let (Some(stl), Some(gcode), Some(project)) = (
+        testdata("stl/prusaslicer_shape_sphere.stl"),
+        testdata("gcode/generated_prusaslicer250_sphere_vlh_marlin2_relE.gcode"),
+        testdata("3mf/generated_prusaslicer250_sphere_variable_layer_height.3mf"),
+    ) else {
+        return;
+    };
+    let report = |args: &[&std::ffi::OsStr]| -> serde_json::Value {
+        let out = bin()
+            .arg("report")
+            .args(args)
+            .args(["--min-height", "0.07", "--format", "json"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let g = report(&[stl.as_os_str(), "--gcode".as_ref(), gcode.as_os_str()]);
+    let p = report(&[project.as_os_str(), "--from-profile".as_ref()]);
+    assert_eq!(g["stack"]["layers"], 231);
+    let extra = p["stack"]["layers"].as_u64().unwrap() - 231;
+    assert!(extra <= 1, "{extra}");
+    let a = g["stack"]["height_covered"].as_f64().unwrap();
+    assert!((a - 30.945).abs() < 1e-3, "{a}");
+    let (ea, eb) = (
+        g["stack"]["mean_error"].as_f64().unwrap(),
+        p["stack"]["mean_error"].as_f64().unwrap(),
+    );
+    assert!((ea - eb).abs() < 1e-2 * ea, "{ea} {eb}");
+}

@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::ValueEnum;
 use serde_json::{json, Value};
 use varilayer::numbers::fixed;
-use varilayer::{stack_report, ErrorSurface, StackFigures, StackReport, Surface};
+use varilayer::{stack_report, ErrorSurface, LayerStack, StackFigures, StackReport, Surface};
 
 use super::stack_args::{load_mesh, StackArgs};
 
@@ -26,10 +26,16 @@ pub enum Format {
 /// Arguments of `report`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model: STL (binary or ASCII) or OBJ.
+    /// The model: STL (binary or ASCII), OBJ, or a 3MF project with one object.
     pub input: PathBuf,
     #[command(flatten)]
     pub stack: StackArgs,
+    /// Report the layers of this G-code file (text or binary) instead of a computed stack; its Z values must be in the model's frame (object on the bed, no raft, no z offset).
+    #[arg(long, value_name = "FILE", conflicts_with = "from_profile")]
+    pub gcode: Option<PathBuf>,
+    /// Report the layers the slicer makes from the layer-height profile stored in the 3MF INPUT.
+    #[arg(long)]
+    pub from_profile: bool,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
@@ -40,10 +46,15 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mesh = load_mesh(&a.input)?;
     let params = a.stack.params(None)?;
     let metric = a.stack.metric()?;
-    let stack = a
-        .stack
-        .stack(&mesh, &params)
-        .with_context(|| format!("{}: computing the stack", a.input.display()))?;
+    let stack = if let Some(g) = &a.gcode {
+        gcode_stack(g)?
+    } else if a.from_profile {
+        profile_stack(&a.input, &params)?
+    } else {
+        a.stack
+            .stack(&mesh, &params)
+            .with_context(|| format!("{}: computing the stack", a.input.display()))?
+    };
     let errors = ErrorSurface::new(&mesh);
     let surface = Surface::new(&mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
@@ -54,6 +65,52 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     out.flush()?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The layers of a G-code file, from the Z of its moves.
+fn gcode_stack(path: &std::path::Path) -> anyhow::Result<LayerStack> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let text = if varilayer::is_bgcode(&bytes) {
+        varilayer::read_bgcode(&bytes)
+            .with_context(|| format!("{}: binary G-code", path.display()))?
+            .gcode_text()
+    } else {
+        bytes
+    };
+    let layers = varilayer::gcode_layers(&text).with_context(|| format!("{}", path.display()))?;
+    let mut tops: Vec<f64> = layers.iter().map(|l| l.top).filter(|t| *t > 0.0).collect();
+    tops.dedup_by(|b, a| *b <= *a);
+    if tops.is_empty() {
+        anyhow::bail!("{}: no layers found", path.display());
+    }
+    Ok(LayerStack::from_tops(tops))
+}
+
+/// The layers the slicer makes from the profile stored in a 3MF (first object).
+fn profile_stack(
+    path: &std::path::Path,
+    params: &varilayer::SliceParams,
+) -> anyhow::Result<LayerStack> {
+    let project = varilayer::read_project(path).with_context(|| format!("{}", path.display()))?;
+    let obj = project
+        .objects
+        .first()
+        .with_context(|| format!("{}: the project has no object", path.display()))?;
+    let profile = obj.profile.as_ref().with_context(|| {
+        format!(
+            "{}: object {} has no layer-height profile; write one with `varilayer apply`",
+            path.display(),
+            obj.index
+        )
+    })?;
+    let model = varilayer::SlicerModel {
+        first_layer: Some(params.first_layer),
+        min_layer_height: params.limits.min,
+        object_height: obj.height,
+    };
+    Ok(LayerStack::from_tops(varilayer::slicer_layers(
+        profile, &model,
+    )))
 }
 
 /// A table row: its label and how to print one stack's cell.
