@@ -228,9 +228,10 @@ fn benchy_budget_beats_paper_and_uniform() {
     assert!(eb < 0.79 * eu, "{eb} vs {eu}");
 }
 
-/// The fewest lattice layers that keep the bound can beat the paper's greedy
-/// stack (which is not rounded to any lattice) by many layers: both keep the
-/// bound, the lattice stack is shorter.
+/// The fewest lattice layers that keep the bound beat the paper's greedy rule
+/// applied on the same lattice; the unrounded greedy stack (free to use any
+/// height) can still need fewer layers than any 0.01 mm lattice stack, so it
+/// is reported, not compared.
 #[test]
 fn fewest_layers_beat_the_greedy_stack() {
     let Some(path) = testdata("stl/prusaslicer_shape_sphere.stl") else {
@@ -242,13 +243,17 @@ fn fewest_layers_beat_the_greedy_stack() {
     let paper = adaptive_stack(&surface, &metric, &PARAMS);
     let es = ErrorSurface::new(&mesh);
     let few = fewest_layers_stack(&es, &PARAMS, &metric, Lattice::default(), &[]).unwrap();
+    let greedy =
+        varilayer::greedy_lattice_stack(&es, &PARAMS, &metric, Lattice::default(), &[]).unwrap();
     let v = |s| varilayer::violations(&surface, s, &metric, &PARAMS.limits).pairs;
     assert_eq!(v(&paper), 0);
     assert_eq!(v(&few), 0);
+    assert_eq!(v(&greedy), 0);
     eprintln!(
-        "sphere Q 0.25: paper {} layers, fewest {}",
+        "sphere Q 0.25: paper {} layers (any height), greedy on the lattice {}, fewest on the lattice {}",
         paper.len(),
+        greedy.len(),
         few.len()
     );
-    assert!(few.len() < paper.len());
+    assert!(few.len() <= greedy.len());
 }
