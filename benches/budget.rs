@@ -12,8 +12,8 @@ use varilayer::{
     ErrorSurface, Lattice, LayerStack, Mesh, Metric, SliceParams, Surface,
 };
 
-#[path = "../tests/budget_mesh.rs"]
-mod budget_mesh;
+#[path = "../tests/benchy_mesh.rs"]
+mod benchy_mesh;
 
 /// The adaptive qualities whose layer counts the comparison uses.
 const QUALITIES: &[f64] = &[0.25, 0.5, 0.75];
@@ -33,8 +33,7 @@ fn testdata(rel: &str) -> Option<PathBuf> {
 fn benchy() -> Option<&'static Mesh> {
     static MESH: OnceLock<Option<Mesh>> = OnceLock::new();
     MESH.get_or_init(|| {
-        let p = testdata("3mf/prusaslicer_seam_test_object_benchy.3mf")?;
-        Some(budget_mesh::read_3mf_mesh(&p).expect("3DBenchy reads"))
+        benchy_mesh::benchy()
     })
     .as_ref()
 }

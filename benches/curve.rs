@@ -4,8 +4,8 @@
 //! its adaptive stack at Q 0.5, 0.1–0.3 mm, first layer 0.2 (the adaptive
 //! stack itself is the core's benchmark and is computed once here).
 
-#[path = "../tests/curve/benchy.rs"]
-mod benchy;
+#[path = "../tests/benchy_mesh.rs"]
+mod benchy_mesh;
 
 use std::sync::OnceLock;
 
@@ -26,8 +26,8 @@ fn main() {
 fn setup() -> &'static (Surface, LayerStack) {
     static DATA: OnceLock<(Surface, LayerStack)> = OnceLock::new();
     DATA.get_or_init(|| {
-        let mesh = match benchy::benchy_path() {
-            Some(p) => benchy::benchy_mesh(&p),
+        let mesh = match benchy_mesh::benchy() {
+            Some(m) => m,
             None => {
                 eprintln!("Benchy 3MF absent: benchmarking a 225k-facet sphere instead");
                 shapes::sphere(24.0, 336, 336)

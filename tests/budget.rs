@@ -11,8 +11,6 @@ use varilayer::{
 
 use crate::util::{bin, tempdir, testdata};
 
-#[path = "budget_mesh.rs"]
-mod budget_mesh;
 
 macro_rules! snap { ($name:expr, $v:expr) => {
     insta::with_settings!({ snapshot_path => concat!(env!("CARGO_MANIFEST_DIR"), "/snapshots"),
@@ -201,10 +199,9 @@ fn report_on_real_meshes() {
 /// count the budget stack beats both the paper's stack and uniform.
 #[test]
 fn benchy_budget_beats_paper_and_uniform() {
-    let Some(path) = testdata("3mf/prusaslicer_seam_test_object_benchy.3mf") else {
+    let Some(mesh) = crate::util::benchy() else {
         return;
     };
-    let mesh = budget_mesh::read_3mf_mesh(&path).unwrap();
     assert_eq!(mesh.len(), 225_154);
     let es = ErrorSurface::new(&mesh);
     assert!((es.height - 48.0).abs() < 0.01, "{}", es.height);

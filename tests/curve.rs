@@ -1,6 +1,5 @@
 //! Integration tests: curve (height curve, edits, gradation, plot; issue 4).
 
-mod benchy;
 
 use std::process::Command;
 
@@ -553,11 +552,9 @@ fn plot_output_error_names_the_file() {
 /// 0.2): printed with `--nocapture`; asserts what the issue requires.
 #[test]
 fn benchy_numbers() {
-    let Some(path) = benchy::benchy_path() else {
-        eprintln!("skipping: the Benchy 3MF is absent from the shared test data");
+    let Some(mesh) = crate::util::benchy() else {
         return;
     };
-    let mesh = benchy::benchy_mesh(&path);
     let surface = Surface::new(&mesh);
     assert!(surface.facets.len() > 200_000);
     let limits = SliceParams::default().limits;
