@@ -11,7 +11,6 @@ use varilayer::{
 
 use crate::util::{bin, tempdir, testdata};
 
-
 macro_rules! snap { ($name:expr, $v:expr) => {
     insta::with_settings!({ snapshot_path => concat!(env!("CARGO_MANIFEST_DIR"), "/snapshots"),
                             prepend_module_to_snapshot => false }, { insta::assert_snapshot!($name, $v); })

@@ -1,13 +1,12 @@
 //! Integration tests: curve (height curve, edits, gradation, plot; issue 4).
 
-
 use std::process::Command;
 
 use proptest::prelude::*;
 use varilayer::{
     adaptive_stack, build, grade, layers_from_curve, numbers::fixed, shapes, violations,
-    volumetric_error, write_binary_stl, Edit, HeightCurve, HeightLimits, LayerStack, Metric,
-    Recipe, SliceParams, Surface,
+    write_binary_stl, Edit, HeightCurve, HeightLimits, LayerStack, Metric, Recipe, SliceParams,
+    Surface,
 };
 
 use crate::util;
@@ -30,37 +29,6 @@ fn recipe(smoothing: f64, keep_bound: bool, z_step: Option<f64>, edits: Vec<Edit
         edits,
         budget: None,
     }
-}
-
-/// Area-weighted mean over the surface of eq. 3, each facet taking the mean
-/// layer height over its z-span weighted by overlap (a flat facet takes the
-/// layer it lies in). Exact for a given stack; first layer included.
-fn mean_volumetric_error(surface: &Surface, stack: &LayerStack) -> f64 {
-    let tops = &stack.tops;
-    let heights = stack.heights();
-    let mut sum = 0.0;
-    let mut area = 0.0;
-    for f in &surface.facets {
-        let first = tops.partition_point(|&t| t <= f.z_min).min(tops.len() - 1);
-        let mean_h = if f.z_max - f.z_min < 1e-12 {
-            heights[first]
-        } else {
-            let mut acc = 0.0;
-            let mut k = first;
-            while k < tops.len() {
-                let b = if k == 0 { 0.0 } else { tops[k - 1] };
-                if b >= f.z_max {
-                    break;
-                }
-                acc += (tops[k].min(f.z_max) - b.max(f.z_min)) * heights[k];
-                k += 1;
-            }
-            acc / (f.z_max - f.z_min)
-        };
-        sum += f.area * volumetric_error(f.n_z, mean_h);
-        area += f.area;
-    }
-    sum / area
 }
 
 #[test]
@@ -557,6 +525,8 @@ fn benchy_numbers() {
     };
     let surface = Surface::new(&mesh);
     assert!(surface.facets.len() > 200_000);
+    // The mean volumetric error (area-weighted eq. 3) is the report's exact one.
+    let errors = varilayer::ErrorSurface::new(&mesh);
     let limits = SliceParams::default().limits;
     let mut report = String::new();
     let mut row = |name: &str, s: &LayerStack| {
@@ -566,7 +536,7 @@ fn benchy_numbers() {
             s.len(),
             v.pairs,
             fixed(v.worst_ratio, 3),
-            fixed(mean_volumetric_error(&surface, s), 5)
+            fixed(errors.mean_error(s).unwrap(), 5)
         ));
         v
     };
