@@ -32,7 +32,7 @@ fn testdata(rel: &str) -> Option<PathBuf> {
 
 fn benchy() -> Option<&'static Mesh> {
     static MESH: OnceLock<Option<Mesh>> = OnceLock::new();
-    MESH.get_or_init(|| benchy_mesh::benchy()).as_ref()
+    MESH.get_or_init(benchy_mesh::benchy).as_ref()
 }
 
 fn err(es: &ErrorSurface, s: &LayerStack) -> f64 {
