@@ -147,7 +147,8 @@ fn sweep(height: f64, facets: &[Facet], allowed: &[f64], params: &SliceParams) -
 ///
 /// Only when the bound itself forces every layer to `h_min` (Q = 0) and the
 /// height is no multiple of it does no stack satisfy both the limits and the
-/// bound; then the excess is spread over the last 50 layers (≤ 2 % each).
+/// bound; then the excess is spread evenly over the last (up to 1000) layers,
+/// which keeps the worst ratio near 1 + h_min / (remaining height).
 fn finish_at_top(
     mut tops: Vec<f64>,
     height: f64,
@@ -205,15 +206,15 @@ fn finish_at_top(
     if let Some(t) = lattice_tail(&tops, height, facets, allowed, params) {
         return LayerStack::from_tops(t);
     }
-    // Spread over the last k layers, choosing the layer count so the heights
-    // stay inside the printer's limits where any count can.
-    let k = (tops.len() - 1).min(50);
+    // Spread over the last k layers, as many layers as fit at ≥ h_min (the
+    // thinnest spread exceeds the pinned bound least).
+    let k = (tops.len() - 1).min(1000);
     let base = tops[tops.len() - 1 - k];
     tops.truncate(tops.len() - k);
     let span = height - base;
     let m_lo = ((span / h_max) - 1e-9).ceil().max(1.0) as usize;
     let m_hi = ((span / h_min) + 1e-9).floor().max(1.0) as usize;
-    let m = k.max(1).clamp(m_lo.min(m_hi), m_hi);
+    let m = m_hi.max(m_lo);
     let h = span / m as f64;
     tops.extend((1..m).map(|i| base + h * i as f64));
     tops.push(height);

@@ -134,12 +134,12 @@ fn real_meshes_keep_the_bound() {
             // Zero violations, except where no greedy-plus-walk-back stack can
             // end at the top without some (Q = 0 pins every layer to h_min;
             // near-horizontal tops pin the last layers): the documented
-            // fallback spreads the excess over the last 50 layers.
+            // fallback spreads the excess evenly over the layers.
             if n > 0 {
                 eprintln!("{what}: fallback, {n} pairs, worst ratio {worst:.4}");
                 fallbacks += 1;
             }
-            assert!(worst <= 1.15, "{what}: {n} violations, worst {worst}");
+            assert!(worst <= 1.05, "{what}: {n} violations, worst {worst}");
         }
         tried += 1;
     }
