@@ -3,15 +3,27 @@
 //! Variable layer heights for FDM printing, after *Adaptive Slicing for the FDM
 //! Process Revisited* (Wasserfall, Hendrich, Zhang, CASE 2017).
 //!
-//! Data flows one way, and each step is a module you can point at in the paper:
+//! Data flows one way — mesh → surface analysis → layer stack → height curve →
+//! outputs — and each step is a module you can point at in the paper. I/O
+//! lives only in the edge modules (`mesh`, `threemf`, `gcode`, `bgcode`);
+//! everything between is pure functions.
 //!
 //! | step | module | paper |
 //! |---|---|---|
-//! | mesh in (STL, OBJ) | [`read_mesh`] (`mesh`) | — |
-//! | surface analysis: z-span, \|n_z\|, area per facet | [`Surface`] (`surface`) | II, IV, V (pre-sorting) |
-//! | metrics: volumetric error + Q, cusp, roughness | [`Metric`] (`metric`) | eq. 1-8 |
-//! | accelerated adaptive slicing | [`adaptive_stack`] (`slicing`) | V, Fig. 6 |
-//! | the layer stack and its bound check | [`LayerStack`], [`violations`] (`stack`) | — |
+//! | mesh in (STL, OBJ) | `mesh`: [`read_mesh`] | — |
+//! | 3MF projects in and out | `threemf`: [`read_project`], [`write_project`], [`load_model`] | — |
+//! | surface analysis: z-span, \|n_z\|, area per facet | `surface`: [`Surface`] | II, IV, V (pre-sorting) |
+//! | metrics: volumetric error + Q, cusp, roughness | `metric`: [`Metric`] | eq. 1-8 |
+//! | accelerated adaptive slicing | `slicing`: [`adaptive_stack`] | V, Fig. 6 |
+//! | the layer stack and its bound check | `stack`: [`LayerStack`], [`violations`] | — |
+//! | B-spline height curve, smoothing | `curve`: [`HeightCurve`] | VI-A |
+//! | quadratic and linear edits | `edit`: [`Edit`] | VI, Fig. 9 |
+//! | Z gradation | `grade`: [`grade`] | VI-B |
+//! | recipe: parameters + edits → stack | `recipe`: [`Recipe`], [`build_stack_for_mesh`] | — |
+//! | report and budget mode (least error for N layers) | `report`, `budget`: [`stack_report`], [`budget_stack`] | eq. 3 |
+//! | plot (Fig. 9 right panel) | `plot`: [`plot_svg`] | Fig. 9 |
+//! | G-code regrading, slicer hook | `gcode`: [`regrade_file`] | VI-B applied to G-code |
+//! | binary G-code | `bgcode`: [`read_bgcode`], [`map_gcode`] | — |
 //!
 //! ```
 //! use varilayer::{adaptive_stack, shapes, Metric, SliceParams, Surface};
@@ -21,37 +33,53 @@
 //! assert!((stack.top() - 10.0).abs() < 1e-9);
 //! ```
 
-// Binary G-code (.bgcode) reading and writing.
-mod bgcode;
-pub use bgcode::{
-    is_bgcode, map_gcode, read_bgcode, BgCode, BgcodeError, Block, BlockKind, ChecksumType,
-    Compression, GcodeEncoding,
-};
-
+// Core: mesh → surface → metric → stack (issue 2).
 mod mesh;
-// Stack report and budget mode (issue 7).
-mod budget;
 mod metric;
-pub mod numbers;
-mod recipe;
-mod report;
-pub mod shapes;
 mod slicing;
 mod stack;
 mod surface;
-// 3MF projects (issue 3): read slicer projects, write layer-height profiles.
-mod threemf;
-
 pub use mesh::{
     detect_format, parse_mesh, read_mesh, write_binary_stl, Bounds, Mesh, MeshError, MeshFormat,
     MeshProblem,
 };
 pub use metric::{volumetric_delta, volumetric_error, HeightLimits, Metric, C_R, P_R};
-pub use recipe::{Edit, Recipe};
 pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
 pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
 pub use surface::{Facet, Surface};
-// 3MF projects (issue 3).
+
+// Shared helpers: number printing, generated meshes.
+pub mod numbers;
+pub mod shapes;
+
+// Height curve, edits, gradation, plot, recipes (issue 4, paper section VI).
+mod curve;
+mod edit;
+mod grade;
+mod plot;
+mod recipe;
+pub use curve::{layers_from_curve, BoundCap, CurveError, HeightCurve};
+pub use edit::{apply_to_points, parse_edit, parse_edits_json, read_edits_file, EditError};
+pub use grade::{grade, grade_with, graded_limits, GradeError};
+pub use plot::{plot_svg, silhouette, PlotInput, Silhouette};
+pub use recipe::{
+    build, build_stack, build_stack_for_mesh, Budget, Build, Edit, Recipe, RecipeError,
+};
+
+// Stack report and budget mode (issue 7).
+mod budget;
+mod report;
+pub use budget::{
+    budget_layer_count, budget_stack, exact_budget_stack, fewest_layers_stack, fixed_runs,
+    greedy_lattice_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
+};
+pub use report::{
+    stack_figures, stack_report, uniform_with_count, AreaProfile, ErrorFacet, ErrorSurface,
+    ReportError, StackFigures, StackReport, HORIZONTAL_EPS,
+};
+
+// 3MF projects (issue 3): read slicer projects, write layer-height profiles.
+mod threemf;
 pub use threemf::{
     format_profile_text, load_model, parse_model, parse_profile_text, profile_from_stack,
     read_project, read_project_with, slicer_layers, slicer_warnings, write_new_project_from_mesh,
@@ -59,17 +87,6 @@ pub use threemf::{
     ProfileLine, Project, ProjectObject, Settings, SlicerKind, SlicerLimits, SlicerModel,
     SlicerTarget, ThreeMfError, WriteOptions, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
 };
-
-// Height curve, edits, gradation, plot (issue 4, paper section VI).
-mod curve;
-mod edit;
-mod grade;
-mod plot;
-pub use curve::{layers_from_curve, BoundCap, CurveError, HeightCurve};
-pub use edit::{apply_to_points, parse_edit, parse_edits_json, read_edits_file, EditError};
-pub use grade::{grade, grade_with, graded_limits, GradeError};
-pub use plot::{plot_svg, silhouette, PlotInput, Silhouette};
-pub use recipe::{build, build_stack, build_stack_for_mesh, Budget, Build, RecipeError};
 
 // G-code regrading (issue 5) and the Slic3r-family post-processing hook (issue 6).
 mod gcode;
@@ -79,12 +96,9 @@ pub use gcode::{
     BGCODE_MAGIC, MAX_LINE,
 };
 
-// Stack report and budget mode (issue 7).
-pub use budget::{
-    budget_layer_count, budget_stack, exact_budget_stack, fewest_layers_stack, fixed_runs,
-    greedy_lattice_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
-};
-pub use report::{
-    stack_figures, stack_report, uniform_with_count, AreaProfile, ErrorFacet, ErrorSurface,
-    ReportError, StackFigures, StackReport, HORIZONTAL_EPS,
+// Binary G-code (.bgcode, issue 6).
+mod bgcode;
+pub use bgcode::{
+    is_bgcode, map_gcode, read_bgcode, BgCode, BgcodeError, Block, BlockKind, ChecksumType,
+    Compression, GcodeEncoding,
 };
