@@ -59,3 +59,66 @@ impl BudgetArgs {
         Ok(Some(budget_layer_count(r, uniform)))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use varilayer::{
+        build_stack_for_mesh, shapes, violations, Budget, ErrorSurface, Metric, Recipe, Surface,
+    };
+
+    fn recipe(budget: Budget, keep_bound: bool) -> Recipe {
+        Recipe {
+            metric: Some(Metric::Volumetric { quality: 0.5 }),
+            uniform: None,
+            params: SliceParams::default(),
+            smoothing: 0.0,
+            keep_bound,
+            z_step: Some(0.05),
+            edits: Vec::new(),
+            budget: Some(budget),
+        }
+    }
+
+    #[test]
+    fn keep_bound_and_z_step_reach_the_solver() {
+        let mesh = shapes::fig6_tower(4.0, 1.5, 24);
+        let few = build_stack_for_mesh(&mesh, &recipe(Budget::FewestLayers, false)).unwrap();
+        let n = few.len() + 3;
+        let s = build_stack_for_mesh(&mesh, &recipe(Budget::Layers(n), true)).unwrap();
+        assert_eq!(s.len(), n);
+        let surface = Surface::new(&mesh);
+        let limits = SliceParams::default().limits;
+        let metric = Metric::Volumetric { quality: 0.5 };
+        assert_eq!(violations(&surface, &s, &metric, &limits).pairs, 0);
+        for t in &s.tops[..s.len() - 1] {
+            let k = t / 0.05;
+            assert!(
+                (k - k.round()).abs() < 1e-6,
+                "top {t} is off the 0.05 mm step"
+            );
+        }
+        // Without the bound the same count spends layers differently and may break it.
+        let free = build_stack_for_mesh(&mesh, &recipe(Budget::Layers(n), false)).unwrap();
+        let es = ErrorSurface::new(&mesh);
+        assert!(es.mean_error(&free).unwrap() <= es.mean_error(&s).unwrap() + 1e-12);
+    }
+
+    #[test]
+    fn budget_ratio_needs_a_layer_height() {
+        let params = SliceParams::default();
+        let a = BudgetArgs {
+            budget: Some(0.5),
+            ..Default::default()
+        };
+        assert!(a.layer_count(10.0, &params).is_err());
+        let a = BudgetArgs {
+            budget: Some(0.5),
+            layer_height: Some(0.2),
+            ..Default::default()
+        };
+        // 1 + 49 layers of 0.2 mm above the 0.2 mm first layer.
+        assert_eq!(a.layer_count(10.0, &params).unwrap(), Some(25));
+        assert!(!BudgetArgs::default().is_set());
+    }
+}
