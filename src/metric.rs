@@ -97,6 +97,7 @@ impl Metric {
 
     /// The largest layer height this metric allows on a facet with the given
     /// `|n_z|` (unclamped; `f64::INFINITY` where the metric sets no limit).
+    #[inline]
     pub fn limit(&self, n_z_abs: f64, limits: &HeightLimits) -> f64 {
         let nz = n_z_abs.clamp(0.0, 1.0);
         match *self {

@@ -160,14 +160,33 @@ fn finish_at_top(
         min: h_min,
         max: h_max,
     } = params.limits;
+    // Every layer tried below starts at or above the first layer's top; only
+    // facets reaching above the second-to-last top can overlap the first
+    // candidates, and the walk back extends that set only when it has to.
+    let reach = tops.len().saturating_sub(2);
+    let tail: Vec<(f64, f64, f64)> = facets
+        .iter()
+        .zip(allowed)
+        .filter(|(f, _)| f.z_max > tops[reach] + TOUCH_EPS)
+        .map(|(f, &c)| (f.z_min, f.z_max, c))
+        .collect();
     let ok = |a: f64, b: f64| -> bool {
         let h = b - a;
+        let fits = |&(lo, hi, c): &(f64, f64, f64)| {
+            let overlaps = lo < b - TOUCH_EPS && hi > a + TOUCH_EPS;
+            !overlaps || h <= c + 1e-12
+        };
         h >= h_min - TOUCH_EPS
             && h <= h_max + 1e-12
-            && facets.iter().zip(allowed).all(|(f, &c)| {
-                let overlaps = f.z_min < b - TOUCH_EPS && f.z_max > a + TOUCH_EPS;
-                !overlaps || h <= c + 1e-12
-            })
+            && if a >= tops[reach] {
+                tail.iter().all(fits)
+            } else {
+                facets
+                    .iter()
+                    .zip(allowed)
+                    .map(|(f, &c)| (f.z_min, f.z_max, c))
+                    .all(|t| fits(&t))
+            }
     };
     let z = *tops.last().expect("the first layer is always there");
     if ok(z, height) {

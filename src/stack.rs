@@ -88,6 +88,7 @@ pub struct Violations {
 
 /// The height a facet allows: the metric's limit clamped to the printer's range
 /// (a limit below `h_min` allows `h_min`, as a thinner layer cannot be printed).
+#[inline]
 pub fn allowed_height(metric: &Metric, limits: &HeightLimits, n_z: f64) -> f64 {
     limits.clamp(metric.limit(n_z, limits))
 }
