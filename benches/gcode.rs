@@ -87,6 +87,22 @@ fn sed_z_regex() {
     assert!(st.success());
 }
 
+/// The like-for-like baseline of `regrade_file`: sed reading the file and
+/// writing its result to another file.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn sed_to_file() {
+    let (p, _) = big();
+    let out = std::fs::File::create(p.with_file_name("sed-out.gcode")).unwrap();
+    let st = Command::new("sed")
+        .arg("-E")
+        .arg(r"s/Z([0-9.]+)/Z\1/")
+        .arg(p)
+        .stdout(out)
+        .status()
+        .expect("sed");
+    assert!(st.success());
+}
+
 /// The baseline as a post-processor runs: `sed -i` on a copy (temp file + rename, like varilayer).
 #[divan::bench(sample_count = 5, sample_size = 1)]
 fn sed_in_place(b: divan::Bencher) {
