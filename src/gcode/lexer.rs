@@ -92,18 +92,7 @@ fn skip_blank(b: &[u8], mut i: usize) -> usize {
 pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
     // Fast path for ≤ 18 digits (every number a slicer writes): one integer
     // mantissa, one division.
-    let mut j = i;
-    let neg = match b.get(j) {
-        Some(b'-') => {
-            j += 1;
-            true
-        }
-        Some(b'+') => {
-            j += 1;
-            false
-        }
-        _ => false,
-    };
+    let (neg, mut j) = sign(b, i);
     let int_start = j;
     let mut mant: u64 = 0;
     while let Some(d) = b.get(j).map(|c| c.wrapping_sub(b'0')).filter(|d| *d <= 9) {
@@ -138,20 +127,18 @@ pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
     Some((if neg { -v } else { v }, j, spelling))
 }
 
+/// An optional sign at `i`: whether it is `-`, and where the digits start.
+fn sign(b: &[u8], i: usize) -> (bool, usize) {
+    match b.get(i) {
+        Some(b'-') => (true, i + 1),
+        Some(b'+') => (false, i + 1),
+        _ => (false, i),
+    }
+}
+
 /// [`parse_number`] for more than 18 digits: the first 18 are kept.
 fn parse_number_long(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
-    let mut j = i;
-    let neg = match b.get(j) {
-        Some(b'-') => {
-            j += 1;
-            true
-        }
-        Some(b'+') => {
-            j += 1;
-            false
-        }
-        _ => false,
-    };
+    let (neg, mut j) = sign(b, i);
     let int_start = j;
     let mut mant: u64 = 0;
     let mut digits = 0u32;
