@@ -5,11 +5,15 @@
 //! makes `stl_io::read_stl` slow, see below).
 //!
 //! Why not `stl_io`: measured on this project's test data and on generated
-//! files (`tests/integration/mesh_io.rs::stl_io_misreads`), `stl_io` 0.11
-//! rejects a binary STL whose 80-byte header starts with `solid ` ("stream did
-//! not contain valid UTF-8"), detects an ASCII file that begins with a bare
-//! `solid` line as binary, and reads f32 only. Our reader decides binary vs.
-//! ASCII by the size rule `84 + 50·n` first and only then by the `solid` keyword.
+//! files (`tests/core.rs::stl_io_misreads`), `stl_io` 0.11 rejects
+//! `prusaslicer_20mmbox_ascii_nonstandard.stl` ("expected finite f32, got
+//! inf": it validates the stored normal, which slicing never uses), detects an
+//! ASCII file that begins with a bare `solid` line as binary ("failed to fill
+//! whole buffer"), reads f32 only, and takes 10.6 ms for the 4 MB XL gantry
+//! STL where this reader takes 1.6 ms (`cargo bench --bench slicing read_stl`).
+//! Our reader decides binary vs. ASCII by the size rule `84 + 50·n` first
+//! (so a binary header that starts with `solid` is read right) and only then
+//! by the `solid` keyword.
 
 use std::fmt;
 use std::path::{Path, PathBuf};

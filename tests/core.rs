@@ -223,8 +223,8 @@ proptest! {
 
 #[test]
 fn stl_io_misreads() {
-    // Why mesh.rs has its own reader: stl_io 0.11 fails on a binary STL whose
-    // header starts with "solid" and on an ASCII STL with a bare "solid" line.
+    // Why mesh.rs has its own reader: stl_io 0.11 fails on an ASCII STL with
+    // a bare "solid" line (and, below, on the shared file with an `inf` normal).
     let m = shapes::cube_for_tests();
     let binary_solid = write_binary_stl(&m, "solid exported by SolidWorks");
     let ascii_bare = "solid\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 1\nendloop\nendfacet\nendsolid\n";
