@@ -237,7 +237,11 @@ pub fn detect_format(bytes: &[u8], path: &Path) -> Option<MeshFormat> {
     let head = &bytes[..bytes.len().min(4096)];
     let text = String::from_utf8_lossy(head);
     let trimmed = text.trim_start();
-    if trimmed.len() >= 5 && trimmed[..5].eq_ignore_ascii_case("solid") {
+    if trimmed
+        .as_bytes()
+        .get(..5)
+        .is_some_and(|h| h.eq_ignore_ascii_case(b"solid"))
+    {
         let lower = text.to_ascii_lowercase();
         if lower.contains("facet") || lower.contains("endsolid") || bytes.len() < 84 {
             return Some(MeshFormat::AsciiStl);

@@ -497,3 +497,80 @@ fn report_reads_gcode_and_profile_stacks() {
     );
     assert!((ea - eb).abs() < 1e-2 * ea, "{ea} {eb}");
 }
+
+/// G-code-like text: lines of one command each (the G-code grammar) built
+/// from the words that matter to the regrader, marker and `;Z:` comments, and
+/// lines of random bytes. Not generated: G91 extrusion (relative Z words are
+/// left alone, so such a layer keeps its Z and its E) and `;HEIGHT:` comments
+/// that contradict the moves (slicers state the height their Z moves make).
+fn arb_gcode() -> impl Strategy<Value = Vec<u8>> {
+    let cmd = prop_oneof![
+        Just("G1"),
+        Just("G0"),
+        Just("G2"),
+        Just("G3"),
+        Just("G92"),
+        Just("M82"),
+        Just("M83"),
+        Just("G10"),
+        Just("G11"),
+    ];
+    let z = prop::option::of((-5.0f64..60.0).prop_map(|z| format!(" Z{z:.3}")));
+    let e = prop::option::of((-3.0f64..3.0).prop_map(|e| format!(" E{e:.5}")));
+    let xy = prop::option::of((0.0f64..200.0).prop_map(|x| format!(" X{x:.3} Y{x:.2}")));
+    let command = (cmd, xy, z, e).prop_map(|(c, xy, z, e)| {
+        let mut l = c.to_string();
+        if c == "G92" {
+            // A G92 with Z redefines the coordinate system, which slicers
+            // never emit inside the layers.
+            l.push_str(" E0");
+        } else if c.starts_with('G') && c != "G10" && c != "G11" {
+            for w in [xy, z, e].into_iter().flatten() {
+                l.push_str(&w);
+            }
+        }
+        l
+    });
+    let line = prop_oneof![
+        6 => command,
+        1 => Just(";LAYER_CHANGE".to_string()),
+        1 => Just("; CHANGE_LAYER".to_string()),
+        1 => Just(";LAYER:3".to_string()),
+        1 => (0.0f64..60.0).prop_map(|z| format!(";Z:{z:.3}")),
+        1 => prop::collection::vec(any::<u8>(), 0..12)
+            .prop_map(|b| String::from_utf8_lossy(&b).replace(['\n', '\r'], "")),
+    ];
+    let ending = prop_oneof![Just("\n"), Just("\r\n")];
+    prop::collection::vec((line, ending), 0..200).prop_map(|ls| {
+        ls.into_iter()
+            .map(|(l, e)| l + e)
+            .collect::<String>()
+            .into_bytes()
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+    /// Readers never panic on arbitrary bytes: STL/OBJ, G-code, binary G-code.
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..600)) {
+        let _ = varilayer::parse_mesh(&bytes, Path::new("x.stl"));
+        let _ = varilayer::parse_mesh(&bytes, Path::new("x.obj"));
+        let _ = varilayer::regrade_bytes(&bytes, &varilayer::RegradeOptions { z_step: 0.04, ..Default::default() });
+        let mut bg = b"GCDE".to_vec();
+        bg.extend_from_slice(&bytes);
+        let _ = varilayer::read_bgcode(&bg);
+    }
+
+    /// The regrader never panics on G-code-like input, and what it accepts
+    /// it regrades to a fixed point.
+    #[test]
+    fn gcode_like_text_never_panics(text in arb_gcode(), step in prop_oneof![Just(0.04), Just(0.0025), Just(0.1)]) {
+        let opts = varilayer::RegradeOptions { z_step: step, ..Default::default() };
+        if let Ok((out, _)) = varilayer::regrade_bytes(&text, &opts) {
+            if let Ok((again, _)) = varilayer::regrade_bytes(&out, &opts) {
+                prop_assert!(again == out, "regrading a regraded file changed it");
+            }
+        }
+    }
+}

@@ -242,8 +242,22 @@ impl Analyzer {
                     ..Region::default()
                 });
             }
-            for r in self.tracks.iter_mut().filter_map(|t| t.last_mut()) {
-                r.top = Some(r.top.map_or(z, |t: f64| t.max(z)));
+            let last_z_move = self.last_z_move;
+            for t in self.tracks.iter_mut() {
+                // The first layer may extrude at a Z set before its marker (in
+                // what would otherwise be start G-code): that Z move is the
+                // layer's own, so the region starts there and the move is
+                // mapped with it (else its E would be rescaled for a Z that
+                // never moves, and every regrade would rescale it again).
+                // Empty regions before it move back too, keeping the order.
+                if t.iter().all(|r| r.top.is_none()) {
+                    for r in t.iter_mut().filter(|r| r.start > last_z_move) {
+                        r.start = last_z_move;
+                    }
+                }
+                if let Some(r) = t.last_mut() {
+                    r.top = Some(r.top.map_or(z, |t: f64| t.max(z)));
+                }
             }
             self.settled = step.e_relative && !self.machine.relative_xyz();
         }

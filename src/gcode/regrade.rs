@@ -476,8 +476,13 @@ impl<'p> Rewriter<'p> {
             (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
             _ => false,
         };
+        // Under G91 the Z words are offsets and are not moved, so the layer
+        // keeps its height and its extrusion keeps its E.
+        let z_moves = !self.machine.relative_xyz();
         let scale = match region {
-            Some(r) if in_print && extrudes && !self.in_wipe && !stated_differs => r.ratio,
+            Some(r) if in_print && extrudes && !self.in_wipe && !stated_differs && z_moves => {
+                r.ratio
+            }
             _ => 1.0,
         };
         if extrudes {
@@ -489,10 +494,13 @@ impl<'p> Rewriter<'p> {
                 self.summary.moves_kept += 1;
             }
         }
+        // The new absolute E position is tracked in both modes: a file may
+        // switch from M83 to M82, and its next absolute E must continue from
+        // the rescaled total.
+        self.new_e += delta * scale;
         let new = if relative {
             w.value * scale
         } else {
-            self.new_e += delta * scale;
             self.new_e
         };
         (!relative || scale != 1.0).then_some(new)
