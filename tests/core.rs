@@ -574,3 +574,41 @@ proptest! {
         }
     }
 }
+
+/// Issue 7: the budget stack goes everywhere a stack goes, the plot included.
+#[test]
+fn plot_draws_a_budget_stack() {
+    let dir = util::tempdir();
+    let svg = dir.path().join("tower.svg");
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tower.stl");
+    let out = bin()
+        .arg("plot")
+        .arg(&model)
+        .args(["--layers", "45", "-o"])
+        .arg(&svg)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.contains("45 layers"),
+        "the title states the budget's layer count"
+    );
+    let too_few = bin()
+        .arg("plot")
+        .arg(&model)
+        .args(["--layers", "5", "-o"])
+        .arg(&svg)
+        .output()
+        .unwrap();
+    assert_eq!(too_few.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&too_few.stderr);
+    assert!(
+        err.contains("tower.stl") && err.contains("choose a count"),
+        "{err}"
+    );
+}

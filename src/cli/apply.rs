@@ -138,7 +138,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     let mut profiles = Vec::new();
     for obj in chosen {
-        let stack = a.stack.stack(&obj.mesh, &params)?;
+        let stack = a.stack.stack(&obj.mesh, &params).with_context(|| {
+            format!(
+                "{}: object {} ({}): computing the stack",
+                a.input.display(),
+                obj.index,
+                obj.name
+            )
+        })?;
         let points = profile_from_stack(&stack);
         for w in slicer_warnings(&project, obj, &stack) {
             eprintln!("varilayer: warning: {w}");
@@ -207,7 +214,10 @@ fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
     }
     let mesh = varilayer::read_mesh(&a.input).context("reading the model")?;
     let params = a.stack.params(None)?;
-    let stack = a.stack.stack(&mesh, &params)?;
+    let stack = a
+        .stack
+        .stack(&mesh, &params)
+        .with_context(|| format!("{}: computing the stack", a.input.display()))?;
     let points = profile_from_stack(&stack);
     let name = a
         .input

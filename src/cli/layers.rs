@@ -4,6 +4,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::Context;
 use clap::ValueEnum;
 use varilayer::numbers::fixed;
 
@@ -36,7 +37,10 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mesh = load_mesh(&a.model)?;
     let params = a.stack.params(None)?;
-    let stack = a.stack.stack(&mesh, &params)?;
+    let stack = a
+        .stack
+        .stack(&mesh, &params)
+        .with_context(|| format!("{}: computing the stack", a.model.display()))?;
     let heights = stack.heights();
     let (lo, hi) = stack.min_max_height();
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use varilayer::{build, plot_svg, silhouette, PlotInput, Surface};
+use varilayer::{build, build_stack_for_mesh, plot_svg, silhouette, PlotInput, Surface};
 
 use super::stack_args::{load_mesh, StackArgs};
 
@@ -31,7 +31,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let params = a.stack.params(None)?;
     let recipe = a.stack.recipe(&mesh, &params)?;
     let surface = Surface::new(&mesh);
-    let b = build(&surface, &recipe)?;
+    let context = || format!("{}: computing the stack", a.model.display());
+    let mut b = build(&surface, &recipe).with_context(context)?;
+    // A budget stack is chosen on the lattice, not read from the curve: plot
+    // its layers, and the curve through them.
+    if recipe.budget.is_some() {
+        b.stack = build_stack_for_mesh(&mesh, &recipe).with_context(context)?;
+        b.curve = varilayer::HeightCurve::from_stack(&b.stack).with_context(context)?;
+    }
     let sil = silhouette(&mesh, a.silhouette_samples);
     let name = a
         .model
