@@ -33,6 +33,8 @@
 //! assert!((stack.top() - 10.0).abs() < 1e-9);
 //! ```
 
+#![warn(missing_docs)]
+
 // Core: mesh → surface → metric → stack (issue 2).
 mod mesh;
 mod metric;
