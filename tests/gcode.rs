@@ -1053,3 +1053,33 @@ fn prusa_slicer_post_process_hook_end_to_end() {
         "the hook's output is a fixed point"
     );
 }
+
+/// Issue 6's bad input for binary G-code through the hook command: a bad CRC
+/// is a one-line error naming the block, exit 2, the file untouched.
+#[test]
+fn binary_gcode_with_a_bad_crc_is_refused_untouched() {
+    let Some(p) = testdata("gcode/libbgcode_mini_cube_ps2.8.1.bgcode") else {
+        return;
+    };
+    let mut bytes = std::fs::read(&p).unwrap();
+    let n = bytes.len();
+    bytes[n - 10] ^= 0x55; // inside the last block's payload
+    let dir = tempdir();
+    let q = dir.path().join(".1234_0.gcode.pp");
+    std::fs::write(&q, &bytes).unwrap();
+    let o = bin()
+        .args(["regrade", "--z-step", "0.04"])
+        .arg(&q)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("block") && err.contains("CRC"), "{err}");
+    assert_eq!(std::fs::read(&q).unwrap(), bytes, "file untouched");
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "no temp file left"
+    );
+}
