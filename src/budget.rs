@@ -3,8 +3,10 @@
 //! solved exactly on a lattice of layer tops.
 //!
 //! ## The problem
-//! Layer tops lie on a lattice (multiples of `step` from the object's bottom,
-//! plus the fixed first-layer top and the object's top); every layer after the
+//! Layer tops lie on a lattice ([`Lattice`]: multiples of `step` from the
+//! object's bottom, by default also the step counted down from the object's
+//! top and the heights of flat faces; always the fixed first-layer top and the
+//! object's top); every layer after the
 //! first is `h_min ≤ h ≤ h_max`; the stack ends at the object's top. The cost of
 //! a layer `[a, b]` is `(b − a) · W(a, b)`, where `W` is the weighted surface area
 //! `Σ (|n_z|/2 + C_r)·A` between the planes ([`crate::report`]); the stack's
