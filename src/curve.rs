@@ -531,7 +531,9 @@ pub fn layers_from_curve(
                 h = limit;
             }
         }
-        if remaining <= h + TOUCH_EPS {
+        // Within rounding noise of one layer: that layer ends at the top. A
+        // looser tolerance would let the last layer exceed h (and h_max).
+        if remaining <= h + 1e-9 {
             tops.push(height);
             break;
         }

@@ -106,7 +106,7 @@ fn sweep(height: f64, facets: &[Facet], allowed: &[f64], params: &SliceParams) -
         h = h.max(h_min);
 
         let remaining = height - z;
-        if remaining <= h + TOUCH_EPS {
+        if remaining <= h + 1e-9 {
             if remaining < h_min - TOUCH_EPS {
                 return finish_at_top(tops, height, facets, allowed, params);
             }
@@ -278,7 +278,7 @@ fn lattice_tail(
     let ok = |a: f64, b: f64| {
         let h = b - a;
         h >= h_min - TOUCH_EPS
-            && h <= h_max + TOUCH_EPS
+            && h <= h_max + 1e-12
             && tail
                 .iter()
                 .all(|&(lo, hi, c)| lo >= b - TOUCH_EPS || hi <= a + TOUCH_EPS || h <= c + 1e-12)
