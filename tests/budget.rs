@@ -9,6 +9,7 @@ use varilayer::{
     write_binary_stl, ErrorSurface, Lattice, Mesh, Metric, SliceParams, Surface,
 };
 
+use crate::util::report_json;
 use crate::util::{bin, tempdir, testdata};
 
 macro_rules! snap { ($name:expr, $v:expr) => {
@@ -27,22 +28,6 @@ fn tower(dir: &Path) -> (PathBuf, Mesh) {
     let path = dir.join("tower.stl");
     std::fs::write(&path, write_binary_stl(&mesh, "tower")).unwrap();
     (path, mesh)
-}
-
-fn report_json(path: &Path, extra: &[&str]) -> Value {
-    let out = bin()
-        .arg("report")
-        .arg(path)
-        .args(extra)
-        .args(["--format", "json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
 }
 
 fn f(v: &Value, path: &[&str]) -> f64 {
@@ -173,7 +158,7 @@ fn report_on_real_meshes() {
             return;
         };
         let mesh = varilayer::read_mesh(&path).unwrap();
-        let paper = report_json(&path, &[]);
+        let paper = report_json::<&str>(&path, &[]);
         let n = f(&paper, &["stack", "layers"]) as usize;
         assert_eq!(
             n,

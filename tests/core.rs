@@ -470,22 +470,16 @@ fn report_reads_gcode_and_profile_stacks() {
     ) else {
         return;
     };
-    let report = |args: &[&std::ffi::OsStr]| -> serde_json::Value {
-        let out = bin()
-            .arg("report")
-            .args(args)
-            .args(["--min-height", "0.07", "--format", "json"])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
-    };
-    let g = report(&[stl.as_os_str(), "--gcode".as_ref(), gcode.as_os_str()]);
-    let p = report(&[project.as_os_str(), "--from-profile".as_ref()]);
+    let g = util::report_json(
+        &stl,
+        &[
+            "--gcode".as_ref(),
+            gcode.as_os_str(),
+            "--min-height".as_ref(),
+            "0.07".as_ref(),
+        ],
+    );
+    let p = util::report_json(&project, &["--from-profile", "--min-height", "0.07"]);
     assert_eq!(g["stack"]["layers"], 231);
     let extra = p["stack"]["layers"].as_u64().unwrap() - 231;
     assert!(extra <= 1, "{extra}");

@@ -39,6 +39,24 @@ pub fn slicer(name: &str) -> Option<PathBuf> {
     found
 }
 
+/// Runs `varilayer report MODEL ARGS… --format json`, asserting success, and
+/// parses its output.
+pub fn report_json<S: AsRef<std::ffi::OsStr>>(model: &Path, args: &[S]) -> serde_json::Value {
+    let out = bin()
+        .arg("report")
+        .arg(model)
+        .args(args)
+        .args(["--format", "json"])
+        .output()
+        .expect("run varilayer report");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("report prints JSON")
+}
+
 /// A fresh temporary directory.
 pub fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("temp dir")
