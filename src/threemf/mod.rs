@@ -399,6 +399,12 @@ struct Parts {
     parts: HashMap<String, (String, ModelPart)>,
 }
 
+/// The part a component or build item refers to: its `p:path` (production
+/// extension), or else the part it is written in.
+fn referenced_part(path: Option<&str>, current: &str) -> String {
+    path.map_or_else(|| current.to_string(), part_key)
+}
+
 fn part_key(p: &str) -> String {
     p.trim_start_matches('/')
         .replace('\\', "/")
@@ -519,11 +525,7 @@ impl Parts {
             Content::Components(cs) => {
                 visiting.push((part.to_string(), id));
                 for c in cs {
-                    let p = c
-                        .path
-                        .as_deref()
-                        .map(part_key)
-                        .unwrap_or_else(|| part.to_string());
+                    let p = referenced_part(c.path.as_deref(), part);
                     self.leaves(
                         path,
                         &p,
@@ -767,11 +769,7 @@ fn prusa_objects(
     // Instances in build order: (object id, transform).
     let mut instances: HashMap<u32, Vec<DAffine3>> = HashMap::new();
     for item in &root.build {
-        let p = item
-            .path
-            .as_deref()
-            .map(part_key)
-            .unwrap_or_else(|| parts.root.clone());
+        let p = referenced_part(item.path.as_deref(), &parts.root);
         let mut leaves = Vec::new();
         parts.leaves(
             path,
@@ -870,11 +868,7 @@ fn bambu_objects(
     let root = parts.root_part();
     let mut order: Vec<(String, u32, DAffine3, usize, usize)> = Vec::new();
     for item in &root.build {
-        let p = item
-            .path
-            .as_deref()
-            .map(part_key)
-            .unwrap_or_else(|| parts.root.clone());
+        let p = referenced_part(item.path.as_deref(), &parts.root);
         match order
             .iter_mut()
             .find(|(q, id, ..)| *q == p && *id == item.object_id)
