@@ -6,6 +6,7 @@
 //! ```text
 //! quadratic:z=12.5,r=3,h=0.1      centre z, radius r, target height h (mm)
 //! linear:from=20,to=25,h=0.28     every z in [from, to) set to h (mm)
+//! gaussian:z=12.5,sigma=1,h=0.1   centre z, standard deviation sigma, target h (mm)
 //! ```
 //! Keys may come in any order; each is required once. [`Edit`]'s `Display`
 //! writes the same syntax, so a printed edit parses back to itself.
@@ -15,7 +16,8 @@
 //! `kind`:
 //! ```json
 //! {"edits": [{"kind": "quadratic", "z": 12.5, "r": 3, "h": 0.1},
-//!            {"kind": "linear", "from": 20, "to": 25, "h": 0.28}]}
+//!            {"kind": "linear", "from": 20, "to": 25, "h": 0.28},
+//!            {"kind": "gaussian", "z": 5, "sigma": 1, "h": 0.2}]}
 //! ```
 
 use std::fmt;
@@ -73,20 +75,23 @@ impl Edit {
     /// The target height `t`.
     pub fn target(&self) -> f64 {
         match *self {
-            Edit::Quadratic { h, .. } | Edit::Linear { h, .. } => h,
+            Edit::Quadratic { h, .. } | Edit::Linear { h, .. } | Edit::Gaussian { h, .. } => h,
         }
     }
 
-    /// The z range outside which the edit changes nothing: `(z − r, z + r)` or `[from, to)`.
+    /// The z range outside which the edit changes nothing: `(z − r, z + r)`,
+    /// `[from, to)` or `(z − 3σ, z + 3σ)`.
     pub fn range(&self) -> (f64, f64) {
         match *self {
             Edit::Quadratic { z, r, .. } => (z - r, z + r),
+            Edit::Gaussian { z, sigma, .. } => (z - GAUSS_CUT * sigma, z + GAUSS_CUT * sigma),
             Edit::Linear { from, to, .. } => (from, to),
         }
     }
 
     /// The edit's weight `w(z)` ∈ [0, 1] and its derivative: the quadratic
-    /// falloff `max(0, 1 − ((z − z_c)/r)²)`, or 1 inside `[from, to)`.
+    /// falloff `max(0, 1 − ((z − z_c)/r)²)`, 1 inside `[from, to)`, or the
+    /// Gaussian cut at 3σ (see [`Edit::Gaussian`]).
     pub fn weight_with_deriv(&self, at: f64) -> (f64, f64) {
         match *self {
             Edit::Quadratic { z, r, .. } => {
@@ -100,6 +105,17 @@ impl Edit {
             Edit::Linear { from, to, .. } => {
                 if at >= from && at < to {
                     (1.0, 0.0)
+                } else {
+                    (0.0, 0.0)
+                }
+            }
+            Edit::Gaussian { z, sigma, .. } => {
+                let u = (at - z) / sigma;
+                if u.abs() < GAUSS_CUT {
+                    let floor = (-0.5 * GAUSS_CUT * GAUSS_CUT).exp();
+                    let g = (-0.5 * u * u).exp();
+                    let scale = 1.0 / (1.0 - floor);
+                    ((g - floor) * scale, -u / sigma * g * scale)
                 } else {
                     (0.0, 0.0)
                 }
@@ -118,7 +134,7 @@ impl Edit {
         }
     }
 
-    /// Checks the numbers: finite, positive target and radius, `from < to`.
+    /// Checks the numbers: finite, positive target, radius and σ, `from < to`.
     pub fn validate(&self) -> Result<(), String> {
         let finite = |x: f64, what: &str| {
             if x.is_finite() {
@@ -135,6 +151,13 @@ impl Edit {
                 }
                 positive_height(h)
             }
+            Edit::Gaussian { z, sigma, h } => {
+                finite(z, "z")?;
+                if !(sigma > 0.0 && sigma.is_finite()) {
+                    return Err(format!("sigma = {sigma} must be a positive number of mm"));
+                }
+                positive_height(h)
+            }
             Edit::Linear { from, to, h } => {
                 finite(from, "from")?;
                 finite(to, "to")?;
@@ -146,6 +169,9 @@ impl Edit {
         }
     }
 }
+
+/// Where the Gaussian edit is cut, in standard deviations.
+const GAUSS_CUT: f64 = 3.0;
 
 fn positive_height(h: f64) -> Result<(), String> {
     if h > 0.0 && h.is_finite() {
@@ -164,6 +190,9 @@ impl fmt::Display for Edit {
             Edit::Quadratic { z, r, h } => write!(f, "quadratic:z={},r={},h={}", n(z), n(r), n(h)),
             Edit::Linear { from, to, h } => {
                 write!(f, "linear:from={},to={},h={}", n(from), n(to), n(h))
+            }
+            Edit::Gaussian { z, sigma, h } => {
+                write!(f, "gaussian:z={},sigma={},h={}", n(z), n(sigma), n(h))
             }
         }
     }
@@ -189,7 +218,12 @@ pub fn parse_edit(text: &str) -> Result<Edit, EditError> {
     let keys: &[&str] = match kind.trim() {
         "quadratic" => &["z", "r", "h"],
         "linear" => &["from", "to", "h"],
-        k => return Err(err(format!("unknown kind `{k}` (use quadratic or linear)"))),
+        "gaussian" => &["z", "sigma", "h"],
+        k => {
+            return Err(err(format!(
+                "unknown kind `{k}` (use quadratic, linear or gaussian)"
+            )))
+        }
     };
     let mut vals: [Option<f64>; 3] = [None; 3];
     for part in rest.split(',') {
@@ -216,6 +250,12 @@ pub fn parse_edit(text: &str) -> Result<Edit, EditError> {
         Edit::Quadratic {
             z: get(0)?,
             r: get(1)?,
+            h: get(2)?,
+        }
+    } else if kind.trim() == "gaussian" {
+        Edit::Gaussian {
+            z: get(0)?,
+            sigma: get(1)?,
             h: get(2)?,
         }
     } else {
@@ -376,5 +416,57 @@ mod tests {
         assert_eq!(l.apply(0.1, 25.0), 0.1);
         let pts = apply_to_points(&[(19.0, 0.1), (21.0, 0.1), (10.0, 0.2)], &[l, q]);
         assert_eq!(pts, vec![(19.0, 0.1), (21.0, 0.28), (10.0, 0.1)]);
+    }
+
+    #[test]
+    fn gaussian_edit_parses_and_has_its_analytic_weight() {
+        let g = parse_edit("gaussian:z=10,sigma=2,h=0.1").unwrap();
+        assert_eq!(
+            g,
+            Edit::Gaussian {
+                z: 10.0,
+                sigma: 2.0,
+                h: 0.1
+            }
+        );
+        assert_eq!(parse_edit(&g.to_string()).unwrap(), g);
+        assert_eq!(g.range(), (4.0, 16.0));
+        let floor = (-4.5f64).exp();
+        // Full weight at the centre, zero from 3σ on.
+        assert!((g.apply(0.3, 10.0) - 0.1).abs() < 1e-15);
+        assert_eq!(g.apply(0.3, 16.0), 0.3);
+        assert_eq!(g.apply(0.3, 3.0), 0.3);
+        // One σ away: w = (e^(−1/2) − e^(−9/2)) / (1 − e^(−9/2)).
+        let w1 = ((-0.5f64).exp() - floor) / (1.0 - floor);
+        assert!((g.apply(0.3, 12.0) - (0.3 + (0.1 - 0.3) * w1)).abs() < 1e-15);
+        assert!((g.apply(0.3, 8.0) - g.apply(0.3, 12.0)).abs() < 1e-15);
+        // The derivative is the analytic one: dw/dz = −u/σ · e^(−u²/2) / (1 − e^(−9/2)).
+        let (_, dw) = g.weight_with_deriv(12.0);
+        assert!((dw - (-0.5 * (-0.5f64).exp() / (1.0 - floor))).abs() < 1e-15);
+        // And it agrees with a central difference.
+        let (a, _) = g.weight_with_deriv(12.0 - 1e-6);
+        let (b, _) = g.weight_with_deriv(12.0 + 1e-6);
+        assert!(((b - a) / 2e-6 - dw).abs() < 1e-8);
+        for (text, why) in [
+            ("gaussian:z=1,sigma=0,h=0.1", "sigma"),
+            ("gaussian:z=1,r=1,h=0.1", "unknown key `r`"),
+            ("gaussian:z=1,sigma=1", "missing key `h`"),
+        ] {
+            let e = parse_edit(text).unwrap_err().to_string();
+            assert!(e.contains(why), "{text}: {e}");
+        }
+        let j = parse_edits_json(
+            r#"[{"kind":"gaussian","z":5,"sigma":1,"h":0.2}]"#,
+            Path::new("e.json"),
+        )
+        .unwrap();
+        assert_eq!(
+            j,
+            vec![Edit::Gaussian {
+                z: 5.0,
+                sigma: 1.0,
+                h: 0.2
+            }]
+        );
     }
 }

@@ -80,6 +80,9 @@ pub use report::{
     ReportError, StackFigures, StackReport, HORIZONTAL_EPS,
 };
 
+// The interactive layer editor: a local web page and its server (paper Fig. 9).
+pub mod editor;
+
 // 3MF projects (issue 3): read slicer projects, write layer-height profiles.
 mod threemf;
 pub use threemf::{

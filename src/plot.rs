@@ -310,7 +310,7 @@ pub fn plot_svg(p: &PlotInput) -> String {
             let (lo, hi) = (lo.max(0.0), hi.min(height));
             let t = e.target();
             match *e {
-                Edit::Quadratic { z, .. } => {
+                Edit::Quadratic { z, .. } | Edit::Gaussian { z, .. } => {
                     let _ = writeln!(
                         s,
                         r##"<line class="edit-quadratic" x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="#2a9d2a" stroke-width="3" opacity="0.6"/><circle class="edit-centre" cx="{0}" cy="{3}" r="4" fill="#2a9d2a"/>"##,

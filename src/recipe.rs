@@ -33,6 +33,17 @@ pub enum Edit {
         /// Target height, mm.
         h: f64,
     },
+    /// Gaussian modifier (the paper's future work): `h_i += (t − h_i)·w`, with
+    /// `w = (e^(−u²/2) − e^(−9/2)) / (1 − e^(−9/2))`, `u = (z_i − z)/σ`, for
+    /// `|u| < 3` (cut at 3σ, rescaled to reach 0 there), else 0.
+    Gaussian {
+        /// Centre z, mm.
+        z: f64,
+        /// Standard deviation σ, mm.
+        sigma: f64,
+        /// Target height t, mm.
+        h: f64,
+    },
 }
 
 /// Everything needed to recompute one object's stack.

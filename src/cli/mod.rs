@@ -2,6 +2,7 @@
 
 mod apply;
 mod budget_args;
+mod edit;
 mod layers;
 mod plot;
 mod regrade;
@@ -35,6 +36,8 @@ enum Cmd {
     Regrade(regrade::Args),
     /// Report a stack: layer count, heights, bound violations and the exact mean volumetric error, next to a uniform stack with the same layer count.
     Report(report::Args),
+    /// Edit layer heights interactively in a local web page (paper Fig. 9): 3D preview, height plot, drag edits, Save.
+    Edit(edit::Args),
 }
 
 /// Runs the parsed command.
@@ -46,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Plot(a) => plot::run(a),
         Cmd::Regrade(a) => regrade::run(a),
         Cmd::Report(a) => report::run(a),
+        Cmd::Edit(a) => edit::run(a),
     }
 }
 
