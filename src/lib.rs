@@ -15,6 +15,7 @@
 //! | surface analysis: z-span, \|n_z\|, area per facet | `surface`: [`Surface`] | II, IV, V (pre-sorting) |
 //! | metrics: volumetric error + Q, cusp, roughness | `metric`: [`Metric`] | eq. 1-8 |
 //! | accelerated adaptive slicing | `slicing`: [`adaptive_stack`] | V, Fig. 6 |
+//! | flat faces on layer tops | [`flats`] | — |
 //! | the layer stack and its bound check | `stack`: [`LayerStack`], [`violations`] | — |
 //! | B-spline height curve, smoothing | `curve`: [`HeightCurve`] | VI-A |
 //! | quadratic and linear edits | `edit`: [`Edit`] | VI, Fig. 9 |
@@ -46,9 +47,12 @@ pub use mesh::{
     MeshProblem,
 };
 pub use metric::{volumetric_delta, volumetric_error, HeightLimits, Metric, C_R, P_R};
-pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
+pub use slicing::{adaptive_stack, adaptive_stack_through, uniform_stack, SliceParams};
 pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
 pub use surface::{Facet, Surface};
+
+// Flat faces and the layer tops that reproduce them.
+pub mod flats;
 
 // Shared helpers: number printing, generated meshes.
 pub mod numbers;
@@ -83,11 +87,12 @@ pub use report::{
 // 3MF projects (issue 3): read slicer projects, write layer-height profiles.
 mod threemf;
 pub use threemf::{
-    format_profile_text, load_model, parse_model, parse_profile_text, profile_from_stack,
-    read_project, read_project_with, slicer_layers, slicer_warnings, write_new_project_from_mesh,
-    write_project, write_project_with, EntryInfo, ExistingProfile, Limits, ObjectProfile, Package,
-    ProfileLine, Project, ProjectObject, Settings, SlicerKind, SlicerLimits, SlicerModel,
-    SlicerTarget, ThreeMfError, WriteOptions, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
+    format_profile_text, load_model, load_model_file, parse_model, parse_profile_text,
+    profile_from_stack, read_project, read_project_with, slicer_layers, slicer_warnings,
+    write_new_project_from_mesh, write_project, write_project_with, EntryInfo, ExistingProfile,
+    Limits, ModelFile, ObjectProfile, Package, ProfileLine, Project, ProjectObject, Settings,
+    SlicerKind, SlicerLimits, SlicerModel, SlicerTarget, ThreeMfError, WriteOptions, ORCA_PROFILE,
+    PRUSA_PROFILE, VARILAYER_META,
 };
 
 // G-code regrading (issue 5) and the Slic3r-family post-processing hook (issue 6).

@@ -45,12 +45,26 @@ impl Default for SliceParams {
 
 /// The paper's adaptive stack for a surface under a metric.
 pub fn adaptive_stack(surface: &Surface, metric: &Metric, params: &SliceParams) -> LayerStack {
+    adaptive_stack_through(surface, metric, params, &[])
+}
+
+/// [`adaptive_stack`] with a layer top at each of `targets` (ascending, each
+/// at least `h_min` above the first layer's top and the previous target, and
+/// below the top; [`crate::flats::flat_targets`] makes them): the sweep runs
+/// from target to target and ends each run exactly there, with the same top
+/// handling as at the object's top, so the bound and the limits hold in each run.
+pub fn adaptive_stack_through(
+    surface: &Surface,
+    metric: &Metric,
+    params: &SliceParams,
+    targets: &[f64],
+) -> LayerStack {
     let allowed: Vec<f64> = surface
         .facets
         .iter()
         .map(|f| allowed_height(metric, &params.limits, f.n_z))
         .collect();
-    sweep(surface.height, &surface.facets, &allowed, params)
+    sweep(surface.height, &surface.facets, &allowed, params, targets)
 }
 
 /// A uniform stack: the first layer, then layers of `layer_height` up to the
@@ -64,10 +78,16 @@ pub fn uniform_stack(object_height: f64, layer_height: f64, params: &SliceParams
         },
         first_layer: params.first_layer,
     };
-    sweep(object_height, &[], &[], &p)
+    sweep(object_height, &[], &[], &p, &[])
 }
 
-fn sweep(height: f64, facets: &[Facet], allowed: &[f64], params: &SliceParams) -> LayerStack {
+fn sweep(
+    height: f64,
+    facets: &[Facet],
+    allowed: &[f64],
+    params: &SliceParams,
+    targets: &[f64],
+) -> LayerStack {
     let HeightLimits {
         min: h_min,
         max: h_max,
@@ -81,53 +101,72 @@ fn sweep(height: f64, facets: &[Facet], allowed: &[f64], params: &SliceParams) -
     let mut z = params.first_layer;
     let mut active: Vec<usize> = Vec::new();
     let mut next = 0;
-    while height - z > TOUCH_EPS {
-        // Pass 1: facets crossing the layer bottom.
-        while next < facets.len() && facets[next].z_min <= z {
-            if facets[next].z_max > z + TOUCH_EPS {
-                active.push(next);
+    let ends = targets
+        .iter()
+        .copied()
+        .filter(|&t| t > params.first_layer && t < height)
+        .chain([height]);
+    for end in ends {
+        // The run [anchor, end]: its first top is never moved.
+        let anchor = tops.len() - 1;
+        let mut finished = false;
+        while end - z > TOUCH_EPS {
+            // Pass 1: facets crossing the layer bottom.
+            while next < facets.len() && facets[next].z_min <= z {
+                if facets[next].z_max > z + TOUCH_EPS {
+                    active.push(next);
+                }
+                next += 1;
             }
-            next += 1;
-        }
-        active.retain(|&k| facets[k].z_max > z + TOUCH_EPS);
-        let mut h = h_max;
-        for &k in &active {
-            h = h.min(allowed[k]);
-        }
-        // Pass 2: facets starting inside the candidate layer (Fig. 6).
-        let mut j = next;
-        while j < facets.len() && facets[j].z_min < z + h - TOUCH_EPS {
-            let c = allowed[j];
-            if c < h {
-                h = c.max(facets[j].z_min - z);
+            active.retain(|&k| facets[k].z_max > z + TOUCH_EPS);
+            let mut h = h_max;
+            for &k in &active {
+                h = h.min(allowed[k]);
             }
-            j += 1;
-        }
-        h = h.max(h_min);
+            // Pass 2: facets starting inside the candidate layer (Fig. 6).
+            let mut j = next;
+            while j < facets.len() && facets[j].z_min < z + h - TOUCH_EPS {
+                let c = allowed[j];
+                if c < h {
+                    h = c.max(facets[j].z_min - z);
+                }
+                j += 1;
+            }
+            h = h.max(h_min);
 
-        let remaining = height - z;
-        if remaining <= h + 1e-9 {
-            if remaining < h_min - TOUCH_EPS {
-                return finish_at_top(tops, height, facets, allowed, params);
+            let remaining = end - z;
+            if remaining <= h + 1e-9 {
+                if remaining < h_min - TOUCH_EPS {
+                    break;
+                }
+                tops.push(end);
+                finished = true;
+                break;
             }
-            tops.push(height);
-            break;
-        }
-        if remaining - h < h_min - TOUCH_EPS {
-            // Leave a printable remainder: a thinner layer never breaks the bound.
-            let shorter = remaining - h_min;
-            if shorter >= h_min - TOUCH_EPS {
-                h = shorter;
-            } else {
-                return finish_at_top(tops, height, facets, allowed, params);
+            if remaining - h < h_min - TOUCH_EPS {
+                // Leave a printable remainder: a thinner layer never breaks the bound.
+                let shorter = remaining - h_min;
+                if shorter >= h_min - TOUCH_EPS {
+                    h = shorter;
+                } else {
+                    break;
+                }
             }
+            z += h;
+            tops.push(z);
         }
-        z += h;
-        tops.push(z);
-    }
-    // The loop stops within 10 nm of the top; the stack ends exactly there.
-    if let Some(last) = tops.last_mut() {
-        *last = height;
+        if !finished && end - z > TOUCH_EPS {
+            // Only facets starting below the run's end can meet its layers.
+            let upto = facets.partition_point(|f| f.z_min < end);
+            let run = tops.split_off(anchor);
+            let fitted = finish_at_top(run, end, &facets[..upto], &allowed[..upto], params);
+            tops.extend(fitted.tops);
+        }
+        // The loop stops within 10 nm of the run's end; the run ends exactly there.
+        if let Some(last) = tops.last_mut() {
+            *last = end;
+        }
+        z = end;
     }
     LayerStack::from_tops(tops)
 }

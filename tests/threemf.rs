@@ -948,3 +948,141 @@ proptest::proptest! {
         }
     }
 }
+
+#[test]
+fn stored_recipes_are_honoured_by_later_runs() {
+    let dir = tempdir();
+    let stl = dir.path().join("tower.stl");
+    let mesh = shapes::merge(&[shapes::sphere(8.02, 40, 48), shapes::cone(30.0, 8.0, 48)]);
+    std::fs::write(&stl, write_binary_stl(&mesh, "generated")).unwrap();
+    let (edit_a, edit_b) = ("quadratic:z=6,r=2,h=0.12", "linear:from=10,to=12,h=0.28");
+    // Two runs: the second adds an edit to the project the first wrote.
+    let twice = dir.path().join("twice.3mf");
+    let first = ["apply", p(&stl), "-o", p(&twice), "--quality", "0.4"];
+    let o = run(&[&first[..], &["--z-step", "0.04", "--edit", edit_a]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run(&["apply", p(&twice), "--edit", edit_b]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("starting from the recipe stored"),
+        "{}",
+        stderr(&o)
+    );
+    // One run with both edits.
+    let once = dir.path().join("once.3mf");
+    let o = run(&[
+        "apply",
+        p(&stl),
+        "-o",
+        p(&once),
+        "--quality",
+        "0.4",
+        "--z-step",
+        "0.04",
+        "--edit",
+        edit_a,
+        "--edit",
+        edit_b,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let recipe = |path: &Path| {
+        read_project(path).unwrap().objects[0]
+            .recipe
+            .clone()
+            .expect("apply stores a recipe")
+    };
+    let r = recipe(&twice);
+    assert_eq!(r, recipe(&once));
+    assert_eq!(r.edits.len(), 2);
+    assert_eq!(r.z_step, Some(0.04));
+    assert_eq!(
+        r.metric,
+        Some(varilayer::Metric::Volumetric { quality: 0.4 })
+    );
+    assert_eq!(
+        entry_text(&twice, PRUSA_PROFILE),
+        entry_text(&once, PRUSA_PROFILE)
+    );
+
+    // layers and report on the project use its recipe.
+    let layers = |path: &Path, extra: &[&str]| {
+        let o = run(&[&["layers", p(path), "--format", "csv"][..], extra].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        stdout(&o)
+    };
+    let from_stl = layers(
+        &stl,
+        &[
+            "--quality",
+            "0.4",
+            "--z-step",
+            "0.04",
+            "--edit",
+            edit_a,
+            "--edit",
+            edit_b,
+        ],
+    );
+    assert_eq!(layers(&twice, &[]), from_stl);
+    assert_ne!(layers(&twice, &["--reset"]), from_stl);
+    let rep = crate::util::report_json(&twice, &[] as &[&str]);
+    let rep_stl = crate::util::report_json(
+        &stl,
+        &[
+            "--quality",
+            "0.4",
+            "--z-step",
+            "0.04",
+            "--edit",
+            edit_a,
+            "--edit",
+            edit_b,
+        ],
+    );
+    // The project's mesh sits on the bed (translated, f32 again), so the
+    // ratios may differ in the last printed digit.
+    for key in ["layers", "violations", "mean_error", "mean_height"] {
+        assert_eq!(rep["stack"][key], rep_stl["stack"][key], "{key}");
+    }
+    let ratio = |r: &serde_json::Value| r["stack"]["worst_ratio"].as_f64().unwrap();
+    assert!((ratio(&rep) - ratio(&rep_stl)).abs() < 1e-5);
+
+    // Options given override the stored ones; --reset starts over.
+    let over = dir.path().join("over.3mf");
+    let o = run(&["apply", p(&twice), "-o", p(&over), "--quality", "0.6"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = recipe(&over);
+    assert_eq!(r.edits.len(), 2);
+    assert_eq!(r.z_step, Some(0.04));
+    assert_eq!(
+        r.metric,
+        Some(varilayer::Metric::Volumetric { quality: 0.6 })
+    );
+    let reset = dir.path().join("reset.3mf");
+    let o = run(&["apply", p(&twice), "-o", p(&reset), "--reset"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = recipe(&reset);
+    assert!(r.edits.is_empty() && r.z_step.is_none(), "{r:?}");
+    assert_eq!(
+        r.metric,
+        Some(varilayer::Metric::Volumetric { quality: 0.5 })
+    );
+
+    // The slicer makes exactly the layers of the single run.
+    let Some(ps) = slicer("prusa-slicer") else {
+        return;
+    };
+    let z_twice = prusa_slice(&ps, &twice, &[]);
+    let z_once = prusa_slice(&ps, &once, &[]);
+    assert_eq!(z_twice.len(), z_once.len());
+    for (a, b) in z_twice.iter().zip(&z_once) {
+        assert!((a - b).abs() < 1e-6, "{a} != {b}");
+    }
+    let stacks = stacks_from_recipes(&read_project(&twice).unwrap());
+    let worst = assert_same_layers(&z_twice, &stacks);
+    eprintln!(
+        "two runs, one edit each: {} layers in PrusaSlicer, worst |dz| {worst:.2e} mm",
+        z_twice.len()
+    );
+}

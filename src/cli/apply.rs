@@ -12,7 +12,7 @@ use varilayer::{
     write_project_with, LayerStack, ObjectProfile, SlicerModel, SlicerTarget, WriteOptions,
 };
 
-use super::stack_args::StackArgs;
+use super::stack_args::{stack, StackArgs, Stored};
 
 /// Which slicer's profile file to write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -113,22 +113,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         );
     }
     // SuperSlicer projects carry the printer's Z step: grade to it unless the
-    // command line chose a step.
-    let mut stack_args = a.stack.clone();
-    if stack_args.z_step.is_none() && stack_args.z_steps_per_mm.is_none() {
-        if let Some(step) = project.settings.z_step() {
-            eprintln!(
-                "varilayer: note: using the printer's z_step {} mm from the project (SuperSlicer rounds every layer to it)",
-                fixed(step, 4)
-            );
-            stack_args.z_step = Some(step);
-        }
-    }
-    let a = Args {
-        stack: stack_args,
-        ..a
-    };
-    let params = a.stack.params(project.settings.slice_params())?;
+    // command line or a stored recipe chose a step.
+    let project_z_step = project.settings.z_step();
+    let project_params = project.settings.slice_params();
+    let params = a.stack.params(project_params)?;
     let limits = project.slicer_limits();
     if limits.is_none() {
         eprintln!(
@@ -138,14 +126,32 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     let mut profiles = Vec::new();
     for obj in chosen {
-        let stack = a.stack.stack(&obj.mesh, &params).with_context(|| {
-            format!(
-                "{}: object {} ({}): computing the stack",
-                a.input.display(),
+        let context = || format!("{}: object {} ({})", a.input.display(), obj.index, obj.name);
+        let stored = Stored {
+            recipe: obj.recipe.as_ref(),
+            printer: project_params,
+            z_step: project_z_step,
+        };
+        let recipe = a.stack.recipe(&obj.mesh, stored).with_context(context)?;
+        if let (Some(step), None) = (project_z_step, a.stack.given_z_step()?) {
+            if recipe.z_step == Some(step) && stored.recipe.is_none_or(|r| r.z_step.is_none()) {
+                eprintln!(
+                    "varilayer: note: using the printer's z_step {} mm from the project (SuperSlicer rounds every layer to it)",
+                    fixed(step, 4)
+                );
+            }
+        }
+        if obj.recipe.is_some() && !a.stack.reset {
+            eprintln!(
+                "varilayer: note: object {} ({}): starting from the recipe stored in the project ({} edit(s)); --reset starts over",
                 obj.index,
-                obj.name
-            )
-        })?;
+                obj.name,
+                obj.recipe.as_ref().map_or(0, |r| r.edits.len())
+            );
+        }
+        let params = recipe.params;
+        let stack = stack(&obj.mesh, &recipe)
+            .with_context(|| format!("{}: computing the stack", context()))?;
         let points = profile_from_stack(&stack);
         for w in slicer_warnings(&project, obj, &stack) {
             eprintln!("varilayer: warning: {w}");
@@ -176,7 +182,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         profiles.push(ObjectProfile {
             index: obj.index,
             points,
-            recipe: Some(a.stack.recipe(&obj.mesh, &params)?),
+            recipe: Some(recipe),
         });
     }
     let output = a.output.clone().unwrap_or_else(|| a.input.clone());
@@ -213,11 +219,10 @@ fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
         bail!("a project made from a mesh is a PrusaSlicer project; --slicer orca needs an Orca/Bambu 3MF as input");
     }
     let mesh = varilayer::read_mesh(&a.input).context("reading the model")?;
-    let params = a.stack.params(None)?;
-    let stack = a
-        .stack
-        .stack(&mesh, &params)
-        .with_context(|| format!("{}: computing the stack", a.input.display()))?;
+    let r = a.stack.recipe(&mesh, Stored::default())?;
+    let params = r.params;
+    let stack =
+        stack(&mesh, &r).with_context(|| format!("{}: computing the stack", a.input.display()))?;
     let points = profile_from_stack(&stack);
     let name = a
         .input
@@ -234,7 +239,6 @@ fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
             output.display()
         );
     }
-    let r = a.stack.recipe(&mesh, &params)?;
     write_new_project_from_mesh(&mesh, &name, &output, &points, &params, Some(&r))?;
     println!("{}", summary(1, &name, &stack));
     println!("wrote {} ({})", output.display(), varilayer::PRUSA_PROFILE);

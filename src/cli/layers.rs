@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::ValueEnum;
 use varilayer::numbers::fixed;
 
-use super::stack_args::{load_mesh, StackArgs};
+use super::stack_args::{load_model, stack, stored, StackArgs};
 
 /// Output format of `layers`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -24,7 +24,7 @@ pub enum Format {
 /// Arguments of `layers`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model: STL (binary or ASCII) or OBJ.
+    /// The model: STL (binary or ASCII), OBJ, or a 3MF project with one object (its stored recipe and printer settings apply).
     pub model: PathBuf,
     #[command(flatten)]
     pub stack: StackArgs,
@@ -35,11 +35,9 @@ pub struct Args {
 
 /// Runs `layers`.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let mesh = load_mesh(&a.model)?;
-    let params = a.stack.params(None)?;
-    let stack = a
-        .stack
-        .stack(&mesh, &params)
+    let model = load_model(&a.model)?;
+    let recipe = a.stack.recipe(&model.mesh, stored(&model))?;
+    let stack = stack(&model.mesh, &recipe)
         .with_context(|| format!("{}: computing the stack", a.model.display()))?;
     let heights = stack.heights();
     let (lo, hi) = stack.min_max_height();

@@ -8,12 +8,12 @@ use std::process::ExitCode;
 use anyhow::Context;
 use varilayer::{build, build_stack_for_mesh, plot_svg, silhouette, PlotInput, Surface};
 
-use super::stack_args::{load_mesh, StackArgs};
+use super::stack_args::{load_model, stored, StackArgs};
 
 /// Arguments of `plot`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model: STL (binary or ASCII) or OBJ.
+    /// The model: STL (binary or ASCII), OBJ, or a 3MF project with one object (its stored recipe and printer settings apply).
     pub model: PathBuf,
     /// Where to write the SVG.
     #[arg(long, short = 'o')]
@@ -27,19 +27,20 @@ pub struct Args {
 
 /// Runs `plot`.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let mesh = load_mesh(&a.model)?;
-    let params = a.stack.params(None)?;
-    let recipe = a.stack.recipe(&mesh, &params)?;
-    let surface = Surface::new(&mesh);
+    let model = load_model(&a.model)?;
+    let mesh = &model.mesh;
+    let recipe = a.stack.recipe(mesh, stored(&model))?;
+    let params = recipe.params;
+    let surface = Surface::new(mesh);
     let context = || format!("{}: computing the stack", a.model.display());
     let mut b = build(&surface, &recipe).with_context(context)?;
     // A budget stack is chosen on the lattice, not read from the curve: plot
     // its layers, and the curve through them.
     if recipe.budget.is_some() {
-        b.stack = build_stack_for_mesh(&mesh, &recipe).with_context(context)?;
+        b.stack = build_stack_for_mesh(mesh, &recipe).with_context(context)?;
         b.curve = varilayer::HeightCurve::from_stack(&b.stack).with_context(context)?;
     }
-    let sil = silhouette(&mesh, a.silhouette_samples);
+    let sil = silhouette(mesh, a.silhouette_samples);
     let name = a
         .model
         .file_name()

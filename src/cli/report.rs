@@ -12,7 +12,7 @@ use serde_json::{json, Value};
 use varilayer::numbers::fixed;
 use varilayer::{stack_report, ErrorSurface, LayerStack, StackFigures, StackReport, Surface};
 
-use super::stack_args::{load_mesh, StackArgs};
+use super::stack_args::{load_model, stack, stored, StackArgs};
 
 /// Output format of `report`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -26,7 +26,7 @@ pub enum Format {
 /// Arguments of `report`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model: STL (binary or ASCII), OBJ, or a 3MF project with one object.
+    /// The model: STL (binary or ASCII), OBJ, or a 3MF project with one object (its stored recipe and printer settings apply).
     pub input: PathBuf,
     #[command(flatten)]
     pub stack: StackArgs,
@@ -43,20 +43,21 @@ pub struct Args {
 
 /// Runs `report`.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let mesh = load_mesh(&a.input)?;
-    let params = a.stack.params(None)?;
-    let metric = a.stack.metric()?;
+    let model = load_model(&a.input)?;
+    let mesh = &model.mesh;
+    let recipe = a.stack.recipe(mesh, stored(&model))?;
+    let params = recipe.params;
+    let metric = a.stack.bound_metric(&recipe)?;
     let stack = if let Some(g) = &a.gcode {
         gcode_stack(g)?
     } else if a.from_profile {
         profile_stack(&a.input, &params)?
     } else {
-        a.stack
-            .stack(&mesh, &params)
+        stack(mesh, &recipe)
             .with_context(|| format!("{}: computing the stack", a.input.display()))?
     };
-    let errors = ErrorSurface::new(&mesh);
-    let surface = Surface::new(&mesh);
+    let errors = ErrorSurface::new(mesh);
+    let surface = Surface::new(mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     match a.format {

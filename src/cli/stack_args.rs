@@ -6,7 +6,7 @@ use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use varilayer::{
     build_stack_for_mesh, read_edits_file, Budget, Edit, HeightLimits, LayerStack, Mesh, Metric,
-    Recipe, SliceParams,
+    ModelFile, Recipe, SliceParams,
 };
 
 use super::budget_args::BudgetArgs;
@@ -22,28 +22,30 @@ pub enum MetricName {
     Roughness,
 }
 
-/// Stack options.
+/// Stack options. On a 3MF project that carries varilayer's recipe for the
+/// object, these start from that recipe: options given here override its
+/// values, `--edit`s are appended to its edits, and `--reset` starts over.
 #[derive(Clone, Debug, Args)]
 pub struct StackArgs {
-    /// Error metric.
-    #[arg(long, value_enum, default_value_t = MetricName::Volumetric)]
-    pub metric: MetricName,
-    /// Quality Q for the volumetric metric: 0 = finest (all layers --min-height), 1 = coarsest (all --max-height). Slic3r 1.3's "quality 75 %" is Q = 0.25.
-    #[arg(long, short = 'q', default_value_t = 0.5)]
-    pub quality: f64,
+    /// Error metric [default: volumetric].
+    #[arg(long, value_enum)]
+    pub metric: Option<MetricName>,
+    /// Quality Q for the volumetric metric: 0 = finest (every layer at --min-height), 1 = coarsest (every layer at --max-height where the object's height allows). Slic3r 1.3's "quality 75 %" is Q = 0.25. [default: 0.5]
+    #[arg(long, short = 'q')]
+    pub quality: Option<f64>,
     /// Largest cusp height C_max in mm (implies --metric cusp).
     #[arg(long)]
     pub cusp: Option<f64>,
     /// Largest roughness Ra in µm (implies --metric roughness).
     #[arg(long)]
     pub roughness: Option<f64>,
-    /// Thinnest layer the printer can print, mm.
+    /// Thinnest layer the printer can print, mm [default: the project's, else 0.1].
     #[arg(long)]
     pub min_height: Option<f64>,
-    /// Thickest layer the printer can print, mm.
+    /// Thickest layer the printer can print, mm [default: the project's, else 0.3].
     #[arg(long)]
     pub max_height: Option<f64>,
-    /// Height of the first layer, mm (exempt from the metric).
+    /// Height of the first layer, mm (exempt from the metric) [default: the project's, else 0.2].
     #[arg(long)]
     pub first_layer: Option<f64>,
     /// Uniform layers of this height instead of adaptive ones, mm.
@@ -51,15 +53,15 @@ pub struct StackArgs {
     pub uniform: Option<f64>,
     #[command(flatten)]
     pub budget: BudgetArgs,
-    /// Edit the height curve (repeatable, applied in order): `quadratic:z=Z,r=R,h=H` (left-drag: pull heights within R of Z toward H with a quadratic falloff) or `linear:from=A,to=B,h=H` (right-drag: heights in [A, B) set to H); all in mm.
+    /// Edit the height curve (repeatable, applied in order, after the project's stored edits): `quadratic:z=Z,r=R,h=H` (left-drag: pull heights within R of Z toward H with a quadratic falloff) or `linear:from=A,to=B,h=H` (right-drag: heights in [A, B) set to H); all in mm.
     #[arg(long = "edit", value_name = "EDIT", value_parser = parse_edit_arg)]
     pub edits: Vec<Edit>,
     /// JSON file of edits, applied before the --edit ones: `[{"kind":"quadratic","z":12.5,"r":3,"h":0.1}, {"kind":"linear","from":20,"to":25,"h":0.28}]`.
     #[arg(long = "edits", value_name = "FILE")]
     pub edits_file: Option<std::path::PathBuf>,
-    /// Smooth the height curve: strength = cutoff wavelength in mm (ripples that long are halved, shorter ones flattened); 0 keeps the stack as is.
-    #[arg(long = "smooth", value_name = "S", default_value_t = 0.0)]
-    pub smooth: f64,
+    /// Smooth the height curve: strength = cutoff wavelength in mm (ripples that long are halved, shorter ones flattened); 0 keeps the stack as is [default: 0].
+    #[arg(long = "smooth", value_name = "S")]
+    pub smooth: Option<f64>,
     /// With --smooth or --edit: lower layers where the smoothed curve would exceed the metric's bound (layers inside an edit's range keep the user's value).
     #[arg(long)]
     pub keep_bound: bool,
@@ -69,6 +71,9 @@ pub struct StackArgs {
     /// Printer Z steps per mm (the Z step is 1/N mm).
     #[arg(long, value_name = "N")]
     pub z_steps_per_mm: Option<f64>,
+    /// Ignore the recipe stored in the project (its edits, options and budget) and start from these options alone.
+    #[arg(long)]
+    pub reset: bool,
 }
 
 fn parse_edit_arg(s: &str) -> Result<Edit, String> {
@@ -81,27 +86,69 @@ pub const DEFAULT_MIN: f64 = 0.1;
 pub const DEFAULT_MAX: f64 = 0.3;
 /// Default first layer.
 pub const DEFAULT_FIRST: f64 = 0.2;
+/// Default quality Q of the volumetric metric.
+pub const DEFAULT_QUALITY: f64 = 0.5;
+
+/// What a model brings besides its mesh: the recipe varilayer stored for it
+/// and the printer settings of its project.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Stored<'a> {
+    /// The object's recipe from `Metadata/varilayer.json`.
+    pub recipe: Option<&'a Recipe>,
+    /// The project's printer limits and first layer.
+    pub printer: Option<SliceParams>,
+    /// The project's printer Z step (SuperSlicer's `z_step`).
+    pub z_step: Option<f64>,
+}
 
 impl StackArgs {
-    /// The metric the options select, validated.
-    pub fn metric(&self) -> anyhow::Result<Metric> {
+    /// The metric the options name, if they name one; a volumetric metric
+    /// named without `--quality` keeps the stored quality.
+    fn given_metric(&self, stored: Option<&Metric>) -> anyhow::Result<Option<Metric>> {
         let m = match (self.cusp, self.roughness, self.metric) {
             (Some(_), Some(_), _) => bail!("give either --cusp or --roughness, not both"),
             (Some(c), None, _) => Metric::Cusp { c_max: c },
             (None, Some(r), _) => Metric::Roughness { ra_um: r },
-            (None, None, MetricName::Volumetric) => Metric::Volumetric {
-                quality: self.quality,
-            },
-            (None, None, MetricName::Cusp) => bail!("--metric cusp needs --cusp C (mm)"),
-            (None, None, MetricName::Roughness) => {
+            (None, None, Some(MetricName::Cusp)) => bail!("--metric cusp needs --cusp C (mm)"),
+            (None, None, Some(MetricName::Roughness)) => {
                 bail!("--metric roughness needs --roughness RA (µm)")
+            }
+            (None, None, Some(MetricName::Volumetric)) | (None, None, None) => {
+                let stored_q = match stored {
+                    Some(Metric::Volumetric { quality }) => Some(*quality),
+                    _ => None,
+                };
+                match (self.quality, self.metric, stored_q) {
+                    (Some(q), _, _) => Metric::Volumetric { quality: q },
+                    (None, Some(_), q) => Metric::Volumetric {
+                        quality: q.unwrap_or(DEFAULT_QUALITY),
+                    },
+                    (None, None, _) => return Ok(None),
+                }
             }
         };
         m.validate().map_err(anyhow::Error::msg)?;
-        Ok(m)
+        Ok(Some(m))
     }
 
-    /// The printer parameters, from the options or the given fallbacks.
+    /// The metric the options select (the default volumetric Q when they
+    /// name none), validated.
+    pub fn metric(&self) -> anyhow::Result<Metric> {
+        Ok(self.given_metric(None)?.unwrap_or(Metric::Volumetric {
+            quality: DEFAULT_QUALITY,
+        }))
+    }
+
+    /// The metric a report checks the bound against: the recipe's, else the
+    /// one the options select.
+    pub fn bound_metric(&self, recipe: &Recipe) -> anyhow::Result<Metric> {
+        match recipe.metric {
+            Some(m) => Ok(m),
+            None => self.metric(),
+        }
+    }
+
+    /// The printer parameters: the options over `fallback` (else the defaults).
     pub fn params(&self, fallback: Option<SliceParams>) -> anyhow::Result<SliceParams> {
         let fb = fallback.unwrap_or(SliceParams {
             limits: HeightLimits {
@@ -130,18 +177,9 @@ impl StackArgs {
         })
     }
 
-    /// The recipe the options describe, for the given printer parameters
-    /// (reads the edits file).
-    pub fn recipe(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<Recipe> {
-        let mut edits = match &self.edits_file {
-            Some(p) => read_edits_file(p)?,
-            None => Vec::new(),
-        };
-        edits.extend_from_slice(&self.edits);
-        if !(self.smooth >= 0.0 && self.smooth.is_finite()) {
-            bail!("--smooth {} must be a number of mm ≥ 0", self.smooth);
-        }
-        let z_step = match (self.z_step, self.z_steps_per_mm) {
+    /// The Z step the options give, if any.
+    pub fn given_z_step(&self) -> anyhow::Result<Option<f64>> {
+        Ok(match (self.z_step, self.z_steps_per_mm) {
             (Some(s), _) if !(s > 0.0 && s.is_finite()) => {
                 bail!("--z-step {s} must be a positive number of mm")
             }
@@ -151,34 +189,65 @@ impl StackArgs {
             (Some(s), _) => Some(s),
             (None, Some(n)) => Some(1.0 / n),
             (None, None) => None,
+        })
+    }
+
+    /// The recipe for a mesh: the stored recipe (unless `--reset`) with the
+    /// options over it, or the options alone. Stored edits come first, then
+    /// the edits file, then the `--edit`s; printer limits come from the
+    /// options, else the stored recipe, else the project, else the defaults.
+    pub fn recipe(&self, mesh: &Mesh, stored: Stored<'_>) -> anyhow::Result<Recipe> {
+        let old = if self.reset { None } else { stored.recipe };
+        let params = self.params(old.map(|r| r.params).or(stored.printer))?;
+        let given = self.given_metric(old.and_then(|r| r.metric.as_ref()))?;
+        let (metric, uniform) = match (self.uniform, given, old) {
+            (Some(u), _, _) => (None, Some(u)),
+            (None, Some(m), _) => (Some(m), None),
+            (None, None, Some(r)) => (r.metric, r.uniform),
+            (None, None, None) => (Some(self.metric()?), None),
         };
-        if self.keep_bound && self.uniform.is_some() {
+        let mut edits = old.map(|r| r.edits.clone()).unwrap_or_default();
+        if let Some(p) = &self.edits_file {
+            edits.extend(read_edits_file(p)?);
+        }
+        edits.extend_from_slice(&self.edits);
+        let smoothing = self.smooth.or(old.map(|r| r.smoothing)).unwrap_or(0.0);
+        if !(smoothing >= 0.0 && smoothing.is_finite()) {
+            bail!("--smooth {smoothing} must be a number of mm ≥ 0");
+        }
+        if self.keep_bound && uniform.is_some() {
             bail!("--keep-bound needs the adaptive metric's bound; drop it or --uniform");
         }
+        let keep_bound = self.keep_bound || (metric.is_some() && old.is_some_and(|r| r.keep_bound));
+        let z_step = self
+            .given_z_step()?
+            .or(old.and_then(|r| r.z_step))
+            .or(stored.z_step);
+        let budget = if self.budget.is_set() {
+            if uniform.is_some() {
+                bail!("--uniform and the budget options (--layers, --budget, --fewest-layers) choose different stacks; give one");
+            }
+            self.budget_choice(mesh, &params)?
+        } else if metric.is_some() {
+            old.and_then(|r| r.budget)
+        } else {
+            None
+        };
         Ok(Recipe {
-            metric: match self.uniform {
-                Some(_) => None,
-                None => Some(self.metric()?),
-            },
-            uniform: self.uniform,
-            params: *params,
-            smoothing: self.smooth,
-            keep_bound: self.keep_bound,
+            metric,
+            uniform,
+            params,
+            smoothing,
+            keep_bound,
             z_step,
             edits,
-            budget: self.budget_choice(mesh, params)?,
+            budget,
         })
     }
 
     /// The budget-mode choice, with `--budget R` resolved against the uniform
     /// stack of this mesh.
     fn budget_choice(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<Option<Budget>> {
-        if !self.budget.is_set() {
-            return Ok(None);
-        }
-        if self.uniform.is_some() {
-            bail!("--uniform and the budget options (--layers, --budget, --fewest-layers) choose different stacks; give one");
-        }
         if self.budget.fewest_layers {
             return Ok(Some(Budget::FewestLayers));
         }
@@ -187,15 +256,26 @@ impl StackArgs {
             .layer_count(mesh.height(), params)?
             .map(Budget::Layers))
     }
-
-    /// Computes the stack for a mesh (adaptive or uniform, then the curve,
-    /// smoothing, edits and gradation the options ask for, or a budget stack).
-    pub fn stack(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<LayerStack> {
-        Ok(build_stack_for_mesh(mesh, &self.recipe(mesh, params)?)?)
-    }
 }
 
-/// Reads a model file: STL, OBJ, or a 3MF project with one object.
-pub fn load_mesh(path: &Path) -> anyhow::Result<Mesh> {
-    varilayer::load_model(path).context("reading the model")
+/// Computes a recipe's stack for a mesh (adaptive or uniform, then the curve,
+/// smoothing, edits and gradation it asks for, or a budget stack).
+pub fn stack(mesh: &Mesh, recipe: &Recipe) -> anyhow::Result<LayerStack> {
+    Ok(build_stack_for_mesh(mesh, recipe)?)
+}
+
+/// A model file for the commands that take one object: STL, OBJ, or a 3MF
+/// project with one object, with that object's stored recipe and the
+/// project's printer settings.
+pub fn load_model(path: &Path) -> anyhow::Result<ModelFile> {
+    varilayer::load_model_file(path).context("reading the model")
+}
+
+/// What [`Stored`] a loaded model file carries.
+pub fn stored(m: &ModelFile) -> Stored<'_> {
+    Stored {
+        recipe: m.recipe.as_ref(),
+        printer: m.settings.as_ref().and_then(|s| s.slice_params()),
+        z_step: m.settings.as_ref().and_then(|s| s.z_step()),
+    }
 }

@@ -926,20 +926,50 @@ fn bambu_objects(
     Ok(out)
 }
 
+/// A model file for the commands that take one object: its mesh and, for a
+/// 3MF project, the recipe varilayer stored for the object and the project's
+/// settings.
+#[derive(Clone, Debug)]
+pub struct ModelFile {
+    /// The mesh (a 3MF object in its first instance's frame).
+    pub mesh: Mesh,
+    /// The object's stored recipe (`Metadata/varilayer.json`).
+    pub recipe: Option<Recipe>,
+    /// The project's print settings; `None` for a mesh file.
+    pub settings: Option<Settings>,
+}
+
 /// Reads a model for `layers`: STL and OBJ through [`crate::read_mesh`], a 3MF
 /// with exactly one object as that object (in its first instance's frame).
 pub fn load_model(path: &Path) -> Result<Mesh, ThreeMfError> {
+    load_model_file(path).map(|m| m.mesh)
+}
+
+/// Reads a model file as [`load_model`] does, keeping a 3MF object's stored
+/// recipe and the project's settings.
+pub fn load_model_file(path: &Path) -> Result<ModelFile, ThreeMfError> {
     let mut magic = [0u8; 2];
     let is_zip = std::fs::File::open(path)
         .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
         .is_ok()
         && &magic == b"PK";
     if !is_zip {
-        return Ok(crate::read_mesh(path)?);
+        return Ok(ModelFile {
+            mesh: crate::read_mesh(path)?,
+            recipe: None,
+            settings: None,
+        });
     }
     let project = read_project(path)?;
     let message = match project.objects.len() {
-        1 => return Ok(project.objects.into_iter().next().expect("one").mesh),
+        1 => {
+            let obj = project.objects.into_iter().next().expect("one");
+            return Ok(ModelFile {
+                mesh: obj.mesh,
+                recipe: obj.recipe,
+                settings: Some(project.settings),
+            });
+        }
         0 => "the project has no object with a mesh".to_string(),
         n => format!(
             "the project has {n} objects ({}); `varilayer apply --object N|NAME` works per object",
