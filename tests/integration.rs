@@ -8,5 +8,6 @@ mod budget;
 mod core;
 mod cura;
 mod curve;
+mod editor;
 mod gcode;
 mod threemf;

@@ -131,7 +131,7 @@ fn gcode_z(path: &Path) -> Vec<f64> {
 
 /// Slices a project with PrusaSlicer's CLI; custom G-code is blanked because
 /// 2.8 projects use macros 2.5 cannot parse.
-fn prusa_slice(slicer: &Path, project: &Path, extra: &[&str]) -> Vec<f64> {
+pub(crate) fn prusa_slice(slicer: &Path, project: &Path, extra: &[&str]) -> Vec<f64> {
     let out = project.with_extension("gcode");
     let o = std::process::Command::new(slicer)
         .args([
@@ -177,7 +177,7 @@ fn stacks_from_recipes(project: &Project) -> Vec<LayerStack> {
 
 /// Every G-code Z equals an expected top and every expected top appears
 /// (within 1e-3 mm); returns the largest difference.
-fn assert_same_layers(gcode: &[f64], stacks: &[LayerStack]) -> f64 {
+pub(crate) fn assert_same_layers(gcode: &[f64], stacks: &[LayerStack]) -> f64 {
     let mut want: Vec<f64> = stacks.iter().flat_map(|s| s.tops.iter().copied()).collect();
     want.sort_by(f64::total_cmp);
     let near = |x: f64, set: &[f64]| {
@@ -231,7 +231,7 @@ fn raw_entries(path: &Path) -> Vec<(String, u32, Vec<u8>)> {
 
 /// All input entries appear in the output in the same order with identical
 /// compressed bytes and CRC, except `changed`; returns the names the output added.
-fn assert_raw_copies(input: &Path, output: &Path, changed: &[&str]) -> Vec<String> {
+pub(crate) fn assert_raw_copies(input: &Path, output: &Path, changed: &[&str]) -> Vec<String> {
     let a = raw_entries(input);
     let b = raw_entries(output);
     let is_changed = |n: &str| {

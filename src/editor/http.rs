@@ -107,6 +107,9 @@ pub trait Handler: Send + Sync + 'static {
     fn check(&self, req: &Request) -> HeadCheck;
     /// Answers a checked request with its body.
     fn handle(&self, req: &Request) -> Response;
+    /// Called once the answer to `req` is sent (e.g. to stop the server
+    /// only after "stopped" reached the page).
+    fn replied(&self, _req: &Request) {}
 }
 
 /// Why a request could not be read.
@@ -294,7 +297,9 @@ fn serve_connection(stream: TcpStream, handler: &dyn Handler) {
             .header("connection")
             .is_some_and(|c| c.eq_ignore_ascii_case("close"));
         let resp = handler.handle(&req);
-        if write_response(&mut out, &resp, close).is_err() || close {
+        let sent = write_response(&mut out, &resp, close);
+        handler.replied(&req);
+        if sent.is_err() || close {
             return;
         }
     }

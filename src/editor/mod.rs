@@ -29,9 +29,9 @@ use serde_json::{json, Value};
 
 use crate::{
     build, build_stack_for_mesh, profile_from_stack, read_mesh, read_project, silhouette,
-    slicer_warnings, stack_report, write_new_project_from_mesh, write_project_with, ErrorSurface,
-    HeightLimits, Mesh, Metric, ObjectProfile, Project, Recipe, SliceParams, SlicerTarget, Surface,
-    WriteOptions,
+    slicer_warnings, stack_figures, uniform_with_count, write_new_project_from_mesh,
+    write_project_with, ErrorSurface, HeightLimits, LayerStack, Mesh, Metric, ObjectProfile,
+    Project, Recipe, SliceParams, SlicerTarget, StackFigures, StackReport, Surface, WriteOptions,
 };
 use http::{HeadCheck, Request, Response, Stopper};
 
@@ -83,7 +83,16 @@ struct EditObject {
     initial: Recipe,
     /// True when the recipe came from the project's varilayer metadata.
     stored: bool,
+    /// Figures of recent uniform reference stacks, by what they depend on.
+    uniform_cache: Mutex<Vec<(UniformKey, StackFigures)>>,
 }
+
+/// What the uniform reference stack's figures depend on: layer count, first
+/// layer, metric and limits (bit patterns, so equal inputs hit exactly).
+type UniformKey = (usize, u64, String, u64, u64);
+
+/// Uniform figures kept per object (a drag revisits a handful of counts).
+const UNIFORM_CACHE: usize = 64;
 
 /// Where Save writes and what it writes from.
 enum Source {
@@ -159,6 +168,69 @@ fn is_3mf(path: &Path) -> bool {
 }
 
 impl EditObject {
+    /// [`stack_report`]'s figures, the same numbers: the stack's and the
+    /// uniform reference's computed side by side, the latter cached.
+    fn report(
+        &self,
+        stack: &LayerStack,
+        metric: &Metric,
+        params: &SliceParams,
+    ) -> Result<StackReport, crate::ReportError> {
+        let first = stack.tops.first().copied().unwrap_or(0.0);
+        let key: UniformKey = (
+            stack.len(),
+            first.to_bits(),
+            serde_json::to_string(metric).unwrap_or_default(),
+            params.limits.min.to_bits(),
+            params.limits.max.to_bits(),
+        );
+        let cached = self
+            .uniform_cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .find(|(k, _)| *k == key)
+            .map(|(_, f)| *f);
+        let (own, uni) = std::thread::scope(|s| {
+            let uni = cached.map(Ok);
+            let worker = uni.is_none().then(|| {
+                s.spawn(|| {
+                    let u = uniform_with_count(self.errors.height, stack.len(), first);
+                    stack_figures(&self.errors, &self.surface, &u, metric, params)
+                })
+            });
+            let own = stack_figures(&self.errors, &self.surface, stack, metric, params);
+            let uni = match (uni, worker) {
+                (Some(u), _) => u,
+                // A panic there goes on to `handle`'s catch (a 500).
+                (None, Some(w)) => w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
+                (None, None) => unreachable!("a worker runs whenever nothing is cached"),
+            };
+            (own, uni)
+        });
+        let (own, uni) = (own?, uni?);
+        if cached.is_none() {
+            let mut c = self.uniform_cache.lock().unwrap_or_else(|e| e.into_inner());
+            if c.len() >= UNIFORM_CACHE {
+                c.remove(0);
+            }
+            c.push((key, uni));
+        }
+        let relative_difference = if uni.mean_error > 0.0 {
+            (own.mean_error - uni.mean_error) / uni.mean_error
+        } else {
+            0.0
+        };
+        Ok(StackReport {
+            object_height: self.errors.height,
+            surface_area: self.errors.area,
+            metric: *metric,
+            stack: own,
+            uniform: uni,
+            relative_difference,
+        })
+    }
+
     fn new(index: usize, name: String, mesh: Mesh, initial: Recipe, stored: bool) -> EditObject {
         EditObject {
             index,
@@ -169,6 +241,7 @@ impl EditObject {
             mesh,
             initial,
             stored,
+            uniform_cache: Mutex::new(Vec::new()),
         }
     }
 }
@@ -377,7 +450,7 @@ impl Editor {
         };
         let r = &req.recipe;
         let metric = r.metric.unwrap_or(Metric::Volumetric { quality: 0.5 });
-        let report = match stack_report(&obj.errors, &obj.surface, &stack, &metric, &r.params) {
+        let report = match obj.report(&stack, &metric, &r.params) {
             Ok(rep) => rep,
             Err(e) => return Response::error(400, format!("object {}: {e}", obj.index)),
         };
@@ -614,12 +687,8 @@ impl Editor {
             ("GET", "/api/mesh") => self.api_mesh(req),
             ("POST", "/api/stack") => self.api_stack(&req.body),
             ("POST", "/api/save") => self.api_save(&req.body),
-            ("POST", "/api/done") => {
-                if let Some(s) = self.stopper.get() {
-                    s.stop();
-                }
-                Response::json(200, &json!({"stopped": true}))
-            }
+            // The server stops once this answer is out (see `replied`).
+            ("POST", "/api/done") => Response::json(200, &json!({"stopped": true})),
             (_, "/" | "/api/session" | "/api/mesh" | "/api/stack" | "/api/save" | "/api/done") => {
                 Response::error(
                     405,
@@ -682,6 +751,12 @@ impl http::Handler for Editor {
             ));
         }
         HeadCheck::Accept
+    }
+
+    fn replied(&self, req: &Request) {
+        if req.method == "POST" && req.path == "/api/done" {
+            self.stop();
+        }
     }
 
     fn handle(&self, req: &Request) -> Response {
@@ -749,6 +824,33 @@ impl Editor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_editors_figures_are_the_reports() {
+        let mesh = crate::shapes::merge(&[
+            crate::shapes::sphere(8.0, 24, 32),
+            crate::shapes::cone(30.0, 8.0, 32),
+        ]);
+        let obj = EditObject::new(
+            1,
+            "t".into(),
+            mesh,
+            default_recipe(SliceParams::default(), None),
+            false,
+        );
+        let m = Metric::Volumetric { quality: 0.4 };
+        let p = SliceParams::default();
+        for q in [0.4, 0.7, 0.4] {
+            let metric = Metric::Volumetric { quality: q };
+            let stack = crate::adaptive_stack(&obj.surface, &metric, &p);
+            let want = crate::stack_report(&obj.errors, &obj.surface, &stack, &m, &p).unwrap();
+            // Twice: computed, then from the cache.
+            for _ in 0..2 {
+                assert_eq!(obj.report(&stack, &m, &p).unwrap(), want);
+            }
+        }
+        assert_eq!(obj.uniform_cache.lock().unwrap().len(), 2);
+    }
 
     #[test]
     fn save_as_names_stay_in_the_folder() {

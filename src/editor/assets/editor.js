@@ -14,7 +14,7 @@
     zoom: null,          // [zLo, zHi] of the plot, null = whole object
     hoverZ: null,
     inflight: false, pending: null, busyCount: 0,
-    timings: { drag: [], q: [], other: [], server_drag: [], server_q: [] },
+    timings: { drag: [], q: [], other: [], server_drag: [], server_q: [], drag_3d: [], q_3d: [], roundtrip: [], draw: [] },
     before: null,        // recipe JSON before a continuous change (slider)
   };
 
@@ -65,12 +65,16 @@
     S.inflight = true;
     setBusy(1);
     const body = { object: S.cur, recipe: effectiveRecipe() };
+    const sent = performance.now();
     api("/api/stack", body)
       .then((r) => r.json())
       .then((res) => {
         if (res.object === S.cur) {
           S.result = res;
-          drawAll();
+          const td = performance.now();
+          drawAll(kind, t0);
+          S.timings.roundtrip.push(td - sent);
+          S.timings.draw.push(performance.now() - td);
           const dt = performance.now() - t0;
           const list = S.timings[kind] || S.timings.other;
           list.push(dt);
@@ -435,9 +439,15 @@
       S.preview = dragEdit(ev);
       requestStack("drag", ev.timeStamp || performance.now());
     }
-    drawPlot();
-    view.draw();
+    requestPlot();
+    view.requestDraw();
   });
+  let plotQueued = false;
+  function requestPlot() {
+    if (plotQueued) return;
+    plotQueued = true;
+    requestAnimationFrame(() => { plotQueued = false; drawPlot(); });
+  }
   plot.addEventListener("pointerup", (ev) => {
     if (!drag) return;
     const e = dragEdit(ev);
@@ -445,7 +455,7 @@
     S.preview = null;
     change((r) => r.edits.push(e), "drag");
   });
-  plot.addEventListener("pointerleave", () => { S.hoverZ = null; view.markZ = null; drawPlot(); view.draw(); });
+  plot.addEventListener("pointerleave", () => { S.hoverZ = null; view.markZ = null; requestPlot(); view.requestDraw(); });
   plot.addEventListener("wheel", (ev) => {
     ev.preventDefault();
     const g = plotGeom();
@@ -508,9 +518,9 @@
           this.yaw -= dx * 0.01;
           this.pitch = Math.max(-1.5, Math.min(1.5, this.pitch + dy * 0.01));
         }
-        this.draw();
+        this.requestDraw();
       });
-      c.addEventListener("wheel", (e) => { e.preventDefault(); this.dist *= Math.pow(1.1, e.deltaY > 0 ? 1 : -1); this.draw(); }, { passive: false });
+      c.addEventListener("wheel", (e) => { e.preventDefault(); this.dist *= Math.pow(1.1, e.deltaY > 0 ? 1 : -1); this.requestDraw(); }, { passive: false });
     },
     setMesh(f32, height) {
       const gl = this.gl;
@@ -541,6 +551,11 @@
       this.height = height;
       this.target = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, height / 2];
       this.dist = 1.9 * Math.max(hi[0] - lo[0], hi[1] - lo[1], height);
+      // What one 3D frame costs on this machine (software GL is slow).
+      const t = performance.now();
+      this.draw();
+      gl.finish();
+      S.timings.gl_frame = performance.now() - t;
     },
     // Layer bands: each texel of z gets its layer's colour by height, every
     // other layer darker so the boundaries show.
@@ -559,6 +574,20 @@
       }
       gl.bindTexture(gl.TEXTURE_2D, this.tex);
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, W, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, px);
+    },
+    queued: null,
+    requestDraw(kind, t0) {
+      if (this.queued) { if (kind) this.queued = { kind, t0 }; return; }
+      this.queued = { kind, t0 };
+      requestAnimationFrame(() => {
+        const q = this.queued;
+        this.queued = null;
+        this.draw();
+        if (q.kind === "drag" || q.kind === "q") {
+          S.timings[q.kind + "_3d"].push(performance.now() - q.t0);
+          $("timings").textContent = JSON.stringify(S.timings);
+        }
+      });
     },
     draw() {
       const gl = this.gl;
@@ -619,13 +648,15 @@
     return o;
   }
 
-  function drawAll() {
+  // The plot and the figures are drawn at once; the 3D view on the next
+  // animation frame, so a slow (software) GL never queues up input events.
+  function drawAll(kind, t0) {
     if (S.result) {
       showFigures();
       view.setLayers(S.result.tops, recipe().params.limits);
     }
     drawPlot();
-    view.draw();
+    view.requestDraw(kind, t0);
   }
 
   async function selectObject(index) {
@@ -659,7 +690,7 @@
     }
     showWarnings(s.notes);
     await selectObject(s.objects[0].index);
-    window.addEventListener("resize", () => { drawPlot(); view.draw(); });
+    window.addEventListener("resize", () => { drawPlot(); view.requestDraw(); });
   }
   start();
 })();

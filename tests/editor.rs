@@ -1,0 +1,999 @@
+//! Integration tests: the interactive layer editor (`varilayer edit`) in a
+//! real browser. Debian's chromium is driven through chromedriver with the
+//! W3C WebDriver protocol (a tiny HTTP client below); every gesture is real
+//! input from the Actions API (pointer down/move/up on the plot, the right
+//! button for the linear edit, keys on the Q slider), and the page's state is
+//! read back from the DOM only. What the page saves must be what `apply`
+//! writes, what `layers` and `report` describe, and what PrusaSlicer slices.
+//! The security tests talk plain HTTP to the server.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+use varilayer::{read_project, shapes, write_binary_stl, Edit, Metric, Recipe};
+
+use crate::threemf::{assert_raw_copies, assert_same_layers, prusa_slice};
+use crate::util::{bin, report_json, slicer, tempdir, testdata};
+
+// ---------- a tiny HTTP/1.1 client ----------
+
+/// Status, lower-case headers and body of one response.
+struct Reply {
+    status: u16,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| {
+            panic!(
+                "not JSON ({e}): {}",
+                String::from_utf8_lossy(&self.body[..self.body.len().min(400)])
+            )
+        })
+    }
+}
+
+/// Sends one request (`Connection: close`) and reads the whole answer.
+fn http(port: u16, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> Reply {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(300))).unwrap();
+    let mut head = format!("{method} {path} HTTP/1.1\r\nConnection: close\r\n");
+    if !headers.iter().any(|(k, _)| k.eq_ignore_ascii_case("host")) {
+        head.push_str(&format!("Host: 127.0.0.1:{port}\r\n"));
+    }
+    for (k, v) in headers {
+        head.push_str(&format!("{k}: {v}\r\n"));
+    }
+    head.push_str(&format!("Content-Length: {}\r\n\r\n", body.len()));
+    s.write_all(head.as_bytes()).unwrap();
+    s.write_all(body).unwrap();
+    read_reply(&mut s)
+}
+
+/// Reads one response: the head, then `Content-Length` bytes (to the end of
+/// the stream without one). chromedriver keeps connections open, so reading
+/// to the end is not enough.
+fn read_reply(s: &mut TcpStream) -> Reply {
+    let mut raw = Vec::new();
+    let mut buf = [0u8; 64 * 1024];
+    let split = loop {
+        if let Some(p) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
+            break p;
+        }
+        match s.read(&mut buf) {
+            Ok(0) | Err(_) => panic!("no HTTP head in {:?}", String::from_utf8_lossy(&raw)),
+            Ok(n) => raw.extend_from_slice(&buf[..n]),
+        }
+    };
+    let head = String::from_utf8_lossy(&raw[..split]).into_owned();
+    let status = head
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .expect("status code");
+    let length = head.lines().find_map(|l| {
+        let (k, v) = l.split_once(':')?;
+        k.eq_ignore_ascii_case("content-length")
+            .then(|| v.trim().parse::<usize>().ok())?
+    });
+    let mut body = raw[split + 4..].to_vec();
+    match length {
+        Some(n) => {
+            while body.len() < n {
+                match s.read(&mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(k) => body.extend_from_slice(&buf[..k]),
+                }
+            }
+            body.truncate(n);
+        }
+        None => {
+            let _ = s.read_to_end(&mut body);
+        }
+    }
+    Reply { status, body }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Decodes standard base64 (the screenshot PNGs).
+fn base64(text: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => Some(c - b'A'),
+        b'a'..=b'z' => Some(c - b'a' + 26),
+        b'0'..=b'9' => Some(c - b'0' + 52),
+        b'+' => Some(62),
+        b'/' => Some(63),
+        _ => None,
+    };
+    let mut out = Vec::with_capacity(text.len() * 3 / 4);
+    let (mut acc, mut bits) = (0u32, 0);
+    for v in text.bytes().filter_map(val) {
+        acc = (acc << 6) | v as u32;
+        bits += 6;
+        if bits >= 8 {
+            bits -= 8;
+            out.push((acc >> bits) as u8);
+        }
+    }
+    out
+}
+
+// ---------- the editor process ----------
+
+/// `varilayer edit FILE --no-open`, stopped by closing its stdin.
+struct EditorProc {
+    child: Child,
+    url: String,
+    port: u16,
+    token: String,
+}
+
+impl EditorProc {
+    fn start(file: &Path) -> EditorProc {
+        let mut child = bin()
+            .arg("edit")
+            .arg(file)
+            .arg("--no-open")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start varilayer edit");
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        out.read_line(&mut line).unwrap();
+        let url = line
+            .split_whitespace()
+            .find(|w| w.starts_with("http://"))
+            .unwrap_or_else(|| panic!("no URL in {line:?}"))
+            .to_string();
+        let port = url["http://127.0.0.1:".len()..]
+            .split('/')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        let token = url.split("token=").nth(1).unwrap().to_string();
+        // Keep reading stdout so the child never blocks on a full pipe.
+        std::thread::spawn(move || for _ in out.lines() {});
+        EditorProc {
+            child,
+            url,
+            port,
+            token,
+        }
+    }
+
+    /// Waits for the process to end by itself (after Done).
+    fn wait_exit(&mut self, within: Duration) -> bool {
+        let end = Instant::now() + within;
+        while Instant::now() < end {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        false
+    }
+}
+
+impl Drop for EditorProc {
+    fn drop(&mut self) {
+        drop(self.child.stdin.take());
+        if !self.wait_exit(Duration::from_secs(5)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+// ---------- WebDriver ----------
+
+/// chromedriver and chromium, or `None` with a printed reason (a panic under
+/// `VARILAYER_REQUIRE_SLICERS=1`).
+fn browser() -> Option<(PathBuf, PathBuf)> {
+    let driver = slicer("chromedriver")?;
+    let chromium = slicer("chromium")?;
+    Some((driver, chromium))
+}
+
+struct Driver {
+    proc: Child,
+    port: u16,
+    session: String,
+    _profile: tempfile::TempDir,
+    shots: PathBuf,
+    shot_no: usize,
+}
+
+const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
+
+impl Driver {
+    fn start(driver: &Path, chromium: &Path, shots: PathBuf) -> Driver {
+        let port = free_port();
+        let proc = Command::new(driver)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start chromedriver");
+        let end = Instant::now() + Duration::from_secs(30);
+        loop {
+            if TcpStream::connect(("127.0.0.1", port)).is_ok() {
+                let r = http(port, "GET", "/status", &[], b"");
+                if r.status == 200 && r.json()["value"]["ready"] == json!(true) {
+                    break;
+                }
+            }
+            assert!(Instant::now() < end, "chromedriver did not start");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let profile = tempdir();
+        let caps = json!({"capabilities": {"alwaysMatch": {
+            "browserName": "chrome",
+            "goog:chromeOptions": {
+                "binary": chromium.to_string_lossy(),
+                "args": ["--headless", "--no-sandbox", "--disable-gpu", "--window-size=1280,800",
+                         format!("--user-data-dir={}", profile.path().display()),
+                         "--disable-background-networking", "--disable-component-update",
+                         "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
+            }
+        }}});
+        let r = http(
+            port,
+            "POST",
+            "/session",
+            &[("Content-Type", "application/json")],
+            caps.to_string().as_bytes(),
+        );
+        let v = r.json();
+        let session = v["value"]["sessionId"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no WebDriver session: {v}"))
+            .to_string();
+        std::fs::create_dir_all(&shots).unwrap();
+        Driver {
+            proc,
+            port,
+            session,
+            _profile: profile,
+            shots,
+            shot_no: 0,
+        }
+    }
+
+    fn cmd(&self, method: &str, path: &str, body: Option<Value>) -> Value {
+        let body = body.map(|b| b.to_string()).unwrap_or_default();
+        let r = http(
+            self.port,
+            method,
+            &format!("/session/{}{path}", self.session),
+            &[("Content-Type", "application/json")],
+            body.as_bytes(),
+        );
+        let v = r.json();
+        assert_eq!(r.status, 200, "WebDriver {method} {path}: {v}");
+        v["value"].clone()
+    }
+
+    fn goto(&self, url: &str) {
+        self.cmd("POST", "/url", Some(json!({ "url": url })));
+    }
+
+    fn find(&self, css: &str) -> String {
+        let v = self.cmd(
+            "POST",
+            "/element",
+            Some(json!({"using": "css selector", "value": css})),
+        );
+        v[ELEMENT].as_str().expect("element id").to_string()
+    }
+
+    fn rect(&self, css: &str) -> (f64, f64, f64, f64) {
+        let v = self.cmd("GET", &format!("/element/{}/rect", self.find(css)), None);
+        let g = |k: &str| v[k].as_f64().unwrap();
+        (g("x"), g("y"), g("width"), g("height"))
+    }
+
+    fn property(&self, css: &str, name: &str) -> Value {
+        self.cmd(
+            "GET",
+            &format!("/element/{}/property/{name}", self.find(css)),
+            None,
+        )
+    }
+
+    fn text(&self, css: &str) -> String {
+        self.property(css, "textContent")
+            .as_str()
+            .unwrap_or("")
+            .to_string()
+    }
+
+    fn attr(&self, css: &str, name: &str) -> String {
+        self.cmd(
+            "GET",
+            &format!("/element/{}/attribute/{name}", self.find(css)),
+            None,
+        )
+        .as_str()
+        .unwrap_or("")
+        .to_string()
+    }
+
+    fn click(&self, css: &str) {
+        self.cmd(
+            "POST",
+            &format!("/element/{}/click", self.find(css)),
+            Some(json!({})),
+        );
+    }
+
+    fn type_into(&self, css: &str, text: &str) {
+        let id = self.find(css);
+        self.cmd("POST", &format!("/element/{id}/clear"), Some(json!({})));
+        self.cmd(
+            "POST",
+            &format!("/element/{id}/value"),
+            Some(json!({ "text": text })),
+        );
+    }
+
+    fn actions(&self, sources: Value) {
+        self.cmd("POST", "/actions", Some(json!({ "actions": sources })));
+        self.cmd("DELETE", "/actions", None);
+    }
+
+    /// A real mouse drag in viewport coordinates, with intermediate moves.
+    fn drag(&self, button: u8, from: (f64, f64), to: (f64, f64)) {
+        let mut steps = vec![
+            json!({"type": "pointerMove", "duration": 0, "origin": "viewport", "x": from.0.round() as i64, "y": from.1.round() as i64}),
+            json!({"type": "pointerDown", "button": button}),
+        ];
+        for k in 1..=12 {
+            let t = k as f64 / 12.0;
+            let x = from.0 + (to.0 - from.0) * t;
+            let y = from.1 + (to.1 - from.1) * t;
+            steps.push(json!({"type": "pointerMove", "duration": 25, "origin": "viewport", "x": x.round() as i64, "y": y.round() as i64}));
+        }
+        steps.push(json!({"type": "pointerUp", "button": button}));
+        self.actions(json!([{
+            "type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": steps
+        }]));
+    }
+
+    fn keys(&self, key: &str, times: usize) {
+        let mut steps = Vec::new();
+        for _ in 0..times {
+            steps.push(json!({"type": "keyDown", "value": key}));
+            steps.push(json!({"type": "keyUp", "value": key}));
+        }
+        self.actions(json!([{"type": "key", "id": "kbd", "actions": steps}]));
+    }
+
+    /// Waits until the page has answered at least `after + 1` stack requests
+    /// and nothing is in flight.
+    fn settle(&self, after: usize) -> usize {
+        let end = Instant::now() + Duration::from_secs(120);
+        loop {
+            let n: usize = self.attr("#state", "data-responses").parse().unwrap_or(0);
+            if n > after && self.attr("#state", "data-busy") == "0" {
+                std::thread::sleep(Duration::from_millis(100));
+                if self.attr("#state", "data-busy") == "0" {
+                    return self.attr("#state", "data-responses").parse().unwrap_or(n);
+                }
+            }
+            let status = self.text("#status");
+            assert!(
+                !self.attr("#status", "class").contains("error"),
+                "the page shows an error: {status}"
+            );
+            assert!(Instant::now() < end, "the page did not settle: {status}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn screenshot(&mut self, name: &str) -> PathBuf {
+        self.shot_no += 1;
+        let v = self.cmd("GET", "/screenshot", None);
+        let png = base64(v.as_str().expect("base64 PNG"));
+        assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
+        let path = self.shots.join(format!("{:02}-{name}.png", self.shot_no));
+        std::fs::write(&path, png).unwrap();
+        eprintln!("screenshot {}", path.display());
+        path
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = http(
+            self.port,
+            "DELETE",
+            &format!("/session/{}", self.session),
+            &[],
+            b"",
+        );
+        let _ = self.proc.kill();
+        let _ = self.proc.wait();
+    }
+}
+
+// ---------- the plot's geometry, read from the page ----------
+
+/// Maps (layer height, z) to viewport pixels on the plot, from the canvas's
+/// rectangle and the axis data the page publishes on it.
+struct PlotMap {
+    x0: f64,
+    y0: f64,
+    left: f64,
+    right: f64,
+    top: f64,
+    bottom: f64,
+    zlo: f64,
+    zhi: f64,
+    hmax: f64,
+}
+
+impl PlotMap {
+    fn read(d: &Driver) -> PlotMap {
+        let (x0, y0, _, _) = d.rect("#plot");
+        let a = |k: &str| -> f64 { d.attr("#plot", &format!("data-{k}")).parse().unwrap() };
+        PlotMap {
+            x0,
+            y0,
+            left: a("left"),
+            right: a("right"),
+            top: a("top"),
+            bottom: a("bottom"),
+            zlo: a("zlo"),
+            zhi: a("zhi"),
+            hmax: a("hmax"),
+        }
+    }
+    fn at(&self, h: f64, z: f64) -> (f64, f64) {
+        (
+            self.x0 + self.left + h / self.hmax * (self.right - self.left),
+            self.y0
+                + self.top
+                + (1.0 - (z - self.zlo) / (self.zhi - self.zlo)) * (self.bottom - self.top),
+        )
+    }
+}
+
+// ---------- checks shared by the tests ----------
+
+fn page_tops(d: &Driver) -> Vec<f64> {
+    serde_json::from_str(&d.text("#stack-json")).expect("the page's stack as JSON")
+}
+
+fn page_report(d: &Driver) -> Value {
+    serde_json::from_str(&d.text("#report-json")).expect("the page's report as JSON")
+}
+
+/// The page's figures equal `varilayer report`'s (which rounds to 1e-6, the
+/// mean error to 1e-9).
+fn assert_same_figures(page: &Value, cli: &Value) {
+    for part in ["stack", "uniform"] {
+        let (p, c) = (&page[part], &cli[part]);
+        assert_eq!(p["layers"], c["layers"], "{part} layers");
+        assert_eq!(
+            p["violations"]["pairs"], c["violations"],
+            "{part} violations"
+        );
+        for (k, tol) in [
+            ("mean_error", 1e-9),
+            ("mean_height", 1e-6),
+            ("max_height", 1e-6),
+        ] {
+            let (a, b) = (p[k].as_f64().unwrap(), c[k].as_f64().unwrap());
+            assert!((a - b).abs() <= tol, "{part} {k}: page {a}, report {b}");
+        }
+    }
+    let (a, b) = (
+        page["relative_difference"].as_f64().unwrap(),
+        cli["relative_difference"].as_f64().unwrap(),
+    );
+    assert!((a - b).abs() <= 1e-6, "relative difference {a} vs {b}");
+}
+
+/// `varilayer layers FILE --format json` tops.
+fn cli_tops(file: &Path) -> Vec<f64> {
+    let o = bin()
+        .arg("layers")
+        .arg(file)
+        .args(["--format", "json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    v["layers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["top"].as_f64().unwrap())
+        .collect()
+}
+
+fn assert_close_tops(a: &[f64], b: &[f64], tol: f64, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: layer count");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!((x - y).abs() <= tol, "{what}: layer {}: {x} vs {y}", i + 1);
+    }
+}
+
+/// Applies the same recipe with `apply` to a pristine copy and asserts the
+/// result is byte for byte the file the page saved.
+fn assert_apply_writes_the_same(pristine: &Path, saved: &Path, recipe: &Recipe, dir: &Path) {
+    let edits = dir.join("edits.json");
+    std::fs::write(&edits, serde_json::to_string(&recipe.edits).unwrap()).unwrap();
+    let out = dir.join("applied.3mf");
+    let mut args: Vec<String> = vec!["apply".into(), pristine.display().to_string()];
+    args.extend(["-o".into(), out.display().to_string()]);
+    match recipe.metric {
+        Some(Metric::Volumetric { quality }) => {
+            args.extend(["--quality".into(), quality.to_string()])
+        }
+        Some(Metric::Cusp { c_max }) => args.extend(["--cusp".into(), c_max.to_string()]),
+        Some(Metric::Roughness { ra_um }) => args.extend(["--roughness".into(), ra_um.to_string()]),
+        None => {}
+    }
+    let p = &recipe.params;
+    for (flag, v) in [
+        ("--min-height", p.limits.min),
+        ("--max-height", p.limits.max),
+        ("--first-layer", p.first_layer),
+    ] {
+        args.extend([flag.into(), v.to_string()]);
+    }
+    if let Some(s) = recipe.z_step {
+        args.extend(["--z-step".into(), s.to_string()]);
+    }
+    args.extend(["--edits".into(), edits.display().to_string()]);
+    let o = bin().args(&args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        std::fs::read(&out).unwrap() == std::fs::read(saved).unwrap(),
+        "the editor's Save differs from `varilayer {}`",
+        args.join(" ")
+    );
+}
+
+fn shots_dir(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("editor")
+        .join(name)
+}
+
+fn timings(d: &Driver) -> Value {
+    serde_json::from_str(&d.text("#timings")).unwrap_or(json!({}))
+}
+
+fn median(v: &Value) -> f64 {
+    let mut x: Vec<f64> = v
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default();
+    if x.is_empty() {
+        return f64::NAN;
+    }
+    x.sort_by(f64::total_cmp);
+    x[x.len() / 2]
+}
+
+// ---------- the browser tests ----------
+
+/// Benchy: a quadratic edit dragged at the chimney, a linear one (right
+/// button) at the hull, the Q slider moved, Save; the saved project holds the
+/// edits, `layers` and PrusaSlicer give the page's last stack, `report` the
+/// page's figures, and `apply` with the same recipe writes the same bytes.
+#[test]
+fn browser_edits_benchy_and_saves_what_apply_writes() {
+    let Some((driver, chromium)) = browser() else {
+        return;
+    };
+    let Some(benchy) = testdata("3mf/prusaslicer_seam_test_object_benchy.3mf") else {
+        return;
+    };
+    let dir = tempdir();
+    let file = dir.path().join("benchy.3mf");
+    let pristine = dir.path().join("pristine.3mf");
+    std::fs::copy(&benchy, &file).unwrap();
+    std::fs::copy(&benchy, &pristine).unwrap();
+    let ed = EditorProc::start(&file);
+    let mut d = Driver::start(&driver, &chromium, shots_dir("benchy"));
+    d.goto(&ed.url);
+    let mut n = d.settle(0);
+    d.screenshot("opened");
+    // The page opens on the stack `report` describes for the file.
+    assert_same_figures(&page_report(&d), &report_json(&file, &[] as &[&str]));
+
+    // Quadratic at the chimney (z 42): pull the layers to 0.1 mm, widen upward.
+    let m = PlotMap::read(&d);
+    d.drag(0, m.at(0.2, 42.0), m.at(0.1, 42.0).min_y(-30.0));
+    n = d.settle(n);
+    d.screenshot("quadratic-at-the-chimney");
+    // Linear at the hull (z 5), right button: 0.25 mm layers.
+    let m = PlotMap::read(&d);
+    d.drag(2, m.at(0.15, 5.0), m.at(0.25, 5.0).min_y(-10.0));
+    n = d.settle(n);
+    d.screenshot("linear-at-the-hull");
+    // Q slider: a click on it, then three arrow keys.
+    let (x, y, w, h) = d.rect("#quality");
+    d.actions(json!([{"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": [
+        {"type": "pointerMove", "duration": 0, "origin": "viewport", "x": (x + 0.7 * w).round() as i64, "y": (y + h / 2.0).round() as i64},
+        {"type": "pointerDown", "button": 0}, {"type": "pointerUp", "button": 0}]}]));
+    d.keys("\u{E014}", 3);
+    n = d.settle(n);
+    let q: f64 = d
+        .property("#quality", "value")
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(q > 0.55, "the slider moved right of 0.5: {q}");
+    d.screenshot("quality-moved");
+    let tops = page_tops(&d);
+    let figures = page_report(&d);
+    let before = std::fs::read(&file).unwrap();
+    d.click("#save");
+    let end = Instant::now() + Duration::from_secs(120);
+    while d.attr("#state", "data-saves") != "1" {
+        assert!(
+            !d.attr("#status", "class").contains("error"),
+            "{}",
+            d.text("#status")
+        );
+        assert!(Instant::now() < end, "no save");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    d.screenshot("saved");
+    assert_ne!(std::fs::read(&file).unwrap(), before, "Save wrote the file");
+    let t = timings(&d);
+    eprintln!(
+        "browser timings (ms, median): drag → redrawn {:.1} (server {:.1}), Q → redrawn {:.1} (server {:.1}); {} responses; all: {t}",
+        median(&t["drag"]),
+        median(&t["server_drag"]),
+        median(&t["q"]),
+        median(&t["server_q"]),
+        n
+    );
+
+    // The saved recipe holds both edits and the slider's Q.
+    let project = read_project(&file).unwrap();
+    let obj = &project.objects[0];
+    let recipe = obj
+        .recipe
+        .clone()
+        .expect("the saved project carries the recipe");
+    assert_eq!(recipe.metric, Some(Metric::Volumetric { quality: q }));
+    assert_eq!(recipe.edits.len(), 2, "{:?}", recipe.edits);
+    match recipe.edits[0] {
+        Edit::Quadratic { z, r, h } => {
+            assert!((z - 42.0).abs() < 0.3, "quadratic centre {z}");
+            assert!((h - 0.1).abs() < 0.01, "quadratic target {h}");
+            assert!(r > 0.5, "radius {r}");
+        }
+        e => panic!("first edit {e:?}, want a quadratic one"),
+    }
+    match recipe.edits[1] {
+        Edit::Linear { from, to, h } => {
+            assert!(from < 5.0 && to > 5.0, "linear range {from}..{to}");
+            assert!((h - 0.25).abs() < 0.01, "linear target {h}");
+        }
+        e => panic!("second edit {e:?}, want a linear one"),
+    }
+    // The page's last stack is the recipe's stack, exactly, and `layers`'s.
+    let built = varilayer::build_stack_for_mesh(&obj.mesh, &recipe).unwrap();
+    assert_close_tops(&tops, &built.tops, 1e-12, "page vs the recipe");
+    assert_close_tops(&tops, &cli_tops(&file), 1e-6, "page vs varilayer layers");
+    // The live figures are `report`'s.
+    assert_same_figures(&figures, &report_json(&file, &[] as &[&str]));
+    // Everything but the profile and the recipe is a raw copy, and `apply`
+    // with the same recipe writes the very same bytes.
+    assert_raw_copies(&pristine, &file, &[varilayer::PRUSA_PROFILE]);
+    assert_apply_writes_the_same(&pristine, &file, &recipe, dir.path());
+    // PrusaSlicer slices the saved project into exactly those layers.
+    if let Some(ps) = slicer("prusa-slicer") {
+        let z = prusa_slice(&ps, &file, &[]);
+        let worst = assert_same_layers(&z, &[built]);
+        eprintln!(
+            "prusa-slicer: {} layers, worst |dz| {worst:.2e} mm",
+            z.len()
+        );
+    }
+}
+
+trait MinY {
+    fn min_y(self, dy: f64) -> Self;
+}
+impl MinY for (f64, f64) {
+    /// The point moved `dy` pixels down (negative = up).
+    fn min_y(self, dy: f64) -> Self {
+        (self.0, self.1 + dy)
+    }
+}
+
+/// An Orca/Bambu project (its own profile file) and a plain STL (a new
+/// project on Save as); Done stops the server.
+#[test]
+fn browser_edits_an_orca_project_and_an_stl() {
+    let Some((driver, chromium)) = browser() else {
+        return;
+    };
+    let dir = tempdir();
+    let mut d = Driver::start(&driver, &chromium, shots_dir("orca-and-stl"));
+    if let Some(orca) = testdata("3mf/orca_handy_Voron_Design_Cube_v7.3mf") {
+        let file = dir.path().join("voron.3mf");
+        let pristine = dir.path().join("voron-pristine.3mf");
+        std::fs::copy(&orca, &file).unwrap();
+        std::fs::copy(&orca, &pristine).unwrap();
+        let ed = EditorProc::start(&file);
+        d.goto(&ed.url);
+        let n = d.settle(0);
+        assert!(
+            d.text("#file")
+                .contains("Metadata/layer_heights_profile.txt"),
+            "{}",
+            d.text("#file")
+        );
+        let height = read_project(&file).unwrap().objects[0].height;
+        let m = PlotMap::read(&d);
+        d.drag(
+            0,
+            m.at(0.2, height * 0.6),
+            m.at(0.12, height * 0.6).min_y(-20.0),
+        );
+        d.settle(n);
+        d.screenshot("orca-edited");
+        let tops = page_tops(&d);
+        d.click("#save");
+        while d.attr("#state", "data-saves") != "1" {
+            assert!(
+                !d.attr("#status", "class").contains("error"),
+                "{}",
+                d.text("#status")
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let project = read_project(&file).unwrap();
+        let recipe = project.objects[0].recipe.clone().unwrap();
+        assert!(
+            matches!(recipe.edits[..], [Edit::Quadratic { .. }]),
+            "{:?}",
+            recipe.edits
+        );
+        let built = varilayer::build_stack_for_mesh(&project.objects[0].mesh, &recipe).unwrap();
+        assert_close_tops(&tops, &built.tops, 1e-12, "Orca: page vs recipe");
+        assert_raw_copies(&pristine, &file, &[varilayer::ORCA_PROFILE]);
+        assert_apply_writes_the_same(&pristine, &file, &recipe, dir.path());
+        drop(ed);
+    }
+
+    // A plain STL: Save as writes NAME.3mf beside it, a PrusaSlicer project.
+    let stl = dir.path().join("tower.stl");
+    let mesh = shapes::merge(&[shapes::sphere(8.02, 40, 48), shapes::cone(30.0, 8.0, 48)]);
+    std::fs::write(&stl, write_binary_stl(&mesh, "generated")).unwrap();
+    let mut ed = EditorProc::start(&stl);
+    d.goto(&ed.url);
+    let n = d.settle(0);
+    let m = PlotMap::read(&d);
+    let mid = mesh.height() / 2.0;
+    d.drag(2, m.at(0.15, mid), m.at(0.28, mid));
+    d.settle(n);
+    d.type_into("#saveas-name", "tower-edited.3mf");
+    d.click("#saveas");
+    while d.attr("#state", "data-saves") != "1" {
+        assert!(
+            !d.attr("#status", "class").contains("error"),
+            "{}",
+            d.text("#status")
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    d.screenshot("stl-saved-as");
+    let saved = dir.path().join("tower-edited.3mf");
+    let project = read_project(&saved).unwrap();
+    let recipe = project.objects[0].recipe.clone().unwrap();
+    assert!(
+        matches!(recipe.edits[..], [Edit::Linear { .. }]),
+        "{:?}",
+        recipe.edits
+    );
+    let tops = page_tops(&d);
+    // The project stores the STL's vertices with 6 decimals, so its mesh
+    // (and `layers`'s stack of it) is the STL's within a micron.
+    assert_close_tops(
+        &tops,
+        &cli_tops(&saved),
+        1e-5,
+        "STL: page vs varilayer layers",
+    );
+    // `apply` on the STL with the same recipe writes the same project.
+    let edits = dir.path().join("stl-edits.json");
+    std::fs::write(&edits, serde_json::to_string(&recipe.edits).unwrap()).unwrap();
+    let applied = dir.path().join("tower-applied.3mf");
+    let o = bin()
+        .arg("apply")
+        .arg(&stl)
+        .arg("-o")
+        .arg(&applied)
+        .arg("--edits")
+        .arg(&edits)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        std::fs::read(&applied).unwrap() == std::fs::read(&saved).unwrap(),
+        "STL: Save as differs from apply"
+    );
+    if let Some(ps) = slicer("prusa-slicer") {
+        let z = prusa_slice(&ps, &saved, &[]);
+        assert_same_layers(&z, &[varilayer::LayerStack::from_tops(tops)]);
+    }
+    // Done stops the server and the process.
+    d.click("#done");
+    assert!(
+        ed.wait_exit(Duration::from_secs(10)),
+        "Done did not stop varilayer edit"
+    );
+    assert!(
+        d.text("#status").contains("stopped"),
+        "{}",
+        d.text("#status")
+    );
+}
+
+// ---------- security, plain HTTP ----------
+
+/// Without the token, with a foreign Host or Origin, with a path in the
+/// Save-as name, with bad JSON or a 100 MB body, the server refuses and the
+/// file stays as it was.
+#[test]
+fn editor_server_refuses_foreign_and_oversized_requests() {
+    let dir = tempdir();
+    let stl = dir.path().join("part.stl");
+    std::fs::write(
+        &stl,
+        write_binary_stl(&shapes::cone(20.0, 10.0, 32), "cone"),
+    )
+    .unwrap();
+    let file = dir.path().join("part.3mf");
+    let o = bin()
+        .arg("apply")
+        .arg(&stl)
+        .arg("-o")
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let original = std::fs::read(&file).unwrap();
+    let ed = EditorProc::start(&file);
+    let (port, tok) = (ed.port, ed.token.clone());
+    let auth = ("X-Varilayer-Token", tok.as_str());
+    let listing = || {
+        let mut v: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        v.sort();
+        v
+    };
+    let files = listing();
+
+    // The control case: with the token the session answers.
+    let r = http(port, "GET", "/api/session", &[auth], b"");
+    assert_eq!(r.status, 200);
+    let recipe = r.json()["objects"][0]["recipe"].clone();
+    let ok = http(port, "GET", &format!("/?token={tok}"), &[], b"");
+    assert_eq!(ok.status, 200, "the page with ?token=");
+
+    let save = json!({"recipes": [{"object": 1, "recipe": recipe}]}).to_string();
+    let cases: Vec<(&str, Vec<(&str, &str)>)> = vec![
+        ("no token", vec![]),
+        (
+            "wrong token",
+            vec![("X-Varilayer-Token", "0123456789abcdef0123456789abcdef")],
+        ),
+        ("foreign Host", vec![auth, ("Host", "evil.example:80")]),
+        ("rebound Host", vec![auth, ("Host", "evil.example")]),
+        (
+            "foreign Origin",
+            vec![auth, ("Origin", "http://evil.example")],
+        ),
+        (
+            "other port Origin",
+            vec![auth, ("Origin", "http://127.0.0.1:1")],
+        ),
+    ];
+    for (what, headers) in &cases {
+        let r = http(port, "POST", "/api/save", headers, save.as_bytes());
+        assert_eq!(
+            r.status,
+            403,
+            "{what}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        assert_eq!(
+            std::fs::read(&file).unwrap(),
+            original,
+            "{what}: the file changed"
+        );
+    }
+    // Paths in the Save-as name.
+    for name in [
+        "../escape.3mf",
+        "sub/x.3mf",
+        "/tmp/abs.3mf",
+        "..",
+        "a\\b.3mf",
+        "x.stl",
+    ] {
+        let body = json!({"recipes": [], "name": name}).to_string();
+        let r = http(port, "POST", "/api/save", &[auth], body.as_bytes());
+        assert_eq!(r.status, 400, "{name}");
+        assert!(
+            r.json()["error"].as_str().unwrap().contains("file name"),
+            "{name}"
+        );
+    }
+    assert!(!dir.path().parent().unwrap().join("escape.3mf").exists());
+    // Bad JSON: 400 with the place.
+    let r = http(
+        port,
+        "POST",
+        "/api/stack",
+        &[auth],
+        b"{\"object\": 1, \"recipe\": ",
+    );
+    assert_eq!(r.status, 400);
+    assert!(
+        r.json()["error"].as_str().unwrap().contains("line 1"),
+        "{:?}",
+        r.json()
+    );
+    let r = http(
+        port,
+        "POST",
+        "/api/stack",
+        &[auth],
+        b"{\"object\": 7, \"recipe\": {}}",
+    );
+    assert_eq!(r.status, 400);
+    // A 100 MB body: 413 after the head and a little of the body; closed unread.
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let head = format!(
+        "POST /api/save HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nX-Varilayer-Token: {tok}\r\nContent-Length: {}\r\n\r\n",
+        100 * 1024 * 1024
+    );
+    s.write_all(head.as_bytes()).unwrap();
+    let _ = s.write_all(&vec![b'x'; 64 * 1024]);
+    let r = read_reply(&mut s);
+    assert_eq!(r.status, 413, "{}", String::from_utf8_lossy(&r.body));
+    // The server closed: more body is refused (reset) or a read gives EOF.
+    let mut closed = false;
+    for _ in 0..50 {
+        if s.write_all(&vec![b'x'; 64 * 1024]).is_err() {
+            closed = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(closed, "the server kept reading a 100 MB body");
+    assert_eq!(std::fs::read(&file).unwrap(), original, "the file changed");
+    assert_eq!(listing(), files, "a file appeared or vanished");
+    // Still serving after all that.
+    assert_eq!(http(port, "GET", "/api/session", &[auth], b"").status, 200);
+}
