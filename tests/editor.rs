@@ -357,6 +357,11 @@ impl Driver {
 
     /// A real mouse drag in viewport coordinates, with intermediate moves.
     fn drag(&self, button: u8, from: (f64, f64), to: (f64, f64)) {
+        self.drag_with(button, from, to, None);
+    }
+
+    /// A drag with a modifier key (e.g. Shift, `\u{E008}`) held throughout.
+    fn drag_with(&self, button: u8, from: (f64, f64), to: (f64, f64), key: Option<&str>) {
         let mut steps = vec![
             json!({"type": "pointerMove", "duration": 0, "origin": "viewport", "x": from.0.round() as i64, "y": from.1.round() as i64}),
             json!({"type": "pointerDown", "button": button}),
@@ -368,9 +373,36 @@ impl Driver {
             steps.push(json!({"type": "pointerMove", "duration": 25, "origin": "viewport", "x": x.round() as i64, "y": y.round() as i64}));
         }
         steps.push(json!({"type": "pointerUp", "button": button}));
-        self.actions(json!([{
+        let pointer = json!({
             "type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": steps
-        }]));
+        });
+        let Some(key) = key else {
+            return self.actions(json!([pointer]));
+        };
+        // Key and pointer advance tick by tick: the key goes down in the
+        // first tick, the pointer waits for it, the key comes up last.
+        let n = pointer["actions"].as_array().unwrap().len();
+        let mut p = vec![json!({"type": "pause", "duration": 0})];
+        p.extend(pointer["actions"].as_array().unwrap().iter().cloned());
+        p.push(json!({"type": "pause", "duration": 0}));
+        let mut k = vec![json!({"type": "keyDown", "value": key})];
+        k.extend((0..n).map(|_| json!({"type": "pause", "duration": 0})));
+        k.push(json!({"type": "keyUp", "value": key}));
+        self.actions(json!([
+            {"type": "key", "id": "kbd", "actions": k},
+            {"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": p}
+        ]));
+    }
+
+    /// The edits the page's recipe holds now.
+    fn edit_kinds(&self) -> Vec<String> {
+        let r: Value = serde_json::from_str(&self.text("#recipe-json")).unwrap();
+        r["edits"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["kind"].as_str().unwrap().to_string())
+            .collect()
     }
 
     fn keys(&self, key: &str, times: usize) {
@@ -791,7 +823,34 @@ fn browser_edits_an_orca_project_and_an_stl() {
     let m = PlotMap::read(&d);
     let mid = mesh.height() / 2.0;
     d.drag(2, m.at(0.15, mid), m.at(0.28, mid));
+    let n = d.settle(n);
+    // Shift + left-drag: a Gaussian edit; Undo takes it back, Redo restores it.
+    d.drag_with(
+        0,
+        m.at(0.2, mid * 0.4),
+        m.at(0.12, mid * 0.4),
+        Some("\u{E008}"),
+    );
+    let n = d.settle(n);
+    assert_eq!(d.edit_kinds(), ["linear", "gaussian"]);
+    d.click("#undo");
+    let n = d.settle(n);
+    assert_eq!(d.edit_kinds(), ["linear"]);
+    d.click("#redo");
     d.settle(n);
+    assert_eq!(d.edit_kinds(), ["linear", "gaussian"]);
+    // The wheel zooms the plot along z.
+    let (x, y) = m.at(0.1, mid);
+    d.actions(json!([{"type": "wheel", "id": "wheel", "actions": [
+        {"type": "scroll", "origin": "viewport", "x": x.round() as i64, "y": y.round() as i64, "deltaX": 0, "deltaY": -240, "duration": 0}]}]));
+    let z = PlotMap::read(&d);
+    assert!(
+        z.zhi - z.zlo < 0.9 * mesh.height(),
+        "zoomed to {}..{}",
+        z.zlo,
+        z.zhi
+    );
+    d.screenshot("stl-gaussian-zoomed");
     d.type_into("#saveas-name", "tower-edited.3mf");
     d.click("#saveas");
     while d.attr("#state", "data-saves") != "1" {
@@ -807,7 +866,10 @@ fn browser_edits_an_orca_project_and_an_stl() {
     let project = read_project(&saved).unwrap();
     let recipe = project.objects[0].recipe.clone().unwrap();
     assert!(
-        matches!(recipe.edits[..], [Edit::Linear { .. }]),
+        matches!(
+            recipe.edits[..],
+            [Edit::Linear { .. }, Edit::Gaussian { .. }]
+        ),
         "{:?}",
         recipe.edits
     );
@@ -931,6 +993,15 @@ fn editor_server_refuses_foreign_and_oversized_requests() {
             "{what}: the file changed"
         );
     }
+    let local = format!("localhost:{port}");
+    let r = http(
+        port,
+        "GET",
+        "/api/session",
+        &[auth, ("Host", local.as_str())],
+        b"",
+    );
+    assert_eq!(r.status, 200, "Host localhost:PORT is this server");
     // Paths in the Save-as name.
     for name in [
         "../escape.3mf",
@@ -996,4 +1067,47 @@ fn editor_server_refuses_foreign_and_oversized_requests() {
     assert_eq!(listing(), files, "a file appeared or vanished");
     // Still serving after all that.
     assert_eq!(http(port, "GET", "/api/session", &[auth], b"").status, 200);
+}
+
+/// The Gaussian edit on the command line: stored in the recipe, and it thins
+/// the layers at its centre.
+#[test]
+fn gaussian_edit_from_the_command_line() {
+    let dir = tempdir();
+    let stl = dir.path().join("cyl.stl");
+    std::fs::write(
+        &stl,
+        write_binary_stl(&shapes::cuboid(10.0, 10.0, 20.0), "c"),
+    )
+    .unwrap();
+    let out = dir.path().join("cyl.3mf");
+    let o = bin()
+        .arg("apply")
+        .arg(&stl)
+        .arg("-o")
+        .arg(&out)
+        .args(["--edit", "gaussian:z=10,sigma=1.5,h=0.1"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let p = read_project(&out).unwrap();
+    let r = p.objects[0].recipe.clone().unwrap();
+    assert_eq!(
+        r.edits,
+        [Edit::Gaussian {
+            z: 10.0,
+            sigma: 1.5,
+            h: 0.1
+        }]
+    );
+    let stack = varilayer::build_stack_for_mesh(&p.objects[0].mesh, &r).unwrap();
+    let at = |z: f64| {
+        stack
+            .layers()
+            .find(|&(lo, hi)| lo <= z && z < hi)
+            .map(|(lo, hi)| hi - lo)
+            .unwrap()
+    };
+    assert!(at(10.0) < 0.12, "centre layer {}", at(10.0));
+    assert!(at(17.0) > 0.25, "far layer {}", at(17.0));
 }
