@@ -556,6 +556,7 @@
       this.draw();
       gl.finish();
       S.timings.gl_frame = performance.now() - t;
+      this.slow = S.timings.gl_frame > 16;
     },
     // Layer bands: each texel of z gets its layer's colour by height, every
     // other layer darker so the boundaries show.
@@ -576,7 +577,12 @@
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, W, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, px);
     },
     queued: null,
+    // With a slow GL (a frame over 16 ms, e.g. software rendering) the 3D
+    // view waits for the end of a drag, and hover marks wait for idle, so
+    // the plot and the figures keep up with the mouse.
+    slow: false,
     requestDraw(kind, t0) {
+      if (this.slow && (drag || (!kind && S.inflight))) return;
       if (this.queued) { if (kind) this.queued = { kind, t0 }; return; }
       this.queued = { kind, t0 };
       requestAnimationFrame(() => {
