@@ -48,13 +48,9 @@ fn stack_request(quality: f64, edit_h: f64) -> Request {
     }
 }
 
-/// A drag step: the same Q, the dragged edit's height changes.
-#[divan::bench]
-fn stack_request_curve_edit(b: Bencher) {
+/// Times the handler on requests taken in turn.
+fn bench_requests(b: Bencher, reqs: Vec<Request>) {
     let Some(ed) = editor() else { return };
-    let reqs: Vec<Request> = (0..16)
-        .map(|i| stack_request(0.5, 0.1 + 0.01 * i as f64))
-        .collect();
     let mut i = 0;
     b.bench_local(|| {
         i = (i + 1) % reqs.len();
@@ -64,18 +60,24 @@ fn stack_request_curve_edit(b: Bencher) {
     });
 }
 
+/// A drag step: the same Q, the dragged edit's height changes.
+#[divan::bench]
+fn stack_request_curve_edit(b: Bencher) {
+    bench_requests(
+        b,
+        (0..16)
+            .map(|i| stack_request(0.5, 0.1 + 0.01 * i as f64))
+            .collect(),
+    );
+}
+
 /// A slider step: a new Q with the same edits.
 #[divan::bench]
 fn stack_request_new_q(b: Bencher) {
-    let Some(ed) = editor() else { return };
-    let reqs: Vec<Request> = (0..16)
-        .map(|i| stack_request(0.3 + 0.025 * i as f64, 0.1))
-        .collect();
-    let mut i = 0;
-    b.bench_local(|| {
-        i = (i + 1) % reqs.len();
-        let r = ed.respond(black_box(&reqs[i]));
-        assert_eq!(r.status, 200);
-        r
-    });
+    bench_requests(
+        b,
+        (0..16)
+            .map(|i| stack_request(0.3 + 0.025 * i as f64, 0.1))
+            .collect(),
+    );
 }

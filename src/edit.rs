@@ -30,7 +30,7 @@ use crate::recipe::Edit;
 #[derive(Debug, thiserror::Error)]
 pub enum EditError {
     /// A command-line edit that does not parse.
-    #[error("edit `{text}`: {reason}; write e.g. quadratic:z=12.5,r=3,h=0.1 or linear:from=20,to=25,h=0.28")]
+    #[error("edit `{text}`: {reason}; write e.g. quadratic:z=12.5,r=3,h=0.1, linear:from=20,to=25,h=0.28 or gaussian:z=12.5,sigma=1,h=0.1")]
     Syntax {
         /// The text as given.
         text: String,

@@ -394,6 +394,19 @@ impl Driver {
         ]));
     }
 
+    /// Clicks Save or Save as and waits for the page to report the save.
+    fn save_with(&self, button: &str) {
+        let before: usize = self.attr("#state", "data-saves").parse().unwrap();
+        self.click(button);
+        let end = Instant::now() + Duration::from_secs(120);
+        while self.attr("#state", "data-saves").parse::<usize>().unwrap() == before {
+            let status = self.text("#status");
+            assert!(!self.attr("#status", "class").contains("error"), "{status}");
+            assert!(Instant::now() < end, "no save: {status}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     /// The edits the page's recipe holds now.
     fn edit_kinds(&self) -> Vec<String> {
         let r: Value = serde_json::from_str(&self.text("#recipe-json")).unwrap();
@@ -679,17 +692,7 @@ fn browser_edits_benchy_and_saves_what_apply_writes() {
     let tops = page_tops(&d);
     let figures = page_report(&d);
     let before = std::fs::read(&file).unwrap();
-    d.click("#save");
-    let end = Instant::now() + Duration::from_secs(120);
-    while d.attr("#state", "data-saves") != "1" {
-        assert!(
-            !d.attr("#status", "class").contains("error"),
-            "{}",
-            d.text("#status")
-        );
-        assert!(Instant::now() < end, "no save");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    d.save_with("#save");
     d.screenshot("saved");
     assert_ne!(std::fs::read(&file).unwrap(), before, "Save wrote the file");
     let t = timings(&d);
@@ -790,15 +793,7 @@ fn browser_edits_an_orca_project_and_an_stl() {
         d.settle(n);
         d.screenshot("orca-edited");
         let tops = page_tops(&d);
-        d.click("#save");
-        while d.attr("#state", "data-saves") != "1" {
-            assert!(
-                !d.attr("#status", "class").contains("error"),
-                "{}",
-                d.text("#status")
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        d.save_with("#save");
         let project = read_project(&file).unwrap();
         let recipe = project.objects[0].recipe.clone().unwrap();
         assert!(
@@ -852,15 +847,7 @@ fn browser_edits_an_orca_project_and_an_stl() {
     );
     d.screenshot("stl-gaussian-zoomed");
     d.type_into("#saveas-name", "tower-edited.3mf");
-    d.click("#saveas");
-    while d.attr("#state", "data-saves") != "1" {
-        assert!(
-            !d.attr("#status", "class").contains("error"),
-            "{}",
-            d.text("#status")
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    d.save_with("#saveas");
     d.screenshot("stl-saved-as");
     let saved = dir.path().join("tower-edited.3mf");
     let project = read_project(&saved).unwrap();
@@ -919,27 +906,30 @@ fn browser_edits_an_orca_project_and_an_stl() {
 
 // ---------- security, plain HTTP ----------
 
+/// `part.3mf` in `dir`, made by `varilayer apply` from the mesh with `args`.
+fn project_from_mesh(dir: &Path, mesh: &varilayer::Mesh, args: &[&str]) -> PathBuf {
+    let stl = dir.join("part.stl");
+    std::fs::write(&stl, write_binary_stl(mesh, "generated")).unwrap();
+    let file = dir.join("part.3mf");
+    let o = bin()
+        .arg("apply")
+        .arg(&stl)
+        .arg("-o")
+        .arg(&file)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    file
+}
+
 /// Without the token, with a foreign Host or Origin, with a path in the
 /// Save-as name, with bad JSON or a 100 MB body, the server refuses and the
 /// file stays as it was.
 #[test]
 fn editor_server_refuses_foreign_and_oversized_requests() {
     let dir = tempdir();
-    let stl = dir.path().join("part.stl");
-    std::fs::write(
-        &stl,
-        write_binary_stl(&shapes::cone(20.0, 10.0, 32), "cone"),
-    )
-    .unwrap();
-    let file = dir.path().join("part.3mf");
-    let o = bin()
-        .arg("apply")
-        .arg(&stl)
-        .arg("-o")
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let file = project_from_mesh(dir.path(), &shapes::cone(20.0, 10.0, 32), &[]);
     let original = std::fs::read(&file).unwrap();
     let ed = EditorProc::start(&file);
     let (port, tok) = (ed.port, ed.token.clone());
@@ -1074,22 +1064,11 @@ fn editor_server_refuses_foreign_and_oversized_requests() {
 #[test]
 fn gaussian_edit_from_the_command_line() {
     let dir = tempdir();
-    let stl = dir.path().join("cyl.stl");
-    std::fs::write(
-        &stl,
-        write_binary_stl(&shapes::cuboid(10.0, 10.0, 20.0), "c"),
-    )
-    .unwrap();
-    let out = dir.path().join("cyl.3mf");
-    let o = bin()
-        .arg("apply")
-        .arg(&stl)
-        .arg("-o")
-        .arg(&out)
-        .args(["--edit", "gaussian:z=10,sigma=1.5,h=0.1"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = project_from_mesh(
+        dir.path(),
+        &shapes::cuboid(10.0, 10.0, 20.0),
+        &["--edit", "gaussian:z=10,sigma=1.5,h=0.1"],
+    );
     let p = read_project(&out).unwrap();
     let r = p.objects[0].recipe.clone().unwrap();
     assert_eq!(
