@@ -739,6 +739,17 @@ fn browser_edits_benchy_and_saves_what_apply_writes() {
     // with the same recipe writes the very same bytes.
     assert_raw_copies(&pristine, &file, &[varilayer::PRUSA_PROFILE]);
     assert_apply_writes_the_same(&pristine, &file, &recipe, dir.path());
+    // Opened again, the page starts from the stored recipe: the same edits,
+    // the same stack and figures.
+    drop(ed);
+    let again = EditorProc::start(&file);
+    d.goto(&again.url);
+    d.settle(0);
+    let r: Recipe = serde_json::from_str(&d.text("#recipe-json")).unwrap();
+    assert_eq!(r, recipe, "the reopened page's recipe");
+    assert_close_tops(&page_tops(&d), &tops, 0.0, "reopened page");
+    assert_eq!(page_report(&d), figures, "the reopened page's figures");
+    d.screenshot("reopened");
     // PrusaSlicer slices the saved project into exactly those layers.
     if let Some(ps) = slicer("prusa-slicer") {
         let z = prusa_slice(&ps, &file, &[]);
@@ -902,6 +913,65 @@ fn browser_edits_an_orca_project_and_an_stl() {
         "{}",
         d.text("#status")
     );
+}
+
+/// A project with 16 objects (PrusaSlicer's chess set): the object picker
+/// switches the plot to another object; Save writes every object, the edited
+/// one with its edit and the others with the recipe they opened on.
+#[test]
+fn browser_picks_an_object_of_a_multi_object_project() {
+    let Some((driver, chromium)) = browser() else {
+        return;
+    };
+    let Some(chess) = testdata("3mf/prusaslicer_xs_chess.3mf") else {
+        return;
+    };
+    let dir = tempdir();
+    let file = dir.path().join("chess.3mf");
+    std::fs::copy(&chess, &file).unwrap();
+    let ed = EditorProc::start(&file);
+    let mut d = Driver::start(&driver, &chromium, shots_dir("chess"));
+    d.goto(&ed.url);
+    let n = d.settle(0);
+    let options = d.cmd(
+        "POST",
+        "/elements",
+        Some(json!({"using": "css selector", "value": "#object option"})),
+    );
+    assert_eq!(
+        options.as_array().unwrap().len(),
+        16,
+        "one entry per object"
+    );
+    d.click("#object");
+    d.click("#object option[value='3']");
+    let n = d.settle(n);
+    let height = read_project(&file).unwrap().objects[2].height;
+    let m = PlotMap::read(&d);
+    assert!((m.zhi - height).abs() < 1e-9, "the plot shows object 3");
+    d.drag(0, m.at(0.2, height * 0.5), m.at(0.1, height * 0.5));
+    d.settle(n);
+    d.screenshot("object-3-edited");
+    let tops = page_tops(&d);
+    d.save_with("#save");
+    let project = read_project(&file).unwrap();
+    for o in &project.objects {
+        let r = o.recipe.as_ref().expect("every object gets a recipe");
+        let want = if o.index == 3 { 1 } else { 0 };
+        assert_eq!(r.edits.len(), want, "object {}", o.index);
+    }
+    let stacks: Vec<varilayer::LayerStack> = project
+        .objects
+        .iter()
+        .map(|o| varilayer::build_stack_for_mesh(&o.mesh, o.recipe.as_ref().unwrap()).unwrap())
+        .collect();
+    assert_close_tops(&tops, &stacks[2].tops, 1e-12, "object 3: page vs recipe");
+    if let Some(ps) = slicer("prusa-slicer") {
+        // The project has no print config: PrusaSlicer's own first layer
+        // (0.35) is not the 0.2 the editor (like apply) assumed and warned of.
+        let z = prusa_slice(&ps, &file, &["--first-layer-height", "0.2"]);
+        assert_same_layers(&z, &stacks);
+    }
 }
 
 // ---------- security, plain HTTP ----------
