@@ -974,6 +974,100 @@ fn browser_picks_an_object_of_a_multi_object_project() {
     }
 }
 
+/// The controls reach the recipe: a Z step puts every top on its grid,
+/// budget mode gives exactly N layers, uniform layers are uniform, the metric
+/// picker and smoothing are stored, and Reset goes back to the opening recipe.
+#[test]
+fn browser_controls_change_the_recipe() {
+    let Some((driver, chromium)) = browser() else {
+        return;
+    };
+    let dir = tempdir();
+    let stl = dir.path().join("tower.stl");
+    let mesh = shapes::merge(&[shapes::sphere(8.02, 40, 48), shapes::cone(30.0, 8.0, 48)]);
+    std::fs::write(&stl, write_binary_stl(&mesh, "generated")).unwrap();
+    let ed = EditorProc::start(&stl);
+    let mut d = Driver::start(&driver, &chromium, shots_dir("controls"));
+    d.goto(&ed.url);
+    let mut n = d.settle(0);
+    let opening: Value = serde_json::from_str(&d.text("#recipe-json")).unwrap();
+    let recipe = |d: &Driver| -> Recipe { serde_json::from_str(&d.text("#recipe-json")).unwrap() };
+    let tab = "\u{E004}";
+    // Z step: typed, committed with Tab.
+    d.type_into("#zstep", &format!("0.04{tab}"));
+    n = d.settle(n);
+    assert_eq!(recipe(&d).z_step, Some(0.04));
+    let tops = page_tops(&d);
+    for t in &tops[..tops.len() - 1] {
+        let k = t / 0.04;
+        assert!((k - k.round()).abs() < 1e-6, "top {t} off the 0.04 grid");
+    }
+    // Smoothing and keep-the-bound.
+    d.type_into("#smooth", &format!("2{tab}"));
+    n = d.settle(n);
+    d.click("#keep-bound");
+    n = d.settle(n);
+    let r = recipe(&d);
+    assert!(r.smoothing == 2.0 && r.keep_bound, "{r:?}");
+    // Budget mode: exactly 100 layers.
+    d.type_into("#budget-n", &format!("100{tab}"));
+    n = d.settle(n);
+    d.click("#budget");
+    n = d.settle(n);
+    assert_eq!(recipe(&d).budget, Some(varilayer::Budget::Layers(100)));
+    assert_eq!(page_tops(&d).len(), 100);
+    assert_eq!(page_report(&d)["stack"]["layers"], 100);
+    d.screenshot("budget-100");
+    // The metric picker: cusp height.
+    d.click("#budget");
+    n = d.settle(n);
+    d.click("#metric");
+    d.click("#metric option[value='cusp']");
+    n = d.settle(n);
+    assert!(
+        matches!(recipe(&d).metric, Some(Metric::Cusp { .. })),
+        "{:?}",
+        recipe(&d).metric
+    );
+    // Uniform layers of 0.25 mm, without a grid or smoothing.
+    d.type_into("#zstep", tab);
+    n = d.settle(n);
+    d.type_into("#smooth", &format!("0{tab}"));
+    n = d.settle(n);
+    d.type_into("#uniform", &format!("0.25{tab}"));
+    n = d.settle(n);
+    d.click("#start-uniform");
+    n = d.settle(n);
+    let r = recipe(&d);
+    assert_eq!(
+        (r.uniform, r.metric, r.keep_bound),
+        (Some(0.25), None, false)
+    );
+    let h = LayerHeights(page_tops(&d));
+    assert!(
+        h.middle().all(|x| (x - 0.25).abs() < 1e-9),
+        "uniform heights: {:?}",
+        h.0
+    );
+    d.screenshot("uniform");
+    // Reset: the opening recipe again, the same as the file opened with.
+    d.click("#reset");
+    d.settle(n);
+    let back: Value = serde_json::from_str(&d.text("#recipe-json")).unwrap();
+    assert_eq!(back, opening);
+}
+
+/// Layer tops, and the heights between them except the first layer and the
+/// last two (where the uniform stack shares out the remainder to the top).
+struct LayerHeights(Vec<f64>);
+
+impl LayerHeights {
+    fn middle(&self) -> impl Iterator<Item = f64> + '_ {
+        let t = &self.0;
+        (2..t.len().saturating_sub(2)).map(move |i| t[i] - t[i - 1])
+    }
+}
+
 // ---------- security, plain HTTP ----------
 
 /// `part.3mf` in `dir`, made by `varilayer apply` from the mesh with `args`.
