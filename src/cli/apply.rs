@@ -12,6 +12,7 @@ use varilayer::{
     write_project_with, LayerStack, ObjectProfile, SlicerModel, SlicerTarget, WriteOptions,
 };
 
+use super::batch::{errln, outln, Batch, BatchArgs, Format, Sink};
 use super::stack_args::StackArgs;
 
 /// Which slicer's profile file to write.
@@ -26,11 +27,20 @@ pub enum SlicerArg {
 }
 
 /// Arguments of `apply`.
-#[derive(Debug, clap::Args)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct Args {
-    /// A 3MF project (PrusaSlicer, SuperSlicer, OrcaSlicer, BambuStudio, other), or an STL/OBJ mesh to make a new PrusaSlicer project from.
+    /// 3MF projects (PrusaSlicer, SuperSlicer, OrcaSlicer, BambuStudio, other), or STL/OBJ meshes to make new PrusaSlicer projects from; folders are searched for .3mf, .stl and .obj.
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+    /// The file this run works on (set per file from `inputs`).
+    #[arg(skip)]
     pub input: PathBuf,
-    /// Output file. Default: the 3MF is rewritten in place (through a temporary file and a rename); a mesh gives MESH.3mf.
+    #[command(flatten)]
+    pub batch: BatchArgs,
+    /// Output format (json: one object per file).
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    pub format: Format,
+    /// Output file (one input only). Default: the 3MF is rewritten in place (through a temporary file and a rename); a mesh gives MESH.3mf.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
     #[command(flatten)]
@@ -57,6 +67,20 @@ fn summary(index: usize, name: &str, stack: &LayerStack) -> String {
     )
 }
 
+/// An object's line of `--format json`.
+fn object_json(index: usize, name: &str, stack: &LayerStack) -> serde_json::Value {
+    let (lo, hi) = stack.min_max_height();
+    let mm = |x: f64| (x * 1e6).round() / 1e6;
+    serde_json::json!({
+        "index": index,
+        "name": name,
+        "height": mm(stack.top()),
+        "layers": stack.len(),
+        "min_height": mm(lo.min(hi)),
+        "max_height": mm(hi),
+    })
+}
+
 fn is_zip(path: &Path) -> bool {
     let mut magic = [0u8; 2];
     std::fs::File::open(path)
@@ -65,18 +89,60 @@ fn is_zip(path: &Path) -> bool {
         && &magic == b"PK"
 }
 
-/// Runs `apply`.
+/// Runs `apply` on every input.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if a.inputs.len() > 1 && a.output.is_some() {
+        bail!(
+            "-o names one output file, but {} inputs were given; drop -o to change each 3MF in place",
+            a.inputs.len()
+        );
+    }
+    let batch = Batch {
+        inputs: &a.inputs,
+        args: &a.batch,
+        extensions: &["3mf", "stl", "obj"],
+        json: a.format == Format::Json,
+        own_json: false,
+    };
+    batch.run(|path, all, sink| {
+        let mut one = a.clone();
+        one.input = path.to_path_buf();
+        refuse_output_clash(&one, all)?;
+        run_one(one, sink).map(|_| ())
+    })
+}
+
+/// In a batch, a mesh's new project must not overwrite another input.
+fn refuse_output_clash(a: &Args, all: &[PathBuf]) -> anyhow::Result<()> {
+    let named_3mf = a
+        .input
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("3mf"));
+    if all.len() > 1 && !named_3mf && !is_zip(&a.input) {
+        let out = a.input.with_extension("3mf");
+        if all.contains(&out) {
+            bail!(
+                "{}: its new project {} is also an input; apply the mesh on its own with -o",
+                a.input.display(),
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Runs `apply` on one file.
+fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
     let named_3mf = a
         .input
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("3mf"));
     if !named_3mf && !is_zip(&a.input) {
-        return from_mesh(a);
+        return from_mesh(a, sink);
     }
     let project = read_project(&a.input)?;
     for n in &project.notes {
-        eprintln!("varilayer: note: {n}");
+        errln!(sink, "varilayer: note: {n}");
     }
     let target = match a.slicer {
         Some(SlicerArg::Prusa) => SlicerTarget::Prusa,
@@ -117,7 +183,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut stack_args = a.stack.clone();
     if stack_args.z_step.is_none() && stack_args.z_steps_per_mm.is_none() {
         if let Some(step) = project.settings.z_step() {
-            eprintln!(
+            errln!(sink,
                 "varilayer: note: using the printer's z_step {} mm from the project (SuperSlicer rounds every layer to it)",
                 fixed(step, 4)
             );
@@ -131,7 +197,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let params = a.stack.params(project.settings.slice_params())?;
     let limits = project.slicer_limits();
     if limits.is_none() {
-        eprintln!(
+        errln!(sink,
             "varilayer: warning: the project carries no print settings, so the slicer prints the first layer of whatever print profile is selected when it is opened; the profile assumes {} mm (PrusaSlicer's own default is 0.35 mm; set it with --first-layer)",
             fixed(params.first_layer, 3)
         );
@@ -148,7 +214,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         })?;
         let points = profile_from_stack(&stack);
         for w in slicer_warnings(&project, obj, &stack) {
-            eprintln!("varilayer: warning: {w}");
+            errln!(sink, "varilayer: warning: {w}");
         }
         // Replay the slicer's profile-to-layers step as a last check.
         let model = SlicerModel {
@@ -163,7 +229,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         if replay.len() != stack.len() || worst > 1e-3 {
-            eprintln!(
+            errln!(sink,
                 "varilayer: warning: object {} ({}): the slicer will make {} layers from this profile, not {} (largest shift {} mm)",
                 obj.index,
                 obj.name,
@@ -172,7 +238,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 fixed(worst, 4)
             );
         }
-        println!("{}", summary(obj.index, &obj.name, &stack));
+        outln!(sink, "{}", summary(obj.index, &obj.name, &stack));
+        sink.push("objects", object_json(obj.index, &obj.name, &stack));
         profiles.push(ObjectProfile {
             index: obj.index,
             points,
@@ -198,11 +265,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             varilayer::ORCA_PROFILE
         ),
     };
-    println!("wrote {} ({entries})", output.display());
+    outln!(sink, "wrote {} ({entries})", output.display());
+    sink.field("written", output.display().to_string().into());
     Ok(ExitCode::SUCCESS)
 }
 
-fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
+fn from_mesh(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
     if !a.objects.is_empty() {
         bail!(
             "--object applies to 3MF projects; {} is a mesh",
@@ -236,7 +304,14 @@ fn from_mesh(a: Args) -> anyhow::Result<ExitCode> {
     }
     let r = a.stack.recipe(&mesh, &params)?;
     write_new_project_from_mesh(&mesh, &name, &output, &points, &params, Some(&r))?;
-    println!("{}", summary(1, &name, &stack));
-    println!("wrote {} ({})", output.display(), varilayer::PRUSA_PROFILE);
+    outln!(sink, "{}", summary(1, &name, &stack));
+    sink.push("objects", object_json(1, &name, &stack));
+    sink.field("written", output.display().to_string().into());
+    outln!(
+        sink,
+        "wrote {} ({})",
+        output.display(),
+        varilayer::PRUSA_PROFILE
+    );
     Ok(ExitCode::SUCCESS)
 }

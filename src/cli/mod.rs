@@ -1,6 +1,7 @@
 //! Subcommands, one file each; shared stack options in `stack_args`.
 
 mod apply;
+mod batch;
 mod budget_args;
 mod layers;
 mod plot;

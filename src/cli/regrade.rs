@@ -15,13 +15,25 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use varilayer::{is_hook_run, options_from_env, regrade_bytes, regrade_file, HookEnv};
 
+use super::batch::{errln, Batch, BatchArgs, Format, Sink};
+
 /// Arguments of `regrade`.
-#[derive(Debug, clap::Args)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct Args {
-    /// The G-code file; changed in place unless -o is given. `-` reads stdin
-    /// (held in memory) and writes stdout.
+    /// G-code files (text or binary), changed in place unless -o is given;
+    /// folders are searched for .gcode and .bgcode. `-` reads stdin (held in
+    /// memory) and writes stdout.
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+    /// The file this run works on (set per file from `inputs`).
+    #[arg(skip)]
     pub input: PathBuf,
-    /// Write the result here instead of changing INPUT.
+    #[command(flatten)]
+    pub batch: BatchArgs,
+    /// Output format (json: one object per file).
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    pub format: Format,
+    /// Write the result here instead of changing INPUT (one input only).
     #[arg(short, long, conflicts_with = "in_place")]
     pub output: Option<PathBuf>,
     /// Change INPUT in place (the default when -o is absent; accepted for clarity).
@@ -43,8 +55,48 @@ pub struct Args {
     pub quiet: bool,
 }
 
-/// Runs `regrade`.
+/// Runs `regrade` on every input.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if a.inputs.len() > 1 && a.output.is_some() {
+        bail!(
+            "-o names one output file, but {} inputs were given; drop -o to regrade each file in place",
+            a.inputs.len()
+        );
+    }
+    let batch = Batch {
+        inputs: &a.inputs,
+        args: &a.batch,
+        extensions: &["gcode", "bgcode"],
+        json: a.format == Format::Json,
+        own_json: false,
+    };
+    batch.run(|path, _, sink| {
+        let mut one = a.clone();
+        one.input = path.to_path_buf();
+        run_one(one, sink).map(|_| ())
+    })
+}
+
+/// The fields of a regrade's `--format json` line.
+fn summary_json(s: &varilayer::RegradeSummary) -> serde_json::Value {
+    serde_json::json!({
+        "z_step": s.z_step,
+        "z_origin": s.z_origin,
+        "marker": s.marker,
+        "generator": s.generator,
+        "layers": s.layers,
+        "layers_changed": s.layers_changed,
+        "max_abs_dz": (s.max_abs_dz * 1e6).round() / 1e6,
+        "e_before": (s.e_before * 1e5).round() / 1e5,
+        "e_after": (s.e_after * 1e5).round() / 1e5,
+        "moves_scaled": s.moves_scaled,
+        "lines": s.lines,
+        "lines_changed": s.lines_changed,
+    })
+}
+
+/// Runs `regrade` on one file.
+fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
     let step = match (a.z_step, a.z_steps_per_mm) {
         (Some(s), _) => {
             if !(s.is_finite() && s > 0.0) {
@@ -80,7 +132,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                     })
             })
             .with_context(|| format!("regrade <stdin> -> {}", p.display()))?,
-            None => std::io::stdout().lock().write_all(&out)?,
+            None => sink.stdout().write_all(&out)?,
         }
         summary
     } else if starts_with_bgcode_magic(&a.input) {
@@ -90,8 +142,9 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         regrade_file(&a.input, &output, &opts)
             .with_context(|| format!("regrade {}", a.input.display()))?
     };
+    sink.field("regrade", summary_json(&summary));
     if !quiet {
-        eprintln!("varilayer: {}", summary.report());
+        errln!(sink, "varilayer: {}", summary.report());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -12,6 +12,7 @@ use serde_json::{json, Value};
 use varilayer::numbers::fixed;
 use varilayer::{stack_report, ErrorSurface, LayerStack, StackFigures, StackReport, Surface};
 
+use super::batch::{Batch, BatchArgs, Sink};
 use super::stack_args::{load_mesh, StackArgs};
 
 /// Output format of `report`.
@@ -24,13 +25,19 @@ pub enum Format {
 }
 
 /// Arguments of `report`.
-#[derive(Debug, clap::Args)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct Args {
-    /// The model: STL (binary or ASCII), OBJ, or a 3MF project with one object.
+    /// The models: STL (binary or ASCII), OBJ, or 3MF projects with one object; folders are searched for .stl, .obj and .3mf.
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+    /// The file this run works on (set per file from `inputs`).
+    #[arg(skip)]
     pub input: PathBuf,
     #[command(flatten)]
+    pub batch: BatchArgs,
+    #[command(flatten)]
     pub stack: StackArgs,
-    /// Report the layers of this G-code file (text or binary) instead of a computed stack; its Z values must be in the model's frame (object on the bed, no raft, no z offset).
+    /// Report the layers of this G-code file (text or binary; one INPUT only) instead of a computed stack; its Z values must be in the model's frame (object on the bed, no raft, no z offset).
     #[arg(long, value_name = "FILE", conflicts_with = "from_profile")]
     pub gcode: Option<PathBuf>,
     /// Report the layers the slicer makes from the layer-height profile stored in the 3MF INPUT.
@@ -41,8 +48,30 @@ pub struct Args {
     pub format: Format,
 }
 
-/// Runs `report`.
+/// Runs `report` on every input.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if a.inputs.len() > 1 && a.gcode.is_some() {
+        anyhow::bail!(
+            "--gcode names the layers of one model, but {} inputs were given",
+            a.inputs.len()
+        );
+    }
+    let batch = Batch {
+        inputs: &a.inputs,
+        args: &a.batch,
+        extensions: &["stl", "obj", "3mf"],
+        json: a.format == Format::Json,
+        own_json: true,
+    };
+    batch.run(|path, _, sink| {
+        let mut one = a.clone();
+        one.input = path.to_path_buf();
+        run_one(one, sink).map(|_| ())
+    })
+}
+
+/// Runs `report` on one file.
+fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
     let mesh = load_mesh(&a.input)?;
     let params = a.stack.params(None)?;
     let metric = a.stack.metric()?;
@@ -58,12 +87,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let errors = ErrorSurface::new(&mesh);
     let surface = Surface::new(&mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
-    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     match a.format {
-        Format::Table => write_table(&mut out, &report)?,
-        Format::Json => writeln!(out, "{}", to_json(&report))?,
+        Format::Table => {
+            let mut out = std::io::BufWriter::new(sink.stdout());
+            write_table(&mut out, &report)?;
+            out.flush()?;
+        }
+        Format::Json => sink.json(to_json(&report))?,
     }
-    out.flush()?;
     Ok(ExitCode::SUCCESS)
 }
 
