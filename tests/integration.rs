@@ -3,6 +3,7 @@
 
 mod util;
 
+mod batch;
 mod bgcode;
 mod budget;
 mod core;

@@ -65,3 +65,30 @@ pub fn tempdir() -> tempfile::TempDir {
 #[path = "benchy_mesh.rs"]
 mod benchy_mesh;
 pub use benchy_mesh::*;
+
+/// Copies a (possibly read-only) test data file to `dst`, writable, as
+/// commands that change files in place need.
+pub fn copy_writable(src: &Path, dst: &Path) {
+    std::fs::copy(src, dst).unwrap_or_else(|e| panic!("copy {}: {e}", src.display()));
+    let mut perm = std::fs::metadata(dst).unwrap().permissions();
+    #[allow(clippy::permissions_set_readonly_false)]
+    perm.set_readonly(false);
+    std::fs::set_permissions(dst, perm).unwrap();
+}
+
+/// The files directly in the shared test data folder `rel` whose names end
+/// in one of `exts` (sorted), or `None` (with a printed reason) when absent.
+pub fn testdata_files(rel: &str, exts: &[&str]) -> Option<Vec<PathBuf>> {
+    let dir = testdata(rel)?;
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| exts.contains(&e))
+        })
+        .collect();
+    v.sort();
+    Some(v)
+}
