@@ -10,4 +10,5 @@ mod core;
 mod cura;
 mod curve;
 mod gcode;
+mod octoprint;
 mod threemf;
