@@ -189,6 +189,17 @@ fn batch_over_every_shared_3mf_and_gcode_with_damaged_files() {
         ok.values().filter(|v| **v).count() >= projects.len() / 2,
         "{ok:?}"
     );
+    // Notes and warnings name their file.
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let warnings: Vec<&str> = stderr.lines().filter(|l| l.contains("warning:")).collect();
+    assert!(!warnings.is_empty());
+    for w in warnings {
+        assert!(
+            ok.keys()
+                .any(|p| w.starts_with(&format!("varilayer: {}: ", p.display()))),
+            "{w}"
+        );
+    }
     let stdout = String::from_utf8_lossy(&o.stdout);
     for (path, good) in &ok {
         let header = format!("{}:", path.display());
@@ -314,6 +325,13 @@ fn o_with_several_inputs_is_refused_and_nothing_changes() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("-o") && err.contains("2 inputs"), "{err}");
     assert!(!out.exists());
+    let o = bin()
+        .args(["report", "--gcode"])
+        .args([&a, &a, &b])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--gcode names the layers of one model"));
     let orig = std::fs::read(&small).unwrap();
     assert_eq!(std::fs::read(&a).unwrap(), orig);
     assert_eq!(std::fs::read(&b).unwrap(), orig);
@@ -380,4 +398,54 @@ fn a_mesh_whose_new_project_is_also_an_input_is_refused() {
         std::fs::read(&project).unwrap(),
         "the project itself was applied"
     );
+}
+
+#[test]
+fn progress_line_only_on_a_terminal_and_never_under_a_slicer_hook() {
+    let Some(small) = testdata("gcode/superslicer_test_4113_fan_mover.gcode") else {
+        return;
+    };
+    // `script` (util-linux) runs the command on a pseudo-terminal.
+    let Some(script) = std::env::split_paths(&std::env::var_os("PATH").unwrap_or_default())
+        .map(|d| d.join("script"))
+        .find(|p| p.is_file())
+    else {
+        eprintln!("skipping: `script` is not installed");
+        return;
+    };
+    let dir = tempdir();
+    for n in ["a", "b", "c"] {
+        copy_writable(&small, &dir.path().join(format!("{n}.gcode")));
+    }
+    let cmd = format!(
+        "{} regrade --z-step 0.04 -j 1 {}",
+        env!("CARGO_BIN_EXE_varilayer"),
+        dir.path().display()
+    );
+    let on_tty = |hook: bool| {
+        let mut c = std::process::Command::new(&script);
+        c.args(["-qec", &cmd, "/dev/null"]);
+        if hook {
+            c.env("SLIC3R_PP_HOST", "File");
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success());
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let tty = on_tty(false);
+    assert!(
+        tty.contains("\x1b[2K[0/3]") && tty.contains("[2/3]"),
+        "{tty:?}"
+    );
+    assert!(tty.contains("ETA") && tty.contains("c.gcode"), "{tty:?}");
+    assert!(tty.contains("3 done, 0 failed"), "{tty:?}");
+    let hook = on_tty(true);
+    assert!(
+        !hook.contains('\x1b') && hook.contains("3 done, 0 failed"),
+        "{hook:?}"
+    );
+    // On a pipe: the summary and nothing else.
+    let o = run(&["regrade", "--z-step", "0.04", "-q"], &[dir.path()]);
+    assert_eq!(String::from_utf8_lossy(&o.stderr).lines().count(), 1);
+    assert!(o.stdout.is_empty());
 }

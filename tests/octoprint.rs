@@ -560,8 +560,32 @@ fn uploads_from_four_slicers_are_regraded_and_a_bad_one_is_stored_unchanged() {
     assert_eq!(data["file"], "inches.gcode", "{note}");
     assert!(data["reason"].as_str().unwrap().contains("G20"), "{note}");
 
-    // Settings saved through the API take effect: steps per mm, then off.
+    // Binary G-code never reaches the plugin: OctoPrint 1.11 refuses it.
+    if let Some(bg) = testdata("gcode/libbgcode_mini_cube_ps2.8.1.bgcode") {
+        let r = server.upload("cube.bgcode", &std::fs::read(bg).unwrap());
+        assert_eq!(r.status, 415, "OctoPrint 1.11 refuses .bgcode uploads");
+    }
+
+    // Settings saved through the API take effect: a missing binary, steps
+    // per mm, then off.
     let prusa = std::fs::read(&inputs[0]).unwrap();
+    server.json(
+        "POST",
+        "/api/settings",
+        &serde_json::json!({"plugins": {"varilayer": {"binary": "/nonexistent/varilayer"}}}),
+    );
+    server.upload("nobinary.gcode", &prusa);
+    assert!(
+        server.download("nobinary.gcode") == prusa,
+        "no binary, yet changed"
+    );
+    let log = wait_for_log(&server, "could not regrade nobinary.gcode");
+    assert!(log.contains("could not regrade nobinary.gcode, stored it unchanged: cannot run /nonexistent/varilayer"), "{log}");
+    server.json(
+        "POST",
+        "/api/settings",
+        &serde_json::json!({"plugins": {"varilayer": {"binary": env!("CARGO_BIN_EXE_varilayer")}}}),
+    );
     server.json(
         "POST",
         "/api/settings",
