@@ -41,6 +41,9 @@ fn octoprint() -> Option<PathBuf> {
 /// Installs the plugin into OctoPrint's venv unless the installed copy is
 /// the one in this tree.
 fn install_plugin(venv_bin: &Path) {
+    // The tests run in parallel; one pip at a time.
+    static PIP: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = PIP.lock().unwrap_or_else(|e| e.into_inner());
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("plugin/octoprint");
     let found = Command::new(venv_bin.join("python"))
         .args([
@@ -86,6 +89,7 @@ struct Server {
     child: Child,
     port: u16,
     key: String,
+    password: String,
     basedir: PathBuf,
 }
 
@@ -143,17 +147,11 @@ plugins:
             env!("CARGO_BIN_EXE_varilayer")
         );
         std::fs::write(basedir.join("config.yaml"), config).unwrap();
+        let password = random_hex(12);
         let o = Command::new(octoprint)
             .arg("--basedir")
             .arg(basedir)
-            .args([
-                "user",
-                "add",
-                "tester",
-                "--password",
-                &random_hex(12),
-                "--admin",
-            ])
+            .args(["user", "add", "tester", "--password", &password, "--admin"])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -181,6 +179,7 @@ plugins:
             child,
             port,
             key,
+            password,
             basedir: basedir.to_path_buf(),
         };
         let until = Instant::now() + Duration::from_secs(90);
@@ -210,7 +209,7 @@ plugins:
         std::fs::read_to_string(self.basedir.join("logs/octoprint.log")).unwrap_or_default()
     }
 
-    /// One HTTP/1.1 request (Connection: close) with the API key.
+    /// One HTTP/1.1 request with the API key.
     fn request(
         &self,
         method: &str,
@@ -218,23 +217,9 @@ plugins:
         headers: &[(&str, &str)],
         body: &[u8],
     ) -> std::io::Result<Response> {
-        let mut stream = TcpStream::connect(("127.0.0.1", self.port))?;
-        stream.set_read_timeout(Some(Duration::from_secs(120)))?;
-        let mut head = format!(
-            "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{}\r\nX-Api-Key: {}\r\nConnection: close\r\nContent-Length: {}\r\n",
-            self.port,
-            self.key,
-            body.len()
-        );
-        for (k, v) in headers {
-            head.push_str(&format!("{k}: {v}\r\n"));
-        }
-        head.push_str("\r\n");
-        stream.write_all(head.as_bytes())?;
-        stream.write_all(body)?;
-        let mut raw = Vec::new();
-        stream.read_to_end(&mut raw)?;
-        Response::parse(&raw)
+        let mut with_key = vec![("X-Api-Key", self.key.as_str())];
+        with_key.extend_from_slice(headers);
+        http(self.port, method, path, &with_key, body)
     }
 
     /// Uploads a file as the web UI and slicers do (multipart field `file`).
@@ -279,12 +264,68 @@ plugins:
     }
 }
 
+/// One HTTP/1.1 request to 127.0.0.1 (Connection: close).
+fn http(
+    port: u16,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &[u8],
+) -> std::io::Result<Response> {
+    let mut stream = TcpStream::connect(("127.0.0.1", port))?;
+    stream.set_read_timeout(Some(Duration::from_secs(120)))?;
+    let mut head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    for (k, v) in headers {
+        head.push_str(&format!("{k}: {v}\r\n"));
+    }
+    head.push_str("\r\n");
+    stream.write_all(head.as_bytes())?;
+    stream.write_all(body)?;
+    // Read what the headers say: not every server closes after the response.
+    let mut raw = Vec::new();
+    let mut chunk = vec![0u8; 1 << 16];
+    loop {
+        if let Some(r) = Response::complete(&raw) {
+            return Ok(r);
+        }
+        let n = stream.read(&mut chunk)?;
+        if n == 0 {
+            return Response::parse(&raw);
+        }
+        raw.extend_from_slice(&chunk[..n]);
+    }
+}
+
 struct Response {
     status: u16,
     body: Vec<u8>,
 }
 
 impl Response {
+    /// The response once all of it has arrived (by Content-Length or the
+    /// last chunk); None while more is to come or when the server's closing
+    /// ends it.
+    fn complete(raw: &[u8]) -> Option<Response> {
+        let end = memchr_find(raw, b"\r\n\r\n")?;
+        let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
+        let length = head
+            .lines()
+            .find_map(|l| l.strip_prefix("content-length:"))
+            .and_then(|v| v.trim().parse::<usize>().ok());
+        match length {
+            Some(n) if raw.len() >= end + 4 + n => Response::parse(&raw[..end + 4 + n]).ok(),
+            Some(_) => None,
+            None if head.contains("transfer-encoding: chunked") => {
+                dechunk(&raw[end + 4..])?;
+                Response::parse(raw).ok()
+            }
+            None => None,
+        }
+    }
+
     fn parse(raw: &[u8]) -> std::io::Result<Response> {
         let bad = |m: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, m.to_string());
         let end = memchr_find(raw, b"\r\n\r\n").ok_or_else(|| bad("no header end"))?;
@@ -461,7 +502,11 @@ fn regrade_locally(dir: &Path, name: &str, bytes: &[u8], args: &[&str]) -> Vec<u
 
 /// Waits for `needle` in octoprint.log (the logger writes as it goes).
 fn wait_for_log(server: &Server, needle: &str) -> String {
-    let until = Instant::now() + Duration::from_secs(10);
+    wait_for_log_within(server, needle, 10)
+}
+
+fn wait_for_log_within(server: &Server, needle: &str, secs: u64) -> String {
+    let until = Instant::now() + Duration::from_secs(secs);
     loop {
         let log = server.log();
         if log.contains(needle) || Instant::now() > until {
@@ -607,5 +652,216 @@ fn uploads_from_four_slicers_are_regraded_and_a_bad_one_is_stored_unchanged() {
         server.download("off.gcode") == prusa,
         "disabled, yet changed"
     );
+    drop(server);
+}
+
+/// Headless Chromium driven through chromedriver (WebDriver), so the test
+/// sees the web UI as a user does. Dropping it ends the session and stops
+/// the driver.
+struct Browser {
+    driver: Child,
+    port: u16,
+    session: String,
+    /// Chromium's own process: a killed driver leaves it running.
+    chromium_pid: Option<u32>,
+}
+
+const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        if !self.session.is_empty() {
+            let _ = http(
+                self.port,
+                "DELETE",
+                &format!("/session/{}", self.session),
+                &[],
+                b"",
+            );
+        }
+        if let Some(pid) = self.chromium_pid {
+            if Path::new(&format!("/proc/{pid}")).exists() {
+                let _ = Command::new("kill").arg(pid.to_string()).status();
+            }
+        }
+        let _ = self.driver.kill();
+        let _ = self.driver.wait();
+    }
+}
+
+impl Browser {
+    /// None (skipped with a reason) when chromium or chromedriver is absent;
+    /// a panic under `VARILAYER_REQUIRE_SLICERS=1`.
+    fn start() -> Option<Browser> {
+        let chromium = crate::util::slicer("chromium")?;
+        let chromedriver = crate::util::slicer("chromedriver")?;
+        let port = free_port();
+        let driver = Command::new(chromedriver)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        // From here on, dropping `b` stops whatever was started.
+        let mut b = Browser {
+            driver,
+            port,
+            session: String::new(),
+            chromium_pid: None,
+        };
+        let caps = serde_json::json!({"capabilities": {"alwaysMatch": {"goog:chromeOptions": {
+            "binary": chromium,
+            "args": ["--headless", "--no-sandbox", "--window-size=1280,800", "--disable-gpu"]
+        }}}});
+        let until = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(r) = http(
+                port,
+                "POST",
+                "/session",
+                &[("Content-Type", "application/json")],
+                caps.to_string().as_bytes(),
+            ) {
+                let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap_or_default();
+                let id = v["value"]["sessionId"].as_str();
+                assert!(id.is_some(), "chromedriver: no session: {v}");
+                b.session = id.unwrap().to_string();
+                b.chromium_pid = v["value"]["capabilities"]["goog:processID"]
+                    .as_u64()
+                    .map(|p| p as u32);
+                return Some(b);
+            }
+            assert!(Instant::now() < until, "chromedriver did not answer");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn cmd(&self, method: &str, what: &str, body: serde_json::Value) -> serde_json::Value {
+        let path = format!("/session/{}/{what}", self.session);
+        let payload = if method == "GET" {
+            Vec::new()
+        } else {
+            body.to_string().into_bytes()
+        };
+        let r = http(
+            self.port,
+            method,
+            &path,
+            &[("Content-Type", "application/json")],
+            &payload,
+        )
+        .expect("chromedriver");
+        let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap_or_default();
+        v["value"].clone()
+    }
+
+    /// The elements matching a CSS selector.
+    fn find(&self, css: &str) -> Vec<String> {
+        let v = self.cmd(
+            "POST",
+            "elements",
+            serde_json::json!({"using": "css selector", "value": css}),
+        );
+        v.as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|e| e[ELEMENT].as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    fn wait_for(&self, css: &str, secs: u64) -> String {
+        let until = Instant::now() + Duration::from_secs(secs);
+        loop {
+            if let Some(e) = self.find(css).into_iter().next() {
+                return e;
+            }
+            assert!(Instant::now() < until, "no {css} in the page");
+            std::thread::sleep(Duration::from_millis(250));
+        }
+    }
+
+    fn type_into(&self, element: &str, text: &str) {
+        self.cmd(
+            "POST",
+            &format!("element/{element}/value"),
+            serde_json::json!({ "text": text }),
+        );
+    }
+
+    fn click(&self, element: &str) {
+        self.cmd(
+            "POST",
+            &format!("element/{element}/click"),
+            serde_json::json!({}),
+        );
+    }
+
+    fn text(&self, element: &str) -> String {
+        self.cmd(
+            "GET",
+            &format!("element/{element}/text"),
+            serde_json::Value::Null,
+        )
+        .as_str()
+        .unwrap_or_default()
+        .to_string()
+    }
+}
+
+#[test]
+fn the_web_ui_shows_a_notification_when_an_upload_is_not_regraded() {
+    let Some(op) = octoprint() else { return };
+    let Some(browser) = Browser::start() else {
+        return;
+    };
+    let base = tempdir();
+    let server = Server::start(&op, base.path());
+    browser.cmd(
+        "POST",
+        "url",
+        serde_json::json!({ "url": format!("http://127.0.0.1:{}/", server.port) }),
+    );
+    // The login form, typed into as a user would.
+    let user = browser.wait_for("#login-user", 60);
+    browser.type_into(&user, "tester");
+    browser.type_into(&browser.wait_for("#login-password", 5), &server.password);
+    browser.click(&browser.wait_for("#login-button", 5));
+    // The UI is up once its socket has logged in.
+    let log = wait_for_log_within(&server, "User tester logged in on the socket", 90);
+    assert!(
+        log.contains("User tester logged in on the socket"),
+        "the web UI did not connect:\n{}",
+        server.log()
+    );
+    let bad =
+        b"G20\nG90\nM83\n;LAYER:0\nG1 Z0.01\nG1 X1 Y1 E0.1\n;LAYER:1\nG1 Z0.02\nG1 X2 Y1 E0.1\n";
+    assert_eq!(server.upload("inches.gcode", bad).status, 201);
+    let until = Instant::now() + Duration::from_secs(30);
+    let shown = loop {
+        let texts: Vec<String> = browser
+            .find(".ui-pnotify")
+            .iter()
+            .map(|e| browser.text(e))
+            .collect();
+        if let Some(t) = texts
+            .iter()
+            .find(|t| t.contains("inches.gcode not regraded"))
+        {
+            break t.clone();
+        }
+        assert!(
+            Instant::now() < until,
+            "no Varilayer notification; notifications shown: {texts:?}"
+        );
+        std::thread::sleep(Duration::from_millis(250));
+    };
+    assert!(
+        shown.contains("Stored unchanged") && shown.contains("G20"),
+        "{shown}"
+    );
+    assert_eq!(server.download("inches.gcode"), bad);
+    drop(browser);
     drop(server);
 }
