@@ -1,4 +1,4 @@
-//! `varilayer apply INPUT [-o OUT]`: write a variable layer-height profile per
+//! `varilayer apply INPUT… [-o OUT]`: write a variable layer-height profile per
 //! object into a 3MF project (or make a new project from a mesh).
 
 use std::path::{Path, PathBuf};

@@ -1,4 +1,4 @@
-//! `varilayer regrade INPUT [-o OUT | --in-place] (--z-step S | --z-steps-per-mm N)`:
+//! `varilayer regrade INPUT… [-o OUT | --in-place] (--z-step S | --z-steps-per-mm N)`:
 //! put every layer of finished G-code on the Z lattice and rescale extrusion.
 //!
 //! With only INPUT the file is changed in place, which is how PrusaSlicer,
@@ -62,6 +62,9 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             "-o names one output file, but {} inputs were given; drop -o to regrade each file in place",
             a.inputs.len()
         );
+    }
+    if a.format == Format::Json && a.inputs.iter().any(|p| p.as_os_str() == "-") {
+        bail!("--format json needs files: `-` writes the G-code itself to stdout");
     }
     let batch = Batch {
         inputs: &a.inputs,

@@ -1,4 +1,4 @@
-//! `varilayer report INPUT`: layer count, heights, bound violations and the
+//! `varilayer report INPUT…`: layer count, heights, bound violations and the
 //! exact mean volumetric error of a stack, next to the uniform stack with the
 //! same layer count.
 
