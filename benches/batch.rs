@@ -32,6 +32,12 @@ use divan::Bencher;
 
 fn main() {
     divan::main();
+    let _ = std::fs::remove_dir_all(work_root());
+}
+
+/// This run's copies, removed at the end.
+fn work_root() -> PathBuf {
+    std::env::temp_dir().join(format!("varilayer-bench-batch-{}", std::process::id()))
 }
 
 /// A set of input files, copied to a work folder before each sample.
@@ -70,10 +76,7 @@ fn set(name: &str, exts: &[&str]) -> &'static Set {
         .iter()
         .map(|p| std::fs::metadata(p).unwrap().len())
         .sum();
-    let work = std::env::temp_dir().join(format!(
-        "varilayer-bench-batch-{}-{name}",
-        std::process::id()
-    ));
+    let work = work_root().join(name);
     std::fs::create_dir_all(&work).unwrap();
     let s: &'static Set = Box::leak(Box::new(Set {
         originals,

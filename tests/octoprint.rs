@@ -580,6 +580,36 @@ fn uploads_from_four_slicers_are_regraded_and_a_bad_one_is_stored_unchanged() {
         );
     }
 
+    // A file dropped into OctoPrint's watched folder (a network share, say)
+    // goes through the same hook.
+    let old = std::fs::read(&inputs[2]).unwrap();
+    let watched = base.path().join("watched");
+    std::fs::write(watched.join(".dropped.part"), &old).unwrap();
+    std::fs::rename(watched.join(".dropped.part"), watched.join("dropped.gcode")).unwrap();
+    let until = Instant::now() + Duration::from_secs(60);
+    while server
+        .request("GET", "/api/files/local/dropped.gcode", &[], b"")
+        .unwrap()
+        .status
+        != 200
+    {
+        assert!(
+            Instant::now() < until,
+            "the watched folder's file never arrived"
+        );
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    let local = regrade_locally(scratch.path(), "dropped.gcode", &old, &["--z-step", "0.04"]);
+    assert!(
+        server.download("dropped.gcode") == local,
+        "watched file not regraded as locally"
+    );
+    let left: Vec<_> = std::fs::read_dir(&watched)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(left.is_empty(), "left in the watched folder: {left:?}");
+
     // Inch G-code: varilayer refuses it; OctoPrint stores it unchanged, logs
     // why and tells the web UI.
     let mut socket = Socket::open(&server);

@@ -96,9 +96,9 @@ class VarilayerPlugin(
             return file_object
         name = file_object.filename
         source, made_source = self._on_disk(file_object)
-        fd, target = tempfile.mkstemp(
-            prefix="varilayer-", suffix=".gcode", dir=os.path.dirname(source)
-        )
+        # In the system's temporary folder, never next to the source: that
+        # may be OctoPrint's watched folder, which would take it as an upload.
+        fd, target = tempfile.mkstemp(prefix="varilayer-", suffix=".tmp")
         os.close(fd)
         try:
             summary = self._regrade(source, target)
@@ -124,7 +124,7 @@ class VarilayerPlugin(
         chunks. Returns (path, whether we made the file)."""
         if isinstance(file_object, octoprint.filemanager.util.DiskFileWrapper):
             return file_object.path, False
-        fd, path = tempfile.mkstemp(prefix="varilayer-upload-", suffix=".gcode")
+        fd, path = tempfile.mkstemp(prefix="varilayer-upload-", suffix=".tmp")
         with os.fdopen(fd, "wb") as out:
             shutil.copyfileobj(file_object.stream(), out, COPY_CHUNK)
         return path, True
