@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use crate::util::{bin, copy_writable, tempdir, testdata, testdata_files};
+use crate::util::{bin, copy_writable, tempdir, testdata, testdata_files, INCH_GCODE};
 
 fn run(args: &[&str], inputs: &[&Path]) -> Output {
     bin()
@@ -69,11 +69,7 @@ fn damaged(dir3mf: &Path, dirgcode: &Path) -> Vec<PathBuf> {
         made.push(q);
     }
     let q = dirgcode.join("damaged_inches.gcode");
-    std::fs::write(
-        &q,
-        "G20\nG90\nM83\n;LAYER:0\nG1 Z0.01\nG1 X1 Y1 E0.1\n;LAYER:1\nG1 Z0.02\nG1 X2 Y1 E0.1\n",
-    )
-    .unwrap();
+    std::fs::write(&q, INCH_GCODE).unwrap();
     made.push(q);
     let q = dirgcode.join("damaged_junk.gcode");
     // Deterministic noise: no RNG dependency, the same bytes on every run.

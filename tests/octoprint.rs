@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::util::{bin, tempdir, testdata};
+use crate::util::{bin, tempdir, testdata, INCH_GCODE};
 
 /// OctoPrint's executable: `VARILAYER_OCTOPRINT`, else the venv `.ci/run`
 /// makes in `target/venv-octoprint`. Skips (None) when absent, panics under
@@ -614,8 +614,7 @@ fn uploads_from_four_slicers_are_regraded_and_a_bad_one_is_stored_unchanged() {
     // why and tells the web UI.
     let mut socket = Socket::open(&server);
     wait_for_log(&server, "User tester logged in on the socket");
-    let bad =
-        b"G20\nG90\nM83\n;LAYER:0\nG1 Z0.01\nG1 X1 Y1 E0.1\n;LAYER:1\nG1 Z0.02\nG1 X2 Y1 E0.1\n";
+    let bad = INCH_GCODE;
     let r = server.upload("inches.gcode", bad);
     assert_eq!(r.status, 201);
     assert_eq!(server.download("inches.gcode"), bad, "bad file changed");
@@ -828,6 +827,26 @@ impl Browser {
         );
     }
 
+    fn clear(&self, element: &str) {
+        self.cmd(
+            "POST",
+            &format!("element/{element}/clear"),
+            serde_json::json!({}),
+        );
+    }
+
+    /// An input's current value (the DOM property, as the user sees it).
+    fn value(&self, element: &str) -> String {
+        self.cmd(
+            "GET",
+            &format!("element/{element}/property/value"),
+            serde_json::Value::Null,
+        )
+        .as_str()
+        .unwrap_or_default()
+        .to_string()
+    }
+
     fn text(&self, element: &str) -> String {
         self.cmd(
             "GET",
@@ -841,7 +860,7 @@ impl Browser {
 }
 
 #[test]
-fn the_web_ui_shows_a_notification_when_an_upload_is_not_regraded() {
+fn the_web_ui_settings_dialog_and_the_notification_when_an_upload_is_not_regraded() {
     let Some(op) = octoprint() else { return };
     let Some(browser) = Browser::start() else {
         return;
@@ -865,8 +884,61 @@ fn the_web_ui_shows_a_notification_when_an_upload_is_not_regraded() {
         "the web UI did not connect:\n{}",
         server.log()
     );
-    let bad =
-        b"G20\nG90\nM83\n;LAYER:0\nG1 Z0.01\nG1 X1 Y1 E0.1\n;LAYER:1\nG1 Z0.02\nG1 X2 Y1 E0.1\n";
+    // The settings dialog: the plugin's page shows the configured values,
+    // and a Z step typed there and saved is the one uploads get.
+    browser.click(&browser.wait_for("#navbar_show_settings", 30));
+    browser.click(&browser.wait_for("#settings_plugin_varilayer_link a", 30));
+    let field = |name: &str| {
+        browser.wait_for(
+            &format!("#settings_plugin_varilayer input[data-bind*='varilayer.{name}']"),
+            10,
+        )
+    };
+    let z = field("z_step");
+    let until = Instant::now() + Duration::from_secs(20);
+    while browser.value(&z) != "0.04" {
+        assert!(
+            Instant::now() < until,
+            "Z step shows {:?}",
+            browser.value(&z)
+        );
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    assert_eq!(
+        browser.value(&field("binary")),
+        env!("CARGO_BIN_EXE_varilayer")
+    );
+    browser.clear(&z);
+    browser.type_into(&z, "0.02");
+    browser.click(&browser.wait_for("[data-test-id='settings-save']", 5));
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let v = server.json("GET", "/api/settings", &serde_json::Value::Null);
+        let step = &v["plugins"]["varilayer"]["z_step"];
+        let step = step
+            .as_f64()
+            .or_else(|| step.as_str().and_then(|s| s.parse().ok()));
+        if step == Some(0.02) {
+            break;
+        }
+        assert!(
+            Instant::now() < until,
+            "the dialog did not save the Z step: {step:?}"
+        );
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    if let Some(p) = testdata("gcode/duet_Slic3r.gcode") {
+        let old = std::fs::read(p).unwrap();
+        assert_eq!(server.upload("fine.gcode", &old).status, 201);
+        let scratch = tempdir();
+        let local = regrade_locally(scratch.path(), "fine.gcode", &old, &["--z-step", "0.02"]);
+        assert!(
+            server.download("fine.gcode") == local,
+            "the dialog's Z step was not used"
+        );
+    }
+
+    let bad = INCH_GCODE;
     assert_eq!(server.upload("inches.gcode", bad).status, 201);
     let until = Instant::now() + Duration::from_secs(30);
     let shown = loop {

@@ -92,3 +92,8 @@ pub fn testdata_files(rel: &str, exts: &[&str]) -> Option<Vec<PathBuf>> {
     v.sort();
     Some(v)
 }
+
+/// Layered G-code in inches (G20): varilayer regrades millimetres only, so it
+/// must refuse this and leave it untouched.
+pub const INCH_GCODE: &[u8] =
+    b"G20\nG90\nM83\n;LAYER:0\nG1 Z0.01\nG1 X1 Y1 E0.1\n;LAYER:1\nG1 Z0.02\nG1 X2 Y1 E0.1\n";
