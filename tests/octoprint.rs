@@ -663,13 +663,18 @@ fn uploads_from_four_slicers_are_regraded_and_a_bad_one_is_stored_unchanged() {
     server.json(
         "POST",
         "/api/settings",
-        &serde_json::json!({"plugins": {"varilayer": {"z_steps_per_mm": 50}}}),
+        &serde_json::json!({"plugins": {"varilayer": {"z_steps_per_mm": 50, "extra_args": "--z-offset 0.01"}}}),
     );
     server.upload("fifty.gcode", &prusa);
-    let local = regrade_locally(scratch.path(), "fifty.gcode", &prusa, &["--z-step", "0.02"]);
+    let local = regrade_locally(
+        scratch.path(),
+        "fifty.gcode",
+        &prusa,
+        &["--z-step", "0.02", "--z-offset", "0.01"],
+    );
     assert!(
         server.download("fifty.gcode") == local,
-        "z_steps_per_mm 50 is a 0.02 mm step"
+        "z_steps_per_mm 50 is a 0.02 mm step, and the extra arguments are passed"
     );
     server.json(
         "POST",
