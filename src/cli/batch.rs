@@ -214,7 +214,15 @@ impl Batch<'_> {
                     let path = &files[i];
                     lock(&state).started(path);
                     let mut sink = Sink::new(false);
-                    let result = one(path, &files, &mut sink);
+                    // A bug that panics on one file must not end the batch.
+                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        one(path, &files, &mut sink)
+                    }))
+                    .unwrap_or_else(|_| {
+                        Err(anyhow::anyhow!(
+                            "internal error (a panic, printed above); the file was left as it was; please report it"
+                        ))
+                    });
                     lock(&state).finished(path, sizes[i], &sink, result.err());
                 });
             }
