@@ -80,6 +80,7 @@ fn apply_benchy(b: Bencher) {
                     z_step: None,
                     edits: Vec::new(),
                     budget: None,
+                    match_flats: true,
                 };
                 let stack = build_stack(&Surface::new(&o.mesh), &recipe).unwrap();
                 ObjectProfile {

@@ -98,7 +98,9 @@ const END_GAP: f64 = 3.0 * TOUCH_EPS;
 const HEIGHT_TOL: f64 = 1e-9;
 
 /// A run of consecutive layers that the budget keeps as given (an edited
-/// region): the layers `[bottom, tops[0]], [tops[0], tops[1]], …`.
+/// region): the layers `[bottom, tops[0]], [tops[0], tops[1]], …`. A run
+/// without layers is a forced layer top at `bottom` (a flat face's height):
+/// the budget's layers may end there but not cross it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FixedRun {
     /// Bottom of the run's first layer, mm.
@@ -270,7 +272,17 @@ impl Graph {
                 what,
             };
             if run.tops.is_empty() {
-                return Err(bad("the run has no layers".into()));
+                // A forced top (a flat face's height): the free segment
+                // below it ends there, and the next one starts there.
+                if run.bottom <= cursor + TOUCH_EPS || run.bottom >= top - TOUCH_EPS {
+                    return Err(bad(format!(
+                        "the forced top {} mm is not between {} mm and the object's top {} mm",
+                        run.bottom, cursor, top
+                    )));
+                }
+                free_segment(&mut positions, &mut nodes, cursor, run.bottom);
+                cursor = run.bottom;
+                continue;
             }
             if run.bottom < cursor - TOUCH_EPS {
                 return Err(bad(format!(

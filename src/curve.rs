@@ -511,6 +511,20 @@ pub fn layers_from_curve(
     params: &SliceParams,
     cap: Option<&BoundCap>,
 ) -> LayerStack {
+    layers_from_curve_through(curve, height, params, cap, &[])
+}
+
+/// [`layers_from_curve`] with a layer top at each of `targets` (ascending,
+/// at least `h_min` apart, above the first layer and below the top; the flat
+/// faces of [`crate::flats::flat_targets`]): each run up to a target ends
+/// there exactly, as the stack ends at the top.
+pub fn layers_from_curve_through(
+    curve: &HeightCurve,
+    height: f64,
+    params: &SliceParams,
+    cap: Option<&BoundCap>,
+    targets: &[f64],
+) -> LayerStack {
     let HeightLimits { min: lo, max: hi } = params.limits;
     if height <= params.first_layer + lo - TOUCH_EPS {
         return LayerStack::from_tops(vec![height]);
@@ -519,44 +533,69 @@ pub fn layers_from_curve(
     let mut tops = vec![params.first_layer];
     let mut z = params.first_layer;
     let mut h = curve.eval(z).clamp(lo, hi);
-    loop {
-        let remaining = height - z;
-        if remaining <= TOUCH_EPS {
-            break;
-        }
-        h = solve_layer(curve, z, h, lo, hi);
-        if let Some(s) = sweep.as_mut() {
-            let limit = s.largest_from(z);
-            if h > limit && !s.cap.is_exempt(z, z + h) {
-                h = limit;
+    let ends = targets
+        .iter()
+        .copied()
+        .filter(|&t| t > params.first_layer && t < height)
+        .chain([height]);
+    'runs: for end in ends {
+        loop {
+            let remaining = end - z;
+            if remaining <= TOUCH_EPS {
+                if let Some(last) = tops.last_mut() {
+                    *last = end;
+                }
+                break;
             }
+            h = solve_layer(curve, z, h, lo, hi);
+            if let Some(s) = sweep.as_mut() {
+                let limit = s.largest_from(z);
+                if h > limit && !s.cap.is_exempt(z, z + h) {
+                    h = limit;
+                }
+            }
+            // Within rounding noise of one layer: that layer ends at the run's
+            // end. A looser tolerance would let the last layer exceed h (and h_max).
+            if remaining <= h + 1e-9 {
+                tops.push(end);
+                break;
+            }
+            if remaining - h < lo {
+                // At a flat (not the top) a split that breaks the bound is
+                // refused: the flat stays inside a layer and the run goes on.
+                let strict = end < height;
+                match finish(z, end, h, &params.limits, sweep.as_ref(), strict) {
+                    Some(split) => {
+                        tops.extend(split);
+                        break;
+                    }
+                    None => {
+                        z += h;
+                        tops.push(z);
+                        continue 'runs;
+                    }
+                }
+            }
+            z += h;
+            tops.push(z);
         }
-        // Within rounding noise of one layer: that layer ends at the top. A
-        // looser tolerance would let the last layer exceed h (and h_max).
-        if remaining <= h + 1e-9 {
-            tops.push(height);
-            break;
-        }
-        if remaining - h < lo {
-            finish(&mut tops, z, height, h, &params.limits, sweep.as_ref());
-            break;
-        }
-        z += h;
-        tops.push(z);
+        z = end;
     }
     LayerStack::from_tops(tops)
 }
 
 /// Splits the span `[z, height]` (shorter than `h + h_min`) into the layer
-/// count nearest `span / h` that stays in the limits and, with a cap, fits.
+/// count nearest `span / h` that stays in the limits and, with a cap, fits;
+/// returns the new tops. When no count fits, `strict` gives `None`, else the
+/// nearest count.
 fn finish(
-    tops: &mut Vec<f64>,
     z: f64,
     height: f64,
     h: f64,
     limits: &HeightLimits,
     sweep: Option<&CapSweep>,
-) {
+    strict: bool,
+) -> Option<Vec<f64>> {
     let span = height - z;
     let m_lo = ((span / limits.max) - 1e-9).ceil().max(1.0) as usize;
     let m_hi = (((span / limits.min) + 1e-9).floor() as usize).max(m_lo);
@@ -568,10 +607,15 @@ fn finish(
                 || (0..m).all(|i| s.fits(z + step * i as f64, z + step * (i + 1) as f64))
         })
     };
-    let m = (want..=m_hi).find(|&m| fits(m)).unwrap_or(want);
+    let m = match (want..=m_hi).find(|&m| fits(m)) {
+        Some(m) => m,
+        None if strict => return None,
+        None => want,
+    };
     let step = span / m as f64;
-    tops.extend((1..m).map(|i| z + step * i as f64));
+    let mut tops: Vec<f64> = (1..m).map(|i| z + step * i as f64).collect();
     tops.push(height);
+    Some(tops)
 }
 
 /// Solves `h = clamp(curve(z + h))` on `[lo, hi]`: Newton's method from the

@@ -103,7 +103,8 @@ pub fn flat_targets(
 pub struct FlatFigures {
     /// Flat faces strictly inside the object.
     pub flats: usize,
-    /// Flats with a layer top within 1e-6 mm of their height.
+    /// Flats with a layer top within 1e-6 mm of their height, or of their
+    /// height rounded to the Z step (the nearest top the printer can reach).
     pub matched: usize,
     /// Largest distance from a flat to the nearest layer top (or the
     /// object's bottom), mm.
@@ -111,19 +112,24 @@ pub struct FlatFigures {
 }
 
 /// Counts the flats a stack reproduces and the largest miss.
-pub fn flat_figures(flats: &[Flat], stack: &LayerStack) -> FlatFigures {
+pub fn flat_figures(flats: &[Flat], stack: &LayerStack, z_step: Option<f64>) -> FlatFigures {
+    let nearest = |z: f64| {
+        let i = stack.tops.partition_point(|t| *t < z);
+        let below = if i == 0 { 0.0 } else { stack.tops[i - 1] };
+        let d = z - below;
+        stack.tops.get(i).map_or(d, |t| d.min(t - z))
+    };
     let mut figures = FlatFigures {
         flats: flats.len(),
         ..FlatFigures::default()
     };
     for f in flats {
-        let i = stack.tops.partition_point(|t| *t < f.z);
-        let below = if i == 0 { 0.0 } else { stack.tops[i - 1] };
-        let mut d = f.z - below;
-        if let Some(t) = stack.tops.get(i) {
-            d = d.min(t - f.z);
-        }
-        if d <= 1e-6 {
+        let d = nearest(f.z);
+        let reachable = match z_step {
+            Some(s) if s > 0.0 => nearest((f.z / s).round() * s),
+            _ => d,
+        };
+        if reachable <= 1e-6 {
             figures.matched += 1;
         }
         figures.worst_distance = figures.worst_distance.max(d);
@@ -190,8 +196,12 @@ mod tests {
     fn figures_measure_the_largest_miss() {
         let stack = LayerStack::from_tops(vec![0.2, 0.5, 0.8, 1.0]);
         let flats = [Flat { z: 0.5, area: 1.0 }, Flat { z: 0.7, area: 1.0 }];
-        let fig = flat_figures(&flats, &stack);
+        let fig = flat_figures(&flats, &stack, None);
         assert_eq!((fig.flats, fig.matched), (2, 1));
         assert!((fig.worst_distance - 0.1).abs() < 1e-12);
+        // On a 0.4 mm step 0.7 rounds to 0.8, a top (matched), and 0.5 to
+        // 0.4, which is none.
+        let fig = flat_figures(&flats, &stack, Some(0.4));
+        assert_eq!(fig.matched, 1);
     }
 }

@@ -73,38 +73,119 @@ pub fn grade_with(
     stack: &LayerStack,
     step: f64,
     limits: &HeightLimits,
-    mut fits: impl FnMut(f64, f64) -> bool,
+    fits: impl FnMut(f64, f64) -> bool,
 ) -> Result<LayerStack, GradeError> {
+    grade_through(stack, step, limits, fits, &[])
+}
+
+/// [`grade_with`] that keeps each of `targets` (heights on the grid, such as
+/// the flat faces of [`crate::flats::flat_targets`]) that is a top of the
+/// stack as a graded top: the stack is graded run by run between them, each
+/// run fitted to its end as the stack is fitted to the object's top.
+pub fn grade_through(
+    stack: &LayerStack,
+    step: f64,
+    limits: &HeightLimits,
+    mut fits: impl FnMut(f64, f64) -> bool,
+    targets: &[f64],
+) -> Result<LayerStack, GradeError> {
+    graded_limits(step, limits)?;
+    let n = stack.len();
+    // Each target claims the interior top nearest it within half a step; the
+    // graded run ends at the target itself.
+    let mut anchors: Vec<(usize, f64)> = Vec::new();
+    for &t in targets {
+        let i = stack.tops.partition_point(|x| *x < t);
+        let near = [i.saturating_sub(1), i]
+            .into_iter()
+            .filter(|&k| k >= 1 && k + 1 < n)
+            .min_by(|&a, &b| {
+                (stack.tops[a] - t)
+                    .abs()
+                    .total_cmp(&(stack.tops[b] - t).abs())
+            });
+        if let Some(k) = near {
+            if (stack.tops[k] - t).abs() <= 0.5 * step + 1e-9
+                && anchors.last().is_none_or(|&(j, _)| j < k)
+            {
+                anchors.push((k, t));
+            }
+        }
+    }
+    anchors.push((n.saturating_sub(1), stack.top()));
+    let run_of = |start: usize, end: (usize, f64)| {
+        let mut tops = stack.tops[start..=end.0].to_vec();
+        *tops.last_mut().expect("a run has tops") = end.1;
+        if start > 0 {
+            // The previous run ended at its target.
+            tops[0] = anchors
+                .iter()
+                .find(|a| a.0 == start)
+                .map_or(tops[0], |a| a.1);
+        }
+        LayerStack::from_tops(tops)
+    };
+    let mut tops: Vec<f64> = Vec::with_capacity(n);
+    let mut start = 0;
+    let last = anchors.len() - 1;
+    for k in 0..=last {
+        let (graded, fitted) = grade_run(&run_of(start, anchors[k]), step, limits, &mut fits)?;
+        if !fitted && k < last {
+            // No graded run that fits ends at this target: it joins the next
+            // run if that one fits; where neither does, the target is kept.
+            let (_, next_fits) =
+                grade_run(&run_of(start, anchors[k + 1]), step, limits, &mut fits)?;
+            if next_fits {
+                continue;
+            }
+        }
+        // The run's first top is the previous run's last.
+        let skip = usize::from(start > 0);
+        tops.extend_from_slice(&graded.tops[skip..]);
+        start = anchors[k].0;
+    }
+    Ok(LayerStack::from_tops(tops))
+}
+
+/// Grades one run: its first top is rounded to the grid (and kept, when it is
+/// a previous run's end, which is on the grid already), its last is kept.
+/// Also says whether every graded layer passes `fits`.
+fn grade_run(
+    stack: &LayerStack,
+    step: f64,
+    limits: &HeightLimits,
+    mut fits: impl FnMut(f64, f64) -> bool,
+) -> Result<(LayerStack, bool), GradeError> {
     let (lo, hi) = graded_limits(step, limits)?;
     let top = stack.top();
     let n = stack.len();
     if n <= 1 {
-        return Ok(stack.clone());
+        return Ok((stack.clone(), true));
     }
     let grid = |t: f64| (t / step).round() as i64;
     let first = grid(stack.tops[0]).max(1);
     if first as f64 * step >= top {
-        return Ok(LayerStack::from_tops(vec![top]));
+        return Ok((LayerStack::from_tops(vec![top]), true));
     }
     let mut g = vec![first];
-    for &t in &stack.tops[1..n - 1] {
+    for (i, &t) in stack.tops[1..n - 1].iter().enumerate() {
         let d = grid(t);
-        // Reach the rounded top in one layer, or in even whole-step layers
-        // where one would be too thick; a top closer than one thinnest layer
-        // to the previous one is merged into the next layer.
+        // The next original layer is at least the thickest multiple: what a
+        // clamped layer leaves over rides along into it.
+        let next_thick = stack.tops[i + 2] - t >= hi as f64 * step - 1e-9;
+        // Reach the rounded top in one layer; a top closer than one thinnest
+        // layer to the previous one is merged into the next layer.
+        let mut clamped = false;
         loop {
             let prev = *g.last().expect("never empty");
             let span = d - prev;
-            if span < lo {
+            if span < lo || (clamped && next_thick && span < hi) {
                 break;
             }
+            // A span wider than the thickest multiple takes one thickest
+            // layer, and what is left joins the next layer: splitting it
+            // evenly would add a layer where one covers it.
             let mut c = d.min(prev + hi);
-            if span > hi {
-                let m = (span + hi - 1) / hi;
-                if m * lo <= span {
-                    c = prev + span / m;
-                }
-            }
             while c > prev + lo && !fits(prev as f64 * step, c as f64 * step) {
                 c -= 1;
             }
@@ -112,6 +193,7 @@ pub fn grade_with(
             if c == d {
                 break;
             }
+            clamped = true;
         }
     }
     let f_min = step.max(limits.min) - 1e-9;
@@ -157,6 +239,7 @@ pub fn grade_with(
         g.pop();
         pops += 1;
     }
+    let fitted = chosen.is_some();
     let g = chosen.or(fallback).unwrap_or_else(|| {
         // No split fits anywhere: only possible when h_min and h_max share a
         // single multiple (every layer that one height) and the object's
@@ -172,7 +255,8 @@ pub fn grade_with(
     });
     let mut tops: Vec<f64> = g.iter().map(|&k| k as f64 * step).collect();
     tops.push(top);
-    Ok(LayerStack::from_tops(tops))
+    let fitted = fitted && tops.windows(2).all(|w| fits(w[0], w[1]));
+    Ok((LayerStack::from_tops(tops), fitted))
 }
 
 /// Splits `span` steps into `m` whole-step parts as evenly as possible and

@@ -48,7 +48,9 @@ pub use mesh::{
 };
 pub use metric::{volumetric_delta, volumetric_error, HeightLimits, Metric, C_R, P_R};
 pub use slicing::{adaptive_stack, adaptive_stack_through, uniform_stack, SliceParams};
-pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
+pub use stack::{
+    allowed_height, limit_breaks, violations, LayerStack, LimitBreaks, Violations, TOUCH_EPS,
+};
 pub use surface::{Facet, Surface};
 
 // Flat faces and the layer tops that reproduce them.

@@ -4,10 +4,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::curve::{layers_from_curve, BoundCap, HeightCurve};
-use crate::grade::{grade, grade_with};
+use crate::curve::{layers_from_curve_through, BoundCap, HeightCurve};
+use crate::grade::grade_through;
 use crate::metric::Metric;
-use crate::slicing::{adaptive_stack, uniform_stack, SliceParams};
+use crate::slicing::{adaptive_stack_through, uniform_stack, SliceParams};
 use crate::stack::LayerStack;
 use crate::surface::Surface;
 
@@ -56,10 +56,18 @@ pub struct Recipe {
     /// Edits in the order they apply.
     #[serde(default)]
     pub edits: Vec<Edit>,
-    /// Budget mode (issue 7): the stack is chosen on the lattice for the least
+    /// Budget mode: the stack is chosen on the lattice for the least
     /// mean volumetric error instead of greedily; edited regions keep their layers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub budget: Option<Budget>,
+    /// Give every flat face inside the object a layer top at its height
+    /// ([`crate::flats`]); adaptive and budget stacks only.
+    #[serde(default = "yes")]
+    pub match_flats: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Which budget-mode stack a recipe asks for.
@@ -120,6 +128,25 @@ pub struct Build {
 }
 
 impl Recipe {
+    /// The layer tops this recipe's stack must have for the surface's flat
+    /// faces, on the Z step when it has one (none for a uniform stack or with
+    /// flat matching off).
+    pub fn flat_targets(&self, surface: &Surface) -> Vec<f64> {
+        self.targets_on(surface, self.z_step)
+    }
+
+    fn targets_on(&self, surface: &Surface, z_step: Option<f64>) -> Vec<f64> {
+        if !self.match_flats || self.uniform.is_some() {
+            return Vec::new();
+        }
+        crate::flats::flat_targets(
+            &crate::flats::find_flats(surface),
+            &self.params,
+            surface.height,
+            z_step,
+        )
+    }
+
     /// Checks the metric, the edits and the mode combination.
     pub fn validate(&self) -> Result<(), RecipeError> {
         if let Some(m) = &self.metric {
@@ -149,9 +176,13 @@ impl Recipe {
 pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
     recipe.validate()?;
     let params = &recipe.params;
+    // The sweep and the curve end layers at the flats' own heights (the
+    // bound is judged there); gradation then moves them to the step.
+    let targets = recipe.targets_on(surface, None);
+    let graded_targets = recipe.flat_targets(surface);
     let raw = match (recipe.uniform, &recipe.metric) {
         (Some(h), _) => uniform_stack(surface.height, h, params),
-        (None, Some(m)) => adaptive_stack(surface, m, params),
+        (None, Some(m)) => adaptive_stack_through(surface, m, params, &targets),
         (None, None) => return Err(RecipeError::NoBase),
     };
     let curve = HeightCurve::from_stack(&raw)?
@@ -166,11 +197,15 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
     let ungraded = if recipe.smoothing == 0.0 && recipe.edits.is_empty() {
         raw.clone()
     } else {
-        layers_from_curve(&curve, surface.height, params, cap.as_ref())
+        layers_from_curve_through(&curve, surface.height, params, cap.as_ref(), &targets)
     };
     let stack = match (recipe.z_step, &cap) {
-        (Some(s), Some(cap)) => grade_with(&ungraded, s, &params.limits, cap.checker())?,
-        (Some(s), None) => grade(&ungraded, s, &params.limits)?,
+        (Some(s), Some(cap)) => {
+            grade_through(&ungraded, s, &params.limits, cap.checker(), &graded_targets)?
+        }
+        (Some(s), None) => {
+            grade_through(&ungraded, s, &params.limits, |_, _| true, &graded_targets)?
+        }
         (None, _) => ungraded.clone(),
     };
     Ok(Build {
@@ -213,6 +248,11 @@ pub fn build_stack_for_mesh(
         let ranges: Vec<(f64, f64)> = recipe.edits.iter().map(|e| e.range()).collect();
         crate::budget::fixed_runs(&edited, &ranges)
     };
+    let fixed = with_forced_tops(
+        fixed,
+        &recipe.flat_targets(&surface),
+        recipe.params.limits.min,
+    );
     let errors = crate::report::ErrorSurface::new(mesh);
     let lattice = crate::budget::Lattice::from_z_step(recipe.z_step);
     Ok(match budget {
@@ -224,4 +264,31 @@ pub fn build_stack_for_mesh(
             crate::budget::budget_stack(&errors, &recipe.params, n, lattice, bound, &fixed)?
         }
     })
+}
+
+/// Merges forced tops (flat faces) into the edited runs, in order; a target
+/// inside an edited run, or nearer than `h_min` to one, is left to the run.
+fn with_forced_tops(
+    fixed: Vec<crate::budget::FixedRun>,
+    targets: &[f64],
+    h_min: f64,
+) -> Vec<crate::budget::FixedRun> {
+    use crate::budget::FixedRun;
+    let clear = |t: f64| {
+        fixed.iter().all(|r| {
+            let end = r.tops.last().copied().unwrap_or(r.bottom);
+            t < r.bottom - h_min + 1e-9 || t > end + h_min - 1e-9
+        })
+    };
+    let mut all: Vec<FixedRun> = targets
+        .iter()
+        .filter(|&&t| clear(t))
+        .map(|&t| FixedRun {
+            bottom: t,
+            tops: Vec::new(),
+        })
+        .chain(fixed.iter().cloned())
+        .collect();
+    all.sort_by(|a, b| a.bottom.total_cmp(&b.bottom));
+    all
 }

@@ -159,8 +159,23 @@ fn sweep(
             // Only facets starting below the run's end can meet its layers.
             let upto = facets.partition_point(|f| f.z_min < end);
             let run = tops.split_off(anchor);
-            let fitted = finish_at_top(run, end, &facets[..upto], &allowed[..upto], params);
-            tops.extend(fitted.tops);
+            let last_run = end >= height;
+            match finish_at_top(
+                run.clone(),
+                end,
+                &facets[..upto],
+                &allowed[..upto],
+                params,
+                last_run,
+            ) {
+                Some(fitted) => tops.extend(fitted.tops),
+                None => {
+                    // No run of printable layers that keeps the bound ends at
+                    // this flat: leave it inside a layer and sweep on.
+                    tops.extend(run);
+                    continue;
+                }
+            }
         }
         // The loop stops within 10 nm of the run's end; the run ends exactly there.
         if let Some(last) = tops.last_mut() {
@@ -194,7 +209,8 @@ fn finish_at_top(
     facets: &[Facet],
     allowed: &[f64],
     params: &SliceParams,
-) -> LayerStack {
+    spread: bool,
+) -> Option<LayerStack> {
     let HeightLimits {
         min: h_min,
         max: h_max,
@@ -230,11 +246,11 @@ fn finish_at_top(
     let z = *tops.last().expect("the first layer is always there");
     if ok(z, height) {
         tops.push(height);
-        return LayerStack::from_tops(tops);
+        return Some(LayerStack::from_tops(tops));
     }
     if tops.len() >= 2 && ok(tops[tops.len() - 2], height) {
         *tops.last_mut().unwrap() = height;
-        return LayerStack::from_tops(tops);
+        return Some(LayerStack::from_tops(tops));
     }
     let steps_at_top = |tops: &mut Vec<f64>, p: f64, m: usize| {
         tops.push(p);
@@ -246,7 +262,7 @@ fn finish_at_top(
         if p >= z {
             if p - z >= h_min - TOUCH_EPS && ok(z, p) {
                 steps_at_top(&mut tops, p, m);
-                return LayerStack::from_tops(tops);
+                return Some(LayerStack::from_tops(tops));
             }
             continue;
         }
@@ -258,11 +274,14 @@ fn finish_at_top(
         if p - tops[j - 1] >= h_min - TOUCH_EPS {
             tops.truncate(j);
             steps_at_top(&mut tops, p, m);
-            return LayerStack::from_tops(tops);
+            return Some(LayerStack::from_tops(tops));
         }
     }
     if let Some(t) = lattice_tail(&tops, height, facets, allowed, params) {
-        return LayerStack::from_tops(t);
+        return Some(LayerStack::from_tops(t));
+    }
+    if !spread {
+        return None;
     }
     // Spread over the last k layers, as many layers as fit at ≥ h_min (the
     // thinnest spread exceeds the pinned bound least).
@@ -276,7 +295,7 @@ fn finish_at_top(
     let h = span / m as f64;
     tops.extend((1..m).map(|i| base + h * i as f64));
     tops.push(height);
-    LayerStack::from_tops(tops)
+    Some(LayerStack::from_tops(tops))
 }
 
 /// Finds the fewest layers from one of the last old tops (below the layers

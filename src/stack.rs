@@ -132,3 +132,30 @@ pub fn violations(
     }
     v
 }
+
+/// Layers above the first outside the printer's height limits.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LimitBreaks {
+    /// Layers thinner than `h_min`.
+    pub below: usize,
+    /// Layers thicker than `h_max`.
+    pub above: usize,
+    /// The largest distance from a layer height to the limits, mm.
+    pub worst: f64,
+}
+
+/// Counts the layers (first layer exempt) outside `limits` by more than the
+/// touch tolerance ([`TOUCH_EPS`]).
+pub fn limit_breaks(stack: &LayerStack, limits: &HeightLimits) -> LimitBreaks {
+    let mut out = LimitBreaks::default();
+    for h in stack.heights().into_iter().skip(1) {
+        if h < limits.min - TOUCH_EPS {
+            out.below += 1;
+            out.worst = out.worst.max(limits.min - h);
+        } else if h > limits.max + TOUCH_EPS {
+            out.above += 1;
+            out.worst = out.worst.max(h - limits.max);
+        }
+    }
+    out
+}

@@ -160,12 +160,21 @@ fn report_on_real_meshes() {
         let mesh = varilayer::read_mesh(&path).unwrap();
         let paper = report_json::<&str>(&path, &[]);
         let n = f(&paper, &["stack", "layers"]) as usize;
+        // The command's stack is the paper's sweep with a top at every flat face.
+        let surface = Surface::new(&mesh);
+        let targets = varilayer::flats::flat_targets(
+            &varilayer::flats::find_flats(&surface),
+            &PARAMS,
+            surface.height,
+            None,
+        );
         assert_eq!(
             n,
-            adaptive_stack(
-                &Surface::new(&mesh),
+            varilayer::adaptive_stack_through(
+                &surface,
                 &Metric::Volumetric { quality: 0.5 },
-                &PARAMS
+                &PARAMS,
+                &targets
             )
             .len()
         );

@@ -28,6 +28,7 @@ fn recipe(smoothing: f64, keep_bound: bool, z_step: Option<f64>, edits: Vec<Edit
         z_step,
         edits,
         budget: None,
+        match_flats: true,
     }
 }
 

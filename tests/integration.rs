@@ -8,5 +8,6 @@ mod budget;
 mod core;
 mod cura;
 mod curve;
+mod flats;
 mod gcode;
 mod threemf;

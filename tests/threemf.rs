@@ -1042,11 +1042,13 @@ fn stored_recipes_are_honoured_by_later_runs() {
     );
     // The project's mesh sits on the bed (translated, f32 again), so the
     // ratios may differ in the last printed digit.
-    for key in ["layers", "violations", "mean_error", "mean_height"] {
+    for key in ["layers", "violations", "mean_height"] {
         assert_eq!(rep["stack"][key], rep_stl["stack"][key], "{key}");
     }
-    let ratio = |r: &serde_json::Value| r["stack"]["worst_ratio"].as_f64().unwrap();
-    assert!((ratio(&rep) - ratio(&rep_stl)).abs() < 1e-5);
+    for key in ["worst_ratio", "mean_error"] {
+        let x = |r: &serde_json::Value| r["stack"][key].as_f64().unwrap();
+        assert!((x(&rep) - x(&rep_stl)).abs() < 1e-5, "{key}");
+    }
 
     // Options given override the stored ones; --reset starts over.
     let over = dir.path().join("over.3mf");

@@ -12,7 +12,7 @@ use varilayer::{
     write_project_with, LayerStack, ObjectProfile, SlicerModel, SlicerTarget, WriteOptions,
 };
 
-use super::stack_args::{stack, StackArgs, Stored};
+use super::stack_args::{stack, warn_about, StackArgs, Stored};
 
 /// Which slicer's profile file to write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -152,6 +152,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         let params = recipe.params;
         let stack = stack(&obj.mesh, &recipe)
             .with_context(|| format!("{}: computing the stack", context()))?;
+        warn_about(&context(), &obj.mesh, &stack, &recipe);
         let points = profile_from_stack(&stack);
         for w in slicer_warnings(&project, obj, &stack) {
             eprintln!("varilayer: warning: {w}");

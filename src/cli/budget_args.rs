@@ -77,6 +77,7 @@ mod tests {
             z_step: Some(0.05),
             edits: Vec::new(),
             budget: Some(budget),
+            match_flats: true,
         }
     }
 

@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::ValueEnum;
 use varilayer::numbers::fixed;
 
-use super::stack_args::{load_model, stack, stored, StackArgs};
+use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
 
 /// Output format of `layers`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -39,6 +39,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let recipe = a.stack.recipe(&model.mesh, stored(&model))?;
     let stack = stack(&model.mesh, &recipe)
         .with_context(|| format!("{}: computing the stack", a.model.display()))?;
+    warn_about(&a.model.display().to_string(), &model.mesh, &stack, &recipe);
     let heights = stack.heights();
     let (lo, hi) = stack.min_max_height();
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());

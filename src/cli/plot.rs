@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use varilayer::{build, build_stack_for_mesh, plot_svg, silhouette, PlotInput, Surface};
 
-use super::stack_args::{load_model, stored, StackArgs};
+use super::stack_args::{load_model, stored, warn_about, StackArgs};
 
 /// Arguments of `plot`.
 #[derive(Debug, clap::Args)]
@@ -40,6 +40,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         b.stack = build_stack_for_mesh(mesh, &recipe).with_context(context)?;
         b.curve = varilayer::HeightCurve::from_stack(&b.stack).with_context(context)?;
     }
+    warn_about(&a.model.display().to_string(), mesh, &b.stack, &recipe);
     let sil = silhouette(mesh, a.silhouette_samples);
     let name = a
         .model

@@ -12,7 +12,7 @@ use serde_json::{json, Value};
 use varilayer::numbers::fixed;
 use varilayer::{stack_report, ErrorSurface, LayerStack, StackFigures, StackReport, Surface};
 
-use super::stack_args::{load_model, stack, stored, StackArgs};
+use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
 
 /// Output format of `report`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -53,16 +53,35 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     } else if a.from_profile {
         profile_stack(&a.input, &params)?
     } else {
-        stack(mesh, &recipe)
-            .with_context(|| format!("{}: computing the stack", a.input.display()))?
+        let s = stack(mesh, &recipe)
+            .with_context(|| format!("{}: computing the stack", a.input.display()))?;
+        warn_about(&a.input.display().to_string(), mesh, &s, &recipe);
+        s
     };
     let errors = ErrorSurface::new(mesh);
     let surface = Surface::new(mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
+    let flats = varilayer::flats::flat_figures(
+        &varilayer::flats::find_flats(&surface),
+        &stack,
+        recipe.z_step,
+    );
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     match a.format {
-        Format::Table => write_table(&mut out, &report)?,
-        Format::Json => writeln!(out, "{}", to_json(&report))?,
+        Format::Table => {
+            write_table(&mut out, &report)?;
+            writeln!(out, "{}", flats_line(&flats, recipe.z_step))?;
+        }
+        Format::Json => {
+            let mut v = to_json(&report);
+            v["flats"] = json!({
+                "found": flats.flats,
+                "matched": flats.matched,
+                "worst_distance": round(flats.worst_distance),
+                "z_step": recipe.z_step.map(round),
+            });
+            writeln!(out, "{v}")?;
+        }
     }
     out.flush()?;
     Ok(ExitCode::SUCCESS)
@@ -145,6 +164,23 @@ fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
         fixed(r.object_height, 4),
         fixed(r.surface_area, 2),
         metric_name(&r.metric)
+    )
+}
+
+/// `flat faces: 3 inside the object, 3 on a layer top, worst distance 0.0000 mm`.
+fn flats_line(f: &varilayer::flats::FlatFigures, z_step: Option<f64>) -> String {
+    let at = match z_step {
+        Some(s) => format!(
+            " (at the nearest {} mm Z step the printer can reach)",
+            varilayer::numbers::trimmed(s, 6)
+        ),
+        None => String::new(),
+    };
+    format!(
+        "flat faces: {} inside the object, {} on a layer top{at}, worst distance from a flat to a top {} mm",
+        f.flats,
+        f.matched,
+        fixed(f.worst_distance, 4)
     )
 }
 

@@ -4,6 +4,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use varilayer::numbers::fixed;
 use varilayer::{
     build_stack_for_mesh, read_edits_file, Budget, Edit, HeightLimits, LayerStack, Mesh, Metric,
     ModelFile, Recipe, SliceParams,
@@ -30,7 +31,7 @@ pub struct StackArgs {
     /// Error metric [default: volumetric].
     #[arg(long, value_enum)]
     pub metric: Option<MetricName>,
-    /// Quality Q for the volumetric metric: 0 = finest (every layer at --min-height), 1 = coarsest (every layer at --max-height where the object's height allows). Slic3r 1.3's "quality 75 %" is Q = 0.25. [default: 0.5]
+    /// Quality Q for the volumetric metric: 0 = finest, 1 = coarsest (every layer at --max-height where the object's height allows). At Q = 0 every layer is --min-height and the bound holds on vertical walls only: a sloped facet asks for less than any printable layer, and a warning says so. Slic3r 1.3's "quality 75 %" is Q = 0.25. [default: 0.5]
     #[arg(long, short = 'q')]
     pub quality: Option<f64>,
     /// Largest cusp height C_max in mm (implies --metric cusp).
@@ -71,6 +72,9 @@ pub struct StackArgs {
     /// Printer Z steps per mm (the Z step is 1/N mm).
     #[arg(long, value_name = "N")]
     pub z_steps_per_mm: Option<f64>,
+    /// Let flat faces fall inside layers: by default every horizontal face inside the object (a ledge, a floor, an overhang's underside) gets a layer top at its height, rounded to --z-step when one is given.
+    #[arg(long)]
+    pub no_match_flats: bool,
     /// Ignore the recipe stored in the project (its edits, options and budget) and start from these options alone.
     #[arg(long)]
     pub reset: bool,
@@ -242,6 +246,7 @@ impl StackArgs {
             z_step,
             edits,
             budget,
+            match_flats: !self.no_match_flats && old.is_none_or(|r| r.match_flats),
         })
     }
 
@@ -277,5 +282,53 @@ pub fn stored(m: &ModelFile) -> Stored<'_> {
         recipe: m.recipe.as_ref(),
         printer: m.settings.as_ref().and_then(|s| s.slice_params()),
         z_step: m.settings.as_ref().and_then(|s| s.z_step()),
+    }
+}
+
+/// Prints a one-line warning for each thing a stack could not keep: layers
+/// outside the printer's limits (only where the object's height leaves no
+/// other way), and the metric's bound where the recipe is meant to keep it.
+pub fn warn_about(label: &str, mesh: &Mesh, stack: &LayerStack, recipe: &Recipe) {
+    let limits = recipe.params.limits;
+    let b = varilayer::limit_breaks(stack, &limits);
+    if b.below + b.above > 0 {
+        eprintln!(
+            "varilayer: warning: {label}: {} layer(s) outside {}..{} mm ({} thinner, {} thicker, by up to {} mm): no stack of printable layers ends at the object's height {} mm",
+            b.below + b.above,
+            fixed(limits.min, 4),
+            fixed(limits.max, 4),
+            b.below,
+            b.above,
+            fixed(b.worst, 6),
+            fixed(stack.top(), 4)
+        );
+    }
+    let Some(metric) = recipe.metric else {
+        return;
+    };
+    let keeps = recipe.keep_bound
+        || recipe.budget == Some(Budget::FewestLayers)
+        || (recipe.smoothing == 0.0
+            && recipe.edits.is_empty()
+            && recipe.z_step.is_none()
+            && recipe.budget.is_none());
+    if !keeps {
+        return;
+    }
+    let surface = varilayer::Surface::new(mesh);
+    let v = varilayer::violations(&surface, stack, &metric, &limits);
+    if v.pairs > 0 {
+        let why = match metric {
+            Metric::Volumetric { quality: 0.0 } => {
+                " (at Q 0 only vertical walls allow a --min-height layer; every sloped facet asks for less)"
+            }
+            _ => "",
+        };
+        eprintln!(
+            "varilayer: warning: {label}: {} facet-layer pairs exceed the metric's bound (worst {}×): no layer of at least {} mm meets it there{why}",
+            v.pairs,
+            fixed(v.worst_ratio, 4),
+            fixed(limits.min, 4)
+        );
     }
 }
