@@ -82,6 +82,7 @@ pub use report::{
 
 // 3MF projects (issue 3): read slicer projects, write layer-height profiles.
 mod threemf;
+pub use threemf::{check_orca_profile, OrcaChecked, OrcaObject, OrcaRuleError};
 pub use threemf::{
     format_profile_text, load_model, parse_model, parse_profile_text, profile_from_stack,
     read_project, read_project_with, slicer_layers, slicer_warnings, write_new_project_from_mesh,

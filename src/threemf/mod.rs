@@ -19,6 +19,7 @@
 //! over printed parts only (modifiers and negative volumes excluded).
 
 mod model;
+mod orca_rules;
 mod package;
 mod profile;
 mod settings;
@@ -35,6 +36,7 @@ use crate::numbers::{fixed, trimmed};
 use crate::{LayerStack, Mesh, Recipe, SliceParams};
 
 pub use model::{parse_model, Content, ModelParseError, ModelPart};
+pub use orca_rules::{check_orca_profile, OrcaChecked, OrcaObject, OrcaRuleError};
 pub use package::{EntryInfo, Limits, Package};
 pub use profile::{
     format_profile_text, parse_profile_text, profile_from_stack, slicer_layers, ProfileLine,
@@ -151,6 +153,19 @@ pub enum ThreeMfError {
         path: PathBuf,
         /// What was found and what to do.
         message: String,
+    },
+    /// A profile breaks a rule of the slicer that would read it, which would
+    /// drop it without a word; nothing was written.
+    #[error("{path}: object {index} ({name}): {rule}")]
+    SlicerRule {
+        /// The project.
+        path: PathBuf,
+        /// The object's 1-based slicer index.
+        index: usize,
+        /// The object's name.
+        name: String,
+        /// The rule and what to do.
+        rule: OrcaRuleError,
     },
     /// The output could not be written (the input is untouched).
     #[error("{path}: cannot write: {detail}")]
@@ -274,6 +289,18 @@ pub struct Project {
 }
 
 impl Project {
+    /// What BambuStudio/OrcaSlicer check a profile of this object against.
+    pub fn orca_object(&self, object: &ProjectObject) -> OrcaObject {
+        OrcaObject {
+            height: object.height,
+            limits: self.slicer_limits(),
+            raft: self
+                .settings
+                .floats("raft_layers")
+                .is_some_and(|r| r.iter().any(|&n| n > 0.0)),
+        }
+    }
+
     /// The profile file varilayer writes by default for this project.
     pub fn default_target(&self) -> SlicerTarget {
         self.slicer.default_target()

@@ -27,6 +27,7 @@ pub fn write_project_with(
     target: SlicerTarget,
     opts: WriteOptions,
 ) -> Result<(), ThreeMfError> {
+    let orca_points = orca_checked(input, profiles, target)?;
     let mut pkg = Package::open(input)?;
     let mut replace = Vec::new();
     for &entry in target.entries() {
@@ -48,11 +49,15 @@ pub fn write_project_with(
             },
             None => Vec::new(),
         };
-        for p in profiles {
+        for (k, p) in profiles.iter().enumerate() {
             lines.retain(|l| l.object_id != p.index);
+            let points = match (&orca_points, entry == ORCA_PROFILE) {
+                (Some(checked), true) => checked[k].clone(),
+                _ => p.points.clone(),
+            };
             lines.push(ProfileLine {
                 object_id: p.index,
-                points: p.points.clone(),
+                points,
             });
         }
         replace.push((entry.to_string(), format_profile_text(&lines).into_bytes()));
@@ -79,6 +84,50 @@ pub fn write_project_with(
         replace.push((VARILAYER_META.to_string(), json.into_bytes()));
     }
     pkg.write_with(output, &replace, &[])
+}
+
+/// For an Orca/Bambu target: each profile checked against the engine's rules
+/// ([`check_orca_profile`]), fixes reported on stderr; the first rule that
+/// cannot be fixed is an error, before anything is written.
+fn orca_checked(
+    input: &Path,
+    profiles: &[ObjectProfile],
+    target: SlicerTarget,
+) -> Result<Option<Vec<Vec<(f64, f64)>>>, ThreeMfError> {
+    if !target.entries().contains(&ORCA_PROFILE) || profiles.is_empty() {
+        return Ok(None);
+    }
+    let project = read_project(input)?;
+    let mut out = Vec::with_capacity(profiles.len());
+    for p in profiles {
+        let Some(object) = project.objects.iter().find(|o| o.index == p.index) else {
+            return Err(ThreeMfError::Objects {
+                path: input.to_path_buf(),
+                message: format!(
+                    "a profile for object {} but the project has {} objects; BambuStudio/OrcaSlicer would ignore it",
+                    p.index,
+                    project.objects.len()
+                ),
+            });
+        };
+        let checked =
+            check_orca_profile(&p.points, &project.orca_object(object)).map_err(|rule| {
+                ThreeMfError::SlicerRule {
+                    path: input.to_path_buf(),
+                    index: object.index,
+                    name: object.name.clone(),
+                    rule,
+                }
+            })?;
+        for f in &checked.fixes {
+            eprintln!(
+                "varilayer: warning: object {} ({}): {f}",
+                object.index, object.name
+            );
+        }
+        out.push(checked.points);
+    }
+    Ok(Some(out))
 }
 
 /// Warnings where the slicer would silently not reproduce the stack: a
