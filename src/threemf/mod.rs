@@ -165,7 +165,7 @@ pub enum ThreeMfError {
         /// The object's name.
         name: String,
         /// The rule and what to do.
-        rule: OrcaRuleError,
+        rule: Box<OrcaRuleError>,
     },
     /// The output could not be written (the input is untouched).
     #[error("{path}: cannot write: {detail}")]
