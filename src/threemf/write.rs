@@ -116,7 +116,7 @@ fn orca_checked(
                     path: input.to_path_buf(),
                     index: object.index,
                     name: object.name.clone(),
-                    rule,
+                    rule: Box::new(rule),
                 }
             })?;
         for f in &checked.fixes {
