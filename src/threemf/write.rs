@@ -86,6 +86,9 @@ pub fn write_project_with(
     pkg.write_with(output, &replace, &[])
 }
 
+/// Profile points, `(z, h)`.
+type Points = Vec<(f64, f64)>;
+
 /// For an Orca/Bambu target: each profile checked against the engine's rules
 /// ([`check_orca_profile`]), fixes reported on stderr; the first rule that
 /// cannot be fixed is an error, before anything is written.
@@ -93,7 +96,7 @@ fn orca_checked(
     input: &Path,
     profiles: &[ObjectProfile],
     target: SlicerTarget,
-) -> Result<Option<Vec<Vec<(f64, f64)>>>, ThreeMfError> {
+) -> Result<Option<Vec<Points>>, ThreeMfError> {
     if !target.entries().contains(&ORCA_PROFILE) || profiles.is_empty() {
         return Ok(None);
     }
