@@ -149,10 +149,10 @@ fn on_lattice(z: f64, step: f64, origin: f64) -> bool {
 }
 
 #[derive(Debug, Default)]
-struct Checked {
-    extruding: usize,
+pub(crate) struct Checked {
+    pub(crate) extruding: usize,
     retractions: usize,
-    layers: usize,
+    pub(crate) layers: usize,
     e_old: f64,
     e_new: f64,
 }
@@ -160,7 +160,7 @@ struct Checked {
 /// Checks every invariant of issue 5 between `old` and `new`.
 /// `continuous`: spiral-vase G-code, whose Z rises within layers (only the
 /// order and the bounded shift are checked for Z).
-fn check(old: &str, new: &str, step: f64, origin: f64, continuous: bool) -> Checked {
+pub(crate) fn check(old: &str, new: &str, step: f64, origin: f64, continuous: bool) -> Checked {
     let (ol, nl): (Vec<&str>, Vec<&str>) = (old.lines().collect(), new.lines().collect());
     assert_eq!(ol.len(), nl.len(), "same number of lines");
     let (mut a, mut b) = (Side::default(), Side::default());

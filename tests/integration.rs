@@ -3,6 +3,7 @@
 
 mod util;
 
+mod bambu;
 mod bgcode;
 mod budget;
 mod core;

@@ -65,3 +65,48 @@ pub fn tempdir() -> tempfile::TempDir {
 #[path = "benchy_mesh.rs"]
 mod benchy_mesh;
 pub use benchy_mesh::*;
+
+/// BambuStudio's slicing engine: the client `../shared/tools/bambu-engine/slice_layers.py`
+/// run by Debian's `/usr/bin/python3`, checked once by importing the engine
+/// (its runtime libraries must be installed). `None` with a printed reason when
+/// it is absent or does not import; panics under `VARILAYER_REQUIRE_SLICERS=1`.
+pub fn bambu_engine() -> Option<PathBuf> {
+    static FOUND: std::sync::OnceLock<Result<PathBuf, String>> = std::sync::OnceLock::new();
+    let found = FOUND.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tools/bambu-engine");
+        let script = dir.join("slice_layers.py");
+        let python = Path::new("/usr/bin/python3");
+        if !script.is_file() || !python.is_file() {
+            return Err(format!(
+                "{} or {} is absent",
+                script.display(),
+                python.display()
+            ));
+        }
+        let out = Command::new(python)
+            .arg("-c")
+            .arg("import sys; sys.path.insert(0, sys.argv[1]); from nommo_slicer import _nommo_native")
+            .arg(&dir)
+            .output()
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        if !out.status.success() {
+            let err = String::from_utf8_lossy(&out.stderr);
+            return Err(format!(
+                "the engine does not import (runtime packages missing? see {}/README.md): {}",
+                dir.display(),
+                err.lines().last().unwrap_or("")
+            ));
+        }
+        Ok(script)
+    });
+    match found {
+        Ok(p) => Some(p.clone()),
+        Err(why) => {
+            if std::env::var("VARILAYER_REQUIRE_SLICERS").as_deref() == Ok("1") {
+                panic!("BambuStudio's engine is required (VARILAYER_REQUIRE_SLICERS=1): {why}");
+            }
+            eprintln!("skipping: BambuStudio's engine: {why}");
+            None
+        }
+    }
+}

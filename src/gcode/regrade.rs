@@ -532,7 +532,15 @@ impl<'p> Rewriter<'p> {
             }
         } else if let Some((z, s, e, sp)) = z_tag(b, lexed) {
             if let Some((old, new)) = region.and_then(|r| r.top) {
-                self.edit(s, e, z, z + new - old, sp, self.plan.zdec);
+                // BambuStudio states the top with 6 decimals but moves with 3
+                // (`; Z_HEIGHT: 0.351849`, `G1 Z.352`): the tag is that top,
+                // so it goes to the new top, on the lattice.
+                let to = if (z - old).abs() <= BOTTOM_SNAP {
+                    new
+                } else {
+                    z + new - old
+                };
+                self.edit(s, e, z, to, sp, self.plan.zdec);
             }
         } else if let Some(w) = wipe_tag(b, lexed) {
             self.in_wipe = w;
