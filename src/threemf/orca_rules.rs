@@ -219,6 +219,15 @@ mod tests {
     }
 
     #[test]
+    fn a_first_layer_outside_the_limits_is_refused() {
+        let mut o = bambu(10.0);
+        o.limits.as_mut().unwrap().first_layer = 0.3;
+        let e =
+            check_orca_profile(&[(0.0, 0.3), (0.3, 0.3), (0.3, 0.2), (10.0, 0.2)], &o).unwrap_err();
+        assert!(matches!(e, OrcaRuleError::FirstOutsideLimits { .. }), "{e}");
+    }
+
+    #[test]
     fn raft_exempts_the_first_height() {
         let o = OrcaObject {
             raft: true,
