@@ -145,7 +145,7 @@ pub fn check_orca_profile(
             p.1 = p.1.clamp(l.min, l.max);
         }
         fixes.push(format!(
-            "{} profile heights ({}..{} mm) clamped to the project's min/max layer height {}..{} mm (BambuStudio/OrcaSlicer drop a profile with a height outside them); the slicer's layers differ from the stack there",
+            "the heights of {} profile points ({}..{} mm) clamped to the project's min/max layer height {}..{} mm (BambuStudio/OrcaSlicer drop a profile with a height outside them); the slicer's layers differ from the stack there",
             bad.len(),
             trimmed(lo, 4),
             trimmed(hi, 4),
