@@ -191,8 +191,7 @@ fn batch_over_every_shared_3mf_and_gcode_with_damaged_files() {
     assert!(!warnings.is_empty());
     for w in warnings {
         assert!(
-            ok.keys()
-                .any(|p| w.starts_with(&format!("varilayer: {}: ", p.display()))),
+            ok.keys().any(|p| w.contains(&p.display().to_string())),
             "{w}"
         );
     }

@@ -152,7 +152,7 @@ fn on_lattice(z: f64, step: f64, origin: f64) -> bool {
 pub(crate) struct Checked {
     pub(crate) extruding: usize,
     retractions: usize,
-    layers: usize,
+    pub(crate) layers: usize,
     e_old: f64,
     e_new: f64,
 }

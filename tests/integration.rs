@@ -3,12 +3,14 @@
 
 mod util;
 
+mod bambu;
 mod batch;
 mod bgcode;
 mod budget;
 mod core;
 mod cura;
 mod curve;
+mod flats;
 mod gcode;
 mod octoprint;
 mod threemf;

@@ -13,7 +13,7 @@ use varilayer::numbers::fixed;
 use varilayer::{stack_report, ErrorSurface, LayerStack, StackFigures, StackReport, Surface};
 
 use super::batch::{Batch, BatchArgs, Sink};
-use super::stack_args::{load_mesh, StackArgs};
+use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
 
 /// Output format of `report`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -27,7 +27,7 @@ pub enum Format {
 /// Arguments of `report`.
 #[derive(Clone, Debug, clap::Args)]
 pub struct Args {
-    /// The models: STL (binary or ASCII), OBJ, or 3MF projects with one object; folders are searched for .stl, .obj and .3mf.
+    /// The models: STL (binary or ASCII), OBJ, or 3MF projects with one object (its stored recipe and printer settings apply); folders are searched for .stl, .obj and .3mf.
     #[arg(required = true, value_name = "INPUT")]
     pub inputs: Vec<PathBuf>,
     /// The file this run works on (set per file from `inputs`).
@@ -72,28 +72,46 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
 
 /// Runs `report` on one file.
 fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
-    let mesh = load_mesh(&a.input)?;
-    let params = a.stack.params(None)?;
-    let metric = a.stack.metric()?;
+    let model = load_model(&a.input)?;
+    let mesh = &model.mesh;
+    let recipe = a.stack.recipe(mesh, stored(&model))?;
+    let params = recipe.params;
+    let metric = a.stack.bound_metric(&recipe)?;
     let stack = if let Some(g) = &a.gcode {
         gcode_stack(g)?
     } else if a.from_profile {
         profile_stack(&a.input, &params)?
     } else {
-        a.stack
-            .stack(&mesh, &params)
-            .with_context(|| format!("{}: computing the stack", a.input.display()))?
+        let s = stack(mesh, &recipe)
+            .with_context(|| format!("{}: computing the stack", a.input.display()))?;
+        warn_about(&a.input.display().to_string(), mesh, &s, &recipe);
+        s
     };
-    let errors = ErrorSurface::new(&mesh);
-    let surface = Surface::new(&mesh);
+    let errors = ErrorSurface::new(mesh);
+    let surface = Surface::new(mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
+    let flats = varilayer::flats::flat_figures(
+        &varilayer::flats::find_flats(&surface),
+        &stack,
+        recipe.z_step,
+    );
     match a.format {
         Format::Table => {
             let mut out = std::io::BufWriter::new(sink.stdout());
             write_table(&mut out, &report)?;
+            writeln!(out, "{}", flats_line(&flats, recipe.z_step))?;
             out.flush()?;
         }
-        Format::Json => sink.json(to_json(&report))?,
+        Format::Json => {
+            let mut v = to_json(&report);
+            v["flats"] = json!({
+                "found": flats.flats,
+                "matched": flats.matched,
+                "worst_distance": round(flats.worst_distance),
+                "z_step": recipe.z_step.map(round),
+            });
+            sink.json(v)?;
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -175,6 +193,23 @@ fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
         fixed(r.object_height, 4),
         fixed(r.surface_area, 2),
         metric_name(&r.metric)
+    )
+}
+
+/// `flat faces: 3 inside the object, 3 on a layer top, worst distance 0.0000 mm`.
+fn flats_line(f: &varilayer::flats::FlatFigures, z_step: Option<f64>) -> String {
+    let at = match z_step {
+        Some(s) => format!(
+            " (at the nearest {} mm Z step the printer can reach)",
+            varilayer::numbers::trimmed(s, 6)
+        ),
+        None => String::new(),
+    };
+    format!(
+        "flat faces: {} inside the object, {} on a layer top{at}, worst distance from a flat to a top {} mm",
+        f.flats,
+        f.matched,
+        fixed(f.worst_distance, 4)
     )
 }
 
