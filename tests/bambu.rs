@@ -170,9 +170,12 @@ fn varilayer_tops(project: &Path, args: &[String]) -> Vec<f64> {
         .unwrap()
         .slicer_limits()
         .expect("the client's projects carry settings");
+    // --reset: a project `apply` wrote carries the recipe, which `layers`
+    // would start from and add these options to again.
     let o = run(bin()
         .arg("layers")
         .arg(project)
+        .arg("--reset")
         .args(args)
         .args(["--min-height", &l.min.to_string()])
         .args(["--max-height", &l.max.to_string()])

@@ -970,11 +970,7 @@ fn stored_recipes_are_honoured_by_later_runs() {
     );
     // One run with both edits.
     let once = dir.path().join("once.3mf");
-    let o = run(&[
-        "apply",
-        p(&stl),
-        "-o",
-        p(&once),
+    let both = [
         "--quality",
         "0.4",
         "--z-step",
@@ -983,7 +979,8 @@ fn stored_recipes_are_honoured_by_later_runs() {
         edit_a,
         "--edit",
         edit_b,
-    ]);
+    ];
+    let o = run(&[&["apply", p(&stl), "-o", p(&once)][..], &both].concat());
     assert!(o.status.success(), "{}", stderr(&o));
 
     let recipe = |path: &Path| {
@@ -1011,35 +1008,11 @@ fn stored_recipes_are_honoured_by_later_runs() {
         assert!(o.status.success(), "{}", stderr(&o));
         stdout(&o)
     };
-    let from_stl = layers(
-        &stl,
-        &[
-            "--quality",
-            "0.4",
-            "--z-step",
-            "0.04",
-            "--edit",
-            edit_a,
-            "--edit",
-            edit_b,
-        ],
-    );
+    let from_stl = layers(&stl, &both);
     assert_eq!(layers(&twice, &[]), from_stl);
     assert_ne!(layers(&twice, &["--reset"]), from_stl);
     let rep = crate::util::report_json(&twice, &[] as &[&str]);
-    let rep_stl = crate::util::report_json(
-        &stl,
-        &[
-            "--quality",
-            "0.4",
-            "--z-step",
-            "0.04",
-            "--edit",
-            edit_a,
-            "--edit",
-            edit_b,
-        ],
-    );
+    let rep_stl = crate::util::report_json(&stl, &both);
     // The project's mesh sits on the bed (translated, f32 again), so the
     // ratios may differ in the last printed digit.
     for key in ["layers", "violations", "mean_height"] {
