@@ -48,7 +48,9 @@ pub use mesh::{
 };
 pub use metric::{volumetric_delta, volumetric_error, HeightLimits, Metric, C_R, P_R};
 pub use slicing::{adaptive_stack, adaptive_stack_through, uniform_stack, SliceParams};
-pub use stack::{allowed_height, violations, LayerStack, Violations, TOUCH_EPS};
+pub use stack::{
+    allowed_height, limit_breaks, violations, LayerStack, LimitBreaks, Violations, TOUCH_EPS,
+};
 pub use surface::{Facet, Surface};
 
 // Flat faces and the layer tops that reproduce them.
@@ -89,6 +91,7 @@ pub mod editor;
 
 // 3MF projects (issue 3): read slicer projects, write layer-height profiles.
 mod threemf;
+pub use threemf::{check_orca_profile, OrcaChecked, OrcaObject, OrcaRuleError};
 pub use threemf::{
     format_profile_text, load_model, load_model_file, parse_model, parse_profile_text,
     profile_from_stack, read_project, read_project_with, slicer_layers, slicer_warnings,

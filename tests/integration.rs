@@ -3,11 +3,15 @@
 
 mod util;
 
+mod bambu;
+mod batch;
 mod bgcode;
 mod budget;
 mod core;
 mod cura;
 mod curve;
 mod editor;
+mod flats;
 mod gcode;
+mod octoprint;
 mod threemf;

@@ -1,4 +1,4 @@
-//! `varilayer report INPUT`: layer count, heights, bound violations and the
+//! `varilayer report INPUT…`: layer count, heights, bound violations and the
 //! exact mean volumetric error of a stack, next to the uniform stack with the
 //! same layer count.
 
@@ -12,7 +12,8 @@ use serde_json::{json, Value};
 use varilayer::numbers::fixed;
 use varilayer::{stack_report, ErrorSurface, LayerStack, StackFigures, StackReport, Surface};
 
-use super::stack_args::{load_model, stack, stored, StackArgs};
+use super::batch::{Batch, BatchArgs, Sink};
+use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
 
 /// Output format of `report`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -24,13 +25,19 @@ pub enum Format {
 }
 
 /// Arguments of `report`.
-#[derive(Debug, clap::Args)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct Args {
-    /// The model: STL (binary or ASCII), OBJ, or a 3MF project with one object (its stored recipe and printer settings apply).
+    /// The models: STL (binary or ASCII), OBJ, or 3MF projects with one object (its stored recipe and printer settings apply); folders are searched for .stl, .obj and .3mf.
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+    /// The file this run works on (set per file from `inputs`).
+    #[arg(skip)]
     pub input: PathBuf,
     #[command(flatten)]
+    pub batch: BatchArgs,
+    #[command(flatten)]
     pub stack: StackArgs,
-    /// Report the layers of this G-code file (text or binary) instead of a computed stack; its Z values must be in the model's frame (object on the bed, no raft, no z offset).
+    /// Report the layers of this G-code file (text or binary; one INPUT only) instead of a computed stack; its Z values must be in the model's frame (object on the bed, no raft, no z offset).
     #[arg(long, value_name = "FILE", conflicts_with = "from_profile")]
     pub gcode: Option<PathBuf>,
     /// Report the layers the slicer makes from the layer-height profile stored in the 3MF INPUT.
@@ -41,8 +48,30 @@ pub struct Args {
     pub format: Format,
 }
 
-/// Runs `report`.
+/// Runs `report` on every input.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if a.inputs.len() > 1 && a.gcode.is_some() {
+        anyhow::bail!(
+            "--gcode names the layers of one model, but {} inputs were given",
+            a.inputs.len()
+        );
+    }
+    let batch = Batch {
+        inputs: &a.inputs,
+        args: &a.batch,
+        extensions: &["stl", "obj", "3mf"],
+        json: a.format == Format::Json,
+        own_json: true,
+    };
+    batch.run(|path, _, sink| {
+        let mut one = a.clone();
+        one.input = path.to_path_buf();
+        run_one(one, sink).map(|_| ())
+    })
+}
+
+/// Runs `report` on one file.
+fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
     let model = load_model(&a.input)?;
     let mesh = &model.mesh;
     let recipe = a.stack.recipe(mesh, stored(&model))?;
@@ -53,18 +82,37 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     } else if a.from_profile {
         profile_stack(&a.input, &params)?
     } else {
-        stack(mesh, &recipe)
-            .with_context(|| format!("{}: computing the stack", a.input.display()))?
+        let s = stack(mesh, &recipe)
+            .with_context(|| format!("{}: computing the stack", a.input.display()))?;
+        warn_about(&a.input.display().to_string(), mesh, &s, &recipe);
+        s
     };
     let errors = ErrorSurface::new(mesh);
     let surface = Surface::new(mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
-    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let flats = varilayer::flats::flat_figures(
+        &varilayer::flats::find_flats(&surface),
+        &stack,
+        recipe.z_step,
+    );
     match a.format {
-        Format::Table => write_table(&mut out, &report)?,
-        Format::Json => writeln!(out, "{}", to_json(&report))?,
+        Format::Table => {
+            let mut out = std::io::BufWriter::new(sink.stdout());
+            write_table(&mut out, &report)?;
+            writeln!(out, "{}", flats_line(&flats, recipe.z_step))?;
+            out.flush()?;
+        }
+        Format::Json => {
+            let mut v = to_json(&report);
+            v["flats"] = json!({
+                "found": flats.flats,
+                "matched": flats.matched,
+                "worst_distance": round(flats.worst_distance),
+                "z_step": recipe.z_step.map(round),
+            });
+            sink.json(v)?;
+        }
     }
-    out.flush()?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -145,6 +193,23 @@ fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
         fixed(r.object_height, 4),
         fixed(r.surface_area, 2),
         metric_name(&r.metric)
+    )
+}
+
+/// `flat faces: 3 inside the object, 3 on a layer top, worst distance 0.0000 mm`.
+fn flats_line(f: &varilayer::flats::FlatFigures, z_step: Option<f64>) -> String {
+    let at = match z_step {
+        Some(s) => format!(
+            " (at the nearest {} mm Z step the printer can reach)",
+            varilayer::numbers::trimmed(s, 6)
+        ),
+        None => String::new(),
+    };
+    format!(
+        "flat faces: {} inside the object, {} on a layer top{at}, worst distance from a flat to a top {} mm",
+        f.flats,
+        f.matched,
+        fixed(f.worst_distance, 4)
     )
 }
 
