@@ -152,6 +152,7 @@ fn default_recipe(params: SliceParams, z_step: Option<f64>) -> Recipe {
         z_step,
         edits: Vec::new(),
         budget: None,
+        match_flats: true,
     }
 }
 

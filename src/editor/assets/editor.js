@@ -149,6 +149,8 @@
     $("smooth").value = r.smoothing;
     $("keep-bound").checked = !!r.keep_bound;
     $("keep-bound").disabled = r.uniform != null;
+    $("match-flats").checked = r.match_flats !== false;
+    $("match-flats").disabled = r.uniform != null;
     const b = r.budget && r.budget.layers;
     $("budget").checked = !!b;
     if (b) $("budget-n").value = b;
@@ -183,12 +185,13 @@
     r.z_step = z && z > 0 ? z : null;
     r.smoothing = num("smooth") || 0;
     r.keep_bound = !uniform && $("keep-bound").checked;
+    r.match_flats = $("match-flats").checked;
     r.budget = !uniform && $("budget").checked ? { layers: Math.round(num("budget-n") || 0) } : null;
     if (r.budget == null) delete r.budget;
   }
   function wireControls() {
     for (const id of ["start-adaptive", "start-uniform", "uniform", "metric", "cusp", "roughness",
-      "min", "max", "first", "zstep", "smooth", "keep-bound", "budget", "budget-n"]) {
+      "min", "max", "first", "zstep", "smooth", "keep-bound", "match-flats", "budget", "budget-n"]) {
       $(id).addEventListener("change", () => change(readControls));
     }
     const q = $("quality");
