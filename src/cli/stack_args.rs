@@ -54,7 +54,7 @@ pub struct StackArgs {
     pub uniform: Option<f64>,
     #[command(flatten)]
     pub budget: BudgetArgs,
-    /// Edit the height curve (repeatable, applied in order, after the project's stored edits): `quadratic:z=Z,r=R,h=H` (left-drag: pull heights within R of Z toward H with a quadratic falloff) or `linear:from=A,to=B,h=H` (right-drag: heights in [A, B) set to H); all in mm.
+    /// Edit the height curve (repeatable, applied in order, after the project's stored edits): `quadratic:z=Z,r=R,h=H` (left-drag: pull heights within R of Z toward H with a quadratic falloff) or `linear:from=A,to=B,h=H` (right-drag: heights in [A, B) set to H) or `gaussian:z=Z,sigma=S,h=H` (a Gaussian pull toward H, cut at 3 S); all in mm.
     #[arg(long = "edit", value_name = "EDIT", value_parser = parse_edit_arg)]
     pub edits: Vec<Edit>,
     /// JSON file of edits, applied before the --edit ones: `[{"kind":"quadratic","z":12.5,"r":3,"h":0.1}, {"kind":"linear","from":20,"to":25,"h":0.28}]`.
