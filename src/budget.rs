@@ -143,6 +143,14 @@ pub enum BudgetError {
         /// " while keeping the quality bound" when one is kept.
         bound: &'static str,
     },
+    /// The time limit is below the fastest stack.
+    #[error("no stack prints in {wanted:.0} s: the fastest one on the lattice takes {fastest:.0} s; allow more time")]
+    Time {
+        /// The limit, s.
+        wanted: f64,
+        /// The fastest stack's estimated time, s.
+        fastest: f64,
+    },
     /// A fixed run is out of order, outside the object or overlaps another.
     #[error("edited layers {index}: {what}; edited regions must lie above the first layer, below the object's top, and not overlap")]
     BadFixed {
@@ -750,6 +758,148 @@ pub fn greedy_lattice_stack(
     Ok(g.stack(&path))
 }
 
+/// The time of every allowed layer of a graph, in the order
+/// [`Graph::incoming`] yields them: the edge weights of the time budget.
+struct EdgeTimes {
+    /// `offsets[j]..offsets[j + 1]` index the layers ending at node `j`.
+    offsets: Vec<usize>,
+    times: Vec<f64>,
+}
+
+/// A path ranked by `α·cost + β·time`, ties to the lower cost.
+#[derive(Clone, Debug)]
+struct TimedPath {
+    path: Path,
+    time: f64,
+}
+
+impl Graph {
+    fn edge_times(&self, layer_time: &dyn Fn(f64, f64) -> f64) -> EdgeTimes {
+        let mut offsets = vec![0; self.nodes.len() + 1];
+        let mut times = Vec::new();
+        for j in 0..self.nodes.len() {
+            // Nodes 0 and 1 (the bed and the first layer's top) have no layers ending there.
+            if j >= 2 {
+                let pj = self.pos(j);
+                self.incoming(j, |i, _| times.push(layer_time(self.pos(i), pj)));
+            }
+            offsets[j + 1] = times.len();
+        }
+        EdgeTimes { offsets, times }
+    }
+
+    /// The best path under `α·cost + β·time` (ties to lower cost).
+    fn solve_timed(&self, et: &EdgeTimes, alpha: f64, beta: f64) -> Option<TimedPath> {
+        let n = self.nodes.len();
+        let mut prim = vec![f64::INFINITY; n];
+        let mut cost = vec![0.0; n];
+        let mut time = vec![0.0; n];
+        let mut prev = vec![u32::MAX; n];
+        prim[1] = 0.0;
+        for j in 2..n {
+            let (mut bp, mut bc, mut bt, mut bi) = (f64::INFINITY, f64::INFINITY, 0.0, usize::MAX);
+            let mut e = et.offsets[j];
+            self.incoming(j, |i, c| {
+                let t = et.times[e];
+                e += 1;
+                if prim[i] == f64::INFINITY {
+                    return;
+                }
+                let p = prim[i] + alpha * c + beta * t;
+                let total = cost[i] + c;
+                if p < bp || (p == bp && total < bc) {
+                    (bp, bc, bt, bi) = (p, total, time[i] + t, i);
+                }
+            });
+            if bi != usize::MAX {
+                prim[j] = bp;
+                cost[j] = bc;
+                time[j] = bt;
+                prev[j] = bi as u32;
+            }
+        }
+        let last = self.last();
+        if prim[last] == f64::INFINITY {
+            return None;
+        }
+        let mut nodes = vec![last];
+        while *nodes.last().unwrap() != 1 {
+            nodes.push(prev[*nodes.last().unwrap()] as usize);
+        }
+        nodes.reverse();
+        Some(TimedPath {
+            path: Path {
+                nodes,
+                cost: cost[last],
+            },
+            time: time[last],
+        })
+    }
+}
+
+/// Time-budget mode: the stack with the least mean volumetric error whose
+/// estimated print time is at most `seconds`, where `layer_time(bottom, top)`
+/// is a layer's time (the first layer's included; a time additive over layers,
+/// as [`crate::TimeProfile::layer_time`]). Same lattice, limits, bound and
+/// fixed runs as [`budget_stack`].
+///
+/// A multiplier λ on time makes the layer cost `error + λ·time`, still a
+/// shortest path; the search over λ (the Eisner–Severance iteration, as for
+/// the layer count) ends at the slowest stack within the limit among those
+/// optimal for some λ, i.e. on the lower convex hull of (time, error). A stack
+/// between two hull points may do a little better; the hull's step there is
+/// the most that can be missed.
+pub fn time_budget_stack(
+    surface: &ErrorSurface,
+    params: &SliceParams,
+    seconds: f64,
+    layer_time: &dyn Fn(f64, f64) -> f64,
+    lattice: Lattice,
+    keep_bound: Option<Metric>,
+    fixed: &[FixedRun],
+) -> Result<LayerStack, BudgetError> {
+    let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
+    let first = layer_time(0.0, g.pos(1));
+    if g.nodes.len() == 2 {
+        return Ok(LayerStack::from_tops(vec![g.pos(1)]));
+    }
+    let et = g.edge_times(layer_time);
+    let limit = seconds - first;
+    let mut p = g
+        .solve_timed(&et, 1.0, 0.0)
+        .ok_or_else(|| g.no_stack(lattice.step))?;
+    if p.time <= limit {
+        return Ok(g.stack(&p.path));
+    }
+    let mut q = g
+        .solve_timed(&et, 0.0, 1.0)
+        .ok_or_else(|| g.no_stack(lattice.step))?;
+    if q.time > limit * (1.0 + 1e-12) {
+        return Err(BudgetError::Time {
+            wanted: seconds,
+            fastest: q.time + first,
+        });
+    }
+    for _ in 0..200 {
+        let lambda = (q.path.cost - p.path.cost) / (p.time - q.time);
+        if !(lambda.is_finite() && lambda > 0.0) {
+            break;
+        }
+        let r = g.solve_timed(&et, 1.0, lambda).expect("feasible above");
+        let line = p.path.cost + lambda * p.time;
+        let value = r.path.cost + lambda * r.time;
+        if value >= line - 1e-12 * line.abs().max(1.0) {
+            break;
+        }
+        if r.time <= limit {
+            q = r;
+        } else {
+            p = r;
+        }
+    }
+    Ok(g.stack(&q.path))
+}
+
 /// The layer count of `--budget R`: `R` times the layer count of the uniform
 /// stack `uniform_layers`, rounded to the nearest integer (at least 1).
 pub fn budget_layer_count(ratio: f64, uniform_layers: usize) -> usize {
@@ -1066,6 +1216,63 @@ mod tests {
             let (eb, eu) = (es.mean_error(&b).unwrap(), es.mean_error(&u).unwrap());
             assert_eq!(b.len(), n);
             assert!(eb < eu, "n={n}: budget {eb} uniform {eu}");
+        }
+    }
+    /// A layer's time that grows with its section and shrinks with height,
+    /// like the print-time model's: a made-up but position-dependent cost.
+    fn toy_time(b: f64, t: f64) -> f64 {
+        let z = 0.5 * (b + t);
+        1.0 + (3.0 - z) * 2.0 + 0.5 / (t - b)
+    }
+
+    #[test]
+    fn time_budget_is_optimal_for_its_time() {
+        for mesh in meshes() {
+            let es = ErrorSurface::new(&mesh);
+            let all: Vec<(f64, f64)> = all_stacks(es.height, &flat_levels(&es), None)
+                .into_iter()
+                .map(|tops| {
+                    let s = LayerStack::from_tops(tops);
+                    let time: f64 = s.layers().map(|(b, t)| toy_time(b, t)).sum();
+                    (time, es.mean_error(&s).unwrap())
+                })
+                .collect();
+            let fastest = all.iter().map(|a| a.0).fold(f64::INFINITY, f64::min);
+            let slowest = all.iter().map(|a| a.0).fold(0.0, f64::max);
+            for f in [0.0, 0.2, 0.5, 0.8, 1.0] {
+                let limit = fastest + f * (slowest - fastest);
+                let s = time_budget_stack(&es, &PARAMS, limit, &toy_time, LAT, None, &[]).unwrap();
+                let time: f64 = s.layers().map(|(b, t)| toy_time(b, t)).sum();
+                let err = es.mean_error(&s).unwrap();
+                assert!(time <= limit + 1e-9, "{time} > {limit}");
+                // No stack as fast or faster has less error (hull optimality).
+                for &(t, e) in &all {
+                    if t <= time + 1e-12 {
+                        assert!(e >= err - 1e-12, "a stack of {t} s has {e} < {err}");
+                    }
+                }
+            }
+            let none = time_budget_stack(&es, &PARAMS, fastest * 0.99, &toy_time, LAT, None, &[]);
+            assert!(matches!(none, Err(BudgetError::Time { .. })));
+        }
+    }
+
+    #[test]
+    fn constant_layer_time_is_the_layer_budget() {
+        let mesh = shapes::fig6_tower(4.0, 1.5, 24);
+        let es = ErrorSurface::new(&mesh);
+        let lat = Lattice::default();
+        for n in [40, 55, 70] {
+            let by_count = budget_stack(&es, &PARAMS, n, lat, None, &[]).unwrap();
+            let by_time =
+                time_budget_stack(&es, &PARAMS, n as f64 + 0.5, &|_, _| 1.0, lat, None, &[])
+                    .unwrap();
+            assert_eq!(by_time.len(), n);
+            let (a, b) = (
+                es.mean_error(&by_count).unwrap(),
+                es.mean_error(&by_time).unwrap(),
+            );
+            assert!((a - b).abs() <= 1e-12 * a, "{a} vs {b}");
         }
     }
 }

@@ -79,11 +79,19 @@ mod budget;
 mod report;
 pub use budget::{
     budget_layer_count, budget_stack, exact_budget_stack, fewest_layers_stack, fixed_runs,
-    greedy_lattice_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
+    greedy_lattice_stack, time_budget_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
 };
 pub use report::{
     stack_figures, stack_report, uniform_with_count, AreaProfile, ErrorFacet, ErrorSurface,
     ReportError, StackFigures, StackReport, HORIZONTAL_EPS,
+};
+
+// Cross-sections and the print-time model.
+mod print_time;
+mod section;
+pub use print_time::*;
+pub use section::{
+    sections_at, sections_with_tolerance, stack_sections, Section, Sections, GAP_TOLERANCE,
 };
 
 // 3MF projects (issue 3): read slicer projects, write layer-height profiles.

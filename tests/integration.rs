@@ -11,4 +11,5 @@ mod cura;
 mod curve;
 mod flats;
 mod gcode;
+mod print_time;
 mod threemf;

@@ -110,3 +110,53 @@ pub fn bambu_engine() -> Option<PathBuf> {
         }
     }
 }
+
+/// Runs `prusa-slicer --export-gcode ARGS… -o OUT INPUT` and returns OUT,
+/// asserting that the slicer wrote it (its messages, without trace lines, in
+/// the panic).
+pub fn prusa_gcode(slicer: &Path, input: &Path, args: &[&std::ffi::OsStr], out: &Path) -> PathBuf {
+    let o = Command::new(slicer)
+        .arg("--export-gcode")
+        .args(args)
+        .arg("-o")
+        .arg(out)
+        .arg(input)
+        .output()
+        .expect("run prusa-slicer");
+    assert!(
+        out.exists(),
+        "prusa-slicer failed on {}: {}",
+        input.display(),
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .chain(String::from_utf8_lossy(&o.stderr).lines())
+            .filter(|l| !l.contains("[trace]"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    out.to_path_buf()
+}
+
+/// PrusaSlicer's own estimate in a G-code file, `; estimated printing time
+/// (normal mode) = 1d 2h 3m 4s`, in seconds.
+pub fn prusa_estimate(gcode: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(gcode).ok()?;
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with("; estimated printing time (normal mode)"))?;
+    let value = line.split('=').nth(1)?;
+    let mut total = 0.0;
+    for part in value.split_whitespace() {
+        let (n, unit) = part.split_at(part.len() - 1);
+        let n: f64 = n.parse().ok()?;
+        total += n * match unit {
+            "d" => 86400.0,
+            "h" => 3600.0,
+            "m" => 60.0,
+            "s" => 1.0,
+            _ => return None,
+        };
+    }
+    Some(total)
+}
