@@ -71,13 +71,21 @@ fn yes() -> bool {
 }
 
 /// Which budget-mode stack a recipe asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Budget {
     /// Exactly this many layers (first layer included), least mean error.
     Layers(usize),
     /// The fewest lattice layers that keep the metric's bound, least error among them.
     FewestLayers,
+    /// The least mean error with an estimated print time of at most `seconds`
+    /// under the print-time `model` ([`crate::print_time`]).
+    Time {
+        /// The time limit, s.
+        seconds: f64,
+        /// The print settings the time is estimated with.
+        model: crate::print_time::PrintModel,
+    },
 }
 
 /// Why a recipe cannot be built.
@@ -262,6 +270,20 @@ pub fn build_stack_for_mesh(
         Budget::Layers(n) => {
             let bound = recipe.keep_bound.then_some(metric);
             crate::budget::budget_stack(&errors, &recipe.params, n, lattice, bound, &fixed)?
+        }
+        Budget::Time { seconds, model } => {
+            let bound = recipe.keep_bound.then_some(metric);
+            let profile =
+                crate::print_time::TimeProfile::new(mesh, model, recipe.params.first_layer);
+            crate::budget::time_budget_stack(
+                &errors,
+                &recipe.params,
+                seconds,
+                &|b, t| profile.layer_time(b, t),
+                lattice,
+                bound,
+                &fixed,
+            )?
         }
     })
 }

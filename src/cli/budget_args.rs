@@ -10,28 +10,73 @@ use varilayer::{budget_layer_count, uniform_stack, SliceParams};
 #[derive(Clone, Debug, Default, Args)]
 pub struct BudgetArgs {
     /// Budget mode: the stack of exactly N layers (first layer included) with the least mean volumetric error; tops on the --z-step lattice, else 0.01 mm.
-    #[arg(long, value_name = "N", conflicts_with_all = ["budget", "fewest_layers"])]
+    #[arg(long, value_name = "N", conflicts_with_all = ["budget", "fewest_layers", "time", "time_budget"])]
     pub layers: Option<usize>,
     /// Budget mode with N = R × the layer count of a uniform stack at --layer-height (0.8 = 20 % fewer layers).
     #[arg(
         long,
         value_name = "R",
         requires = "layer_height",
-        conflicts_with = "fewest_layers"
+        conflicts_with_all = ["fewest_layers", "time", "time_budget"]
     )]
     pub budget: Option<f64>,
-    /// The uniform layer height that --budget is measured against, mm.
-    #[arg(long, value_name = "MM", requires = "budget")]
+    /// The uniform layer height that --budget or --time-budget is measured against, mm.
+    #[arg(long, value_name = "MM")]
     pub layer_height: Option<f64>,
     /// The fewest layers on the lattice that keep the quality bound everywhere (least error among those).
     #[arg(long)]
     pub fewest_layers: bool,
+    /// Time-budget mode: the least mean volumetric error whose estimated print time (docs/print-time.md; settings from --print-settings) is at most MINUTES.
+    #[arg(long, value_name = "MINUTES", conflicts_with_all = ["fewest_layers", "time_budget"])]
+    pub time: Option<f64>,
+    /// Time-budget mode with the limit R × the estimated time of a uniform stack at --layer-height (0.8 = 20 % faster).
+    #[arg(
+        long,
+        value_name = "R",
+        requires = "layer_height",
+        conflicts_with = "fewest_layers"
+    )]
+    pub time_budget: Option<f64>,
 }
 
 impl BudgetArgs {
     /// True when a budget option selects the stack.
     pub fn is_set(&self) -> bool {
-        self.layers.is_some() || self.budget.is_some() || self.fewest_layers
+        self.layers.is_some()
+            || self.budget.is_some()
+            || self.fewest_layers
+            || self.time.is_some()
+            || self.time_budget.is_some()
+    }
+
+    /// The time limit of time-budget mode, s: `--time MINUTES`, or
+    /// `--time-budget R` × the estimated time of the uniform stack at
+    /// `--layer-height` (`uniform_time` gives a uniform stack's time).
+    pub fn time_limit(
+        &self,
+        height: f64,
+        params: &SliceParams,
+        uniform_time: impl Fn(&varilayer::LayerStack) -> f64,
+    ) -> anyhow::Result<Option<f64>> {
+        if let Some(m) = self.time {
+            if !(m > 0.0 && m.is_finite()) {
+                bail!("--time {m} must be a positive number of minutes");
+            }
+            return Ok(Some(60.0 * m));
+        }
+        let Some(r) = self.time_budget else {
+            return Ok(None);
+        };
+        if !(r > 0.0 && r.is_finite()) {
+            bail!("--time-budget {r} must be a positive ratio, e.g. 0.8 for 20 % less time than uniform");
+        }
+        let lh = self
+            .layer_height
+            .context("--time-budget needs --layer-height MM")?;
+        if !(lh > 0.0 && lh.is_finite()) {
+            bail!("--layer-height {lh} must be a positive number of mm");
+        }
+        Ok(Some(r * uniform_time(&uniform_stack(height, lh, params))))
     }
 
     /// The requested layer count: `--layers N`, or `--budget R` against the
@@ -44,6 +89,9 @@ impl BudgetArgs {
             return Ok(Some(n));
         }
         let Some(r) = self.budget else {
+            if self.layer_height.is_some() && self.time_budget.is_none() {
+                bail!("--layer-height is the reference of --budget R or --time-budget R; give one of them or drop it");
+            }
             return Ok(None);
         };
         if !(r > 0.0 && r.is_finite()) {

@@ -45,7 +45,9 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let model = load_model(&a.input)?;
     let mesh = &model.mesh;
-    let recipe = a.stack.recipe(mesh, stored(&model))?;
+    let recipe = a
+        .stack
+        .recipe_with_print(mesh, stored(&model), model.settings.as_ref())?;
     let params = recipe.params;
     let metric = a.stack.bound_metric(&recipe)?;
     let stack = if let Some(g) = &a.gcode {
@@ -66,14 +68,17 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         &stack,
         recipe.z_step,
     );
+    let times = time_figures(&a, &model, &recipe, &errors, &stack, &report)?;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     match a.format {
         Format::Table => {
             write_table(&mut out, &report)?;
             writeln!(out, "{}", flats_line(&flats, recipe.z_step))?;
+            write_time(&mut out, &times)?;
         }
         Format::Json => {
             let mut v = to_json(&report);
+            v["time"] = time_json(&times);
             v["flats"] = json!({
                 "found": flats.flats,
                 "matched": flats.matched,
@@ -228,5 +233,105 @@ fn to_json(r: &StackReport) -> Value {
         "stack": figures_json(&r.stack),
         "uniform": figures_json(&r.uniform),
         "relative_difference": round(r.relative_difference),
+    })
+}
+
+/// The print-time figures of a report.
+struct TimeFigures {
+    /// Where the print settings came from.
+    settings: String,
+    /// The stack's estimated time, s.
+    stack: f64,
+    /// The uniform stack with the same layer count, s.
+    uniform: f64,
+    /// The uniform height whose mean error equals the stack's, its time and error.
+    same_error: Option<(f64, f64, f64)>,
+}
+
+fn time_figures(
+    a: &Args,
+    model: &varilayer::ModelFile,
+    recipe: &varilayer::Recipe,
+    errors: &ErrorSurface,
+    stack: &LayerStack,
+    report: &StackReport,
+) -> anyhow::Result<TimeFigures> {
+    let (print, settings) = match (recipe.budget, &a.stack.print_settings, &model.settings) {
+        (Some(varilayer::Budget::Time { model, .. }), _, _) => {
+            (model, "the recipe's time budget".to_string())
+        }
+        (_, Some(p), _) => (a.stack.print_model(None)?, p.display().to_string()),
+        (_, None, Some(s)) if s.source.is_some() => (
+            varilayer::PrintModel::from_settings(s),
+            "the project's settings".to_string(),
+        ),
+        _ => (
+            varilayer::PrintModel::default(),
+            "PrusaSlicer's defaults".to_string(),
+        ),
+    };
+    let params = recipe.params;
+    let profile = varilayer::TimeProfile::new(&model.mesh, print, params.first_layer);
+    let uniform = varilayer::uniform_with_count(errors.height, stack.len(), params.first_layer);
+    let target = report.stack.mean_error;
+    let uniform_at = |h: f64| varilayer::uniform_stack(errors.height, h, &params);
+    let error_at = |h: f64| errors.mean_error(&uniform_at(h)).unwrap_or(f64::NAN);
+    // The error of uniform layers grows with their height: bisect for the
+    // height with the stack's error, within the printer's range.
+    let (mut lo, mut hi) = (params.limits.min, params.limits.max);
+    let same_error = if error_at(lo) <= target && target <= error_at(hi) {
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if error_at(mid) <= target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let h = (lo * 1000.0).round() / 1000.0;
+        let s = uniform_at(h);
+        Some((h, profile.stack_time(&s), error_at(h)))
+    } else {
+        None
+    };
+    Ok(TimeFigures {
+        settings,
+        stack: profile.stack_time(stack),
+        uniform: profile.stack_time(&uniform),
+        same_error,
+    })
+}
+
+/// `print time (min)` as a row of the table, then the uniform stack with the same error.
+fn write_time(out: &mut impl Write, t: &TimeFigures) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "{:<22} {:>12} {:>12}",
+        "print time (min)",
+        fixed(t.stack / 60.0, 1),
+        fixed(t.uniform / 60.0, 1)
+    )?;
+    let same = match t.same_error {
+        Some((h, s, _)) => format!(
+            "same surface error as uniform {} mm: {} instead of {}",
+            fixed(h, 3),
+            varilayer::format_duration(t.stack),
+            varilayer::format_duration(s)
+        ),
+        None => "no uniform height in the printer's range has the same surface error".to_string(),
+    };
+    writeln!(out, "{same}; times estimated from {} (docs/print-time.md)", t.settings)
+}
+
+fn time_json(t: &TimeFigures) -> Value {
+    json!({
+        "settings": t.settings,
+        "stack_seconds": (t.stack * 10.0).round() / 10.0,
+        "uniform_seconds": (t.uniform * 10.0).round() / 10.0,
+        "same_error_uniform": t.same_error.map(|(h, s, e)| json!({
+            "height": round(h),
+            "seconds": (s * 10.0).round() / 10.0,
+            "mean_error": (e * 1e9).round() / 1e9,
+        })),
     })
 }

@@ -6,8 +6,8 @@ use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use varilayer::numbers::fixed;
 use varilayer::{
-    build_stack_for_mesh, read_edits_file, Budget, Edit, HeightLimits, LayerStack, Mesh, Metric,
-    ModelFile, Recipe, SliceParams,
+    build_stack_for_mesh, read_edits_file, read_print_settings, Budget, Edit, HeightLimits,
+    LayerStack, Mesh, Metric, ModelFile, PrintModel, Recipe, Settings, SliceParams, TimeProfile,
 };
 
 use super::budget_args::BudgetArgs;
@@ -78,6 +78,9 @@ pub struct StackArgs {
     /// Ignore the recipe stored in the project (its edits, options and budget) and start from these options alone.
     #[arg(long)]
     pub reset: bool,
+    /// Print settings for the time estimate: a slicer's exported config (PrusaSlicer/SuperSlicer .ini, Orca/Bambu .json) [default: the project's settings, else PrusaSlicer's defaults; docs/print-time.md].
+    #[arg(long, value_name = "FILE")]
+    pub print_settings: Option<std::path::PathBuf>,
 }
 
 fn parse_edit_arg(s: &str) -> Result<Edit, String> {
@@ -201,6 +204,25 @@ impl StackArgs {
     /// the edits file, then the `--edit`s; printer limits come from the
     /// options, else the stored recipe, else the project, else the defaults.
     pub fn recipe(&self, mesh: &Mesh, stored: Stored<'_>) -> anyhow::Result<Recipe> {
+        self.recipe_with_print(mesh, stored, None)
+    }
+
+    /// The print-time model: `--print-settings`, else the project's
+    /// settings, else the defaults.
+    pub fn print_model(&self, project: Option<&Settings>) -> anyhow::Result<PrintModel> {
+        if let Some(p) = &self.print_settings {
+            return Ok(PrintModel::from_settings(&read_print_settings(p)?));
+        }
+        Ok(project.map_or_else(PrintModel::default, PrintModel::from_settings))
+    }
+
+    /// [`StackArgs::recipe`] with the project's print settings for a time budget.
+    pub fn recipe_with_print(
+        &self,
+        mesh: &Mesh,
+        stored: Stored<'_>,
+        project: Option<&Settings>,
+    ) -> anyhow::Result<Recipe> {
         let old = if self.reset { None } else { stored.recipe };
         let params = self.params(old.map(|r| r.params).or(stored.printer))?;
         let given = self.given_metric(old.and_then(|r| r.metric.as_ref()))?;
@@ -229,9 +251,9 @@ impl StackArgs {
             .or(stored.z_step);
         let budget = if self.budget.is_set() {
             if uniform.is_some() {
-                bail!("--uniform and the budget options (--layers, --budget, --fewest-layers) choose different stacks; give one");
+                bail!("--uniform and the budget options (--layers, --budget, --fewest-layers, --time, --time-budget) choose different stacks; give one");
             }
-            self.budget_choice(mesh, &params)?
+            self.budget_choice(mesh, &params, project)?
         } else if metric.is_some() {
             old.and_then(|r| r.budget)
         } else {
@@ -252,9 +274,23 @@ impl StackArgs {
 
     /// The budget-mode choice, with `--budget R` resolved against the uniform
     /// stack of this mesh.
-    fn budget_choice(&self, mesh: &Mesh, params: &SliceParams) -> anyhow::Result<Option<Budget>> {
+    fn budget_choice(
+        &self,
+        mesh: &Mesh,
+        params: &SliceParams,
+        project: Option<&Settings>,
+    ) -> anyhow::Result<Option<Budget>> {
         if self.budget.fewest_layers {
             return Ok(Some(Budget::FewestLayers));
+        }
+        if self.budget.time.is_some() || self.budget.time_budget.is_some() {
+            let model = self.print_model(project)?;
+            let profile = TimeProfile::new(mesh, model, params.first_layer);
+            let seconds = self
+                .budget
+                .time_limit(mesh.height(), params, |s| profile.stack_time(s))?
+                .expect("a time option is set");
+            return Ok(Some(Budget::Time { seconds, model }));
         }
         Ok(self
             .budget
