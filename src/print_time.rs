@@ -19,6 +19,9 @@
 //!   thick layers may print slower per mm of height than their count suggests;
 //! - acceleration: each straight infill line (about `π·A/L` long) starts and
 //!   ends at rest: `v/a` extra seconds each; perimeter corners are ignored;
+//! - a section whose contour is shorter than [`SMALL_PERIMETER`] gets the
+//!   small-perimeter speed, an infill region under `solid_infill_below_area`
+//!   is solid (both judged on the whole section: islands are not told apart);
 //! - a layer faster than the minimum layer time is slowed to it (not below
 //!   the minimum print speed);
 //! - a fixed overhead per layer (layer change, retractions, travel to the
@@ -81,9 +84,23 @@ pub struct PrintModel {
     pub min_print_speed: f64,
     /// Printing acceleration, mm/s²; 0 = instantaneous.
     pub acceleration: f64,
+    /// Speed at a sharp corner, mm/s (`machine_max_jerk_x`): moves start and end there.
+    pub jerk: f64,
+    /// Length of the anchor joining each sparse infill line to the perimeter, mm
+    /// (`infill_anchor`, capped by `infill_anchor_max`).
+    pub infill_anchor: f64,
+    /// Perimeters of a section whose whole contour is shorter than
+    /// [`SMALL_PERIMETER`] (`small_perimeter_speed`; Orca `small_perimeter_speed`).
+    pub small_perimeter_speed: f64,
+    /// An infill region smaller than this is solid, mm² (`solid_infill_below_area`,
+    /// Orca `minimum_sparse_infill_area`).
+    pub solid_infill_below_area: f64,
     /// Seconds per layer for layer change, retractions and travel.
     pub layer_overhead: f64,
 }
+
+/// PrusaSlicer's small-perimeter length: a loop of radius 6.5 mm, mm.
+pub const SMALL_PERIMETER: f64 = 2.0 * std::f64::consts::PI * 6.5;
 
 impl Default for PrintModel {
     /// PrusaSlicer 2.5's defaults for a 0.4 mm nozzle (FFF print profile
@@ -109,6 +126,10 @@ impl Default for PrintModel {
             min_layer_time: 5.0,
             min_print_speed: 10.0,
             acceleration: 1500.0,
+            jerk: 10.0,
+            infill_anchor: 2.7,
+            small_perimeter_speed: 15.0,
+            solid_infill_below_area: 70.0,
             layer_overhead: 0.5,
         }
     }
@@ -344,7 +365,45 @@ impl PrintModel {
                 .filter(|&v| v > 0.0)
                 .unwrap_or(d.min_print_speed),
             acceleration,
+            jerk: if limits_used {
+                num(&["machine_max_jerk_x"]).filter(|&j| j >= 0.0)
+            } else {
+                None
+            }
+            .unwrap_or(d.jerk),
+            infill_anchor: rel(&["infill_anchor", "sparse_infill_anchor"], width)
+                .map(|a| {
+                    a.min(
+                        num(&["infill_anchor_max", "sparse_infill_anchor_max"])
+                            .unwrap_or(f64::INFINITY),
+                    )
+                })
+                .unwrap_or(d.infill_anchor),
+            small_perimeter_speed: rel(&["small_perimeter_speed"], perimeter_speed)
+                .filter(|&v| v > 0.0)
+                .unwrap_or(d.small_perimeter_speed),
+            solid_infill_below_area: num(&[
+                "solid_infill_below_area",
+                "minimum_sparse_infill_area",
+            ])
+            .filter(|&v| v >= 0.0)
+            .unwrap_or(d.solid_infill_below_area),
             layer_overhead: d.layer_overhead,
+        }
+    }
+
+    /// The time of a straight move of length `s` at speed `v` that starts and
+    /// ends at the corner speed (trapezoidal profile; triangular when short).
+    fn move_time(&self, s: f64, v: f64) -> f64 {
+        let (a, j) = (self.acceleration, self.jerk.min(v));
+        if a <= 0.0 {
+            return s / v;
+        }
+        let ramp = (v * v - j * j) / a;
+        if s >= ramp {
+            s / v + (v - j) * (v - j) / (a * v)
+        } else {
+            2.0 * ((j * j + a * s).sqrt() - j) / a
         }
     }
 
@@ -470,25 +529,54 @@ impl TimeProfile {
         } else {
             0.0
         };
-        let solid = (top_solid + bottom_solid).min(a_in);
+        let solid = if a_in < m.solid_infill_below_area {
+            a_in
+        } else {
+            (top_solid + bottom_solid).min(a_in)
+        };
         let top_part = top_solid.min(solid);
         let sparse = a_in - solid;
         let sp = |v: f64| {
             let v = if first { v.min(m.first_layer_speed) } else { v };
             m.capped(v, h).max(1e-3)
         };
-        let mut t = outer_len / sp(m.external_perimeter_speed)
-            + (perim_len - outer_len) / sp(m.perimeter_speed)
-            + top_part / w / sp(m.top_solid_infill_speed)
-            + (solid - top_part) / w / sp(m.solid_infill_speed)
-            + m.infill_density * sparse / w / sp(m.infill_speed);
-        if m.acceleration > 0.0 && l > 0.0 {
-            // Straight infill lines start and stop: v/a each.
-            let chord = (std::f64::consts::PI * a / l).max(2.0 * w);
-            let lines = |area: f64, density: f64| density * area / w / chord;
-            t += lines(sparse, m.infill_density) * sp(m.infill_speed) / m.acceleration
-                + lines(solid, 1.0) * sp(m.solid_infill_speed) / m.acceleration;
-        }
+        // Sparse lines are about `π·A/L` long, each with two anchors; a move
+        // of the pattern runs between crossings, about 2.2·w/density long
+        // (measured on PrusaSlicer's stars and grid G-code).
+        let chord = if l > 0.0 {
+            (std::f64::consts::PI * a / l).max(2.0 * w)
+        } else {
+            2.0 * w
+        };
+        let sparse_len = if m.infill_density > 0.0 {
+            let lines = m.infill_density * sparse / w;
+            lines * (1.0 + 2.0 * m.infill_anchor.min(0.5 * chord) / chord)
+        } else {
+            0.0
+        };
+        let sparse_move = (2.2 * w / m.infill_density.max(1e-3)).min(chord);
+        let solid_len = (solid - top_part) / w;
+        let top_len = top_part / w;
+        let path = |len: f64, v: f64, seg: f64| {
+            if len <= 0.0 {
+                return 0.0;
+            }
+            if !seg.is_finite() {
+                return len / sp(v);
+            }
+            len / seg.max(1e-3) * m.move_time(seg.max(1e-3), sp(v))
+        };
+        let small = l <= SMALL_PERIMETER;
+        let (outer_v, inner_v) = if small {
+            (m.small_perimeter_speed, m.small_perimeter_speed)
+        } else {
+            (m.external_perimeter_speed, m.perimeter_speed)
+        };
+        let mut t = path(outer_len, outer_v, f64::INFINITY)
+            + path(perim_len - outer_len, inner_v, f64::INFINITY)
+            + path(top_len, m.top_solid_infill_speed, chord)
+            + path(solid_len, m.solid_infill_speed, chord)
+            + path(sparse_len, m.infill_speed, sparse_move);
         if m.min_layer_time > 0.0 && t < m.min_layer_time {
             // The slowdown stops at the minimum print speed.
             let slowest =
@@ -561,6 +649,7 @@ mod tests {
         // a middle layer is its perimeters plus its sparse infill.
         let model = PrintModel {
             acceleration: 0.0,
+            infill_anchor: 0.0,
             layer_overhead: 0.0,
             min_layer_time: 0.0,
             ..PrintModel::default()

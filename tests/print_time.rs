@@ -1,11 +1,12 @@
-//! The print-time model against PrusaSlicer 2.5's own estimate.
+//! The print-time model against PrusaSlicer 2.5's own estimate, and the
+//! time-budget mode against the other stacks at equal time.
 
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 
-use crate::util::{bin, prusa_estimate, prusa_gcode, slicer, tempdir, testdata};
+use crate::util::{bin, prusa_estimate, prusa_gcode, report_json, slicer, tempdir, testdata};
 
-/// The shared meshes of the comparison.
+/// The shared meshes of the estimate comparison.
 const MESHES: &[&str] = &[
     "stl/prusaslicer_shape_cylinder.stl",
     "stl/prusaslicer_shape_sphere.stl",
@@ -14,6 +15,29 @@ const MESHES: &[&str] = &[
     "stl/calibshapes_Overhang.stl",
     "stl/curaengine_testModel.stl",
 ];
+
+/// The meshes of the equal-time comparison besides 3DBenchy.
+const EQUAL_TIME: &[&str] = &[
+    "stl/prusaslicer_shape_sphere.stl",
+    "stl/prusaslicer_shape_cone.stl",
+    "stl/calibshapes_Overhang.stl",
+    "stl/curaengine_testModel.stl",
+];
+
+const INI: &str = "generated_recipes/ps_marlin2_relE.ini";
+
+/// One stack written into a project and sliced.
+struct Case {
+    mesh: String,
+    stack: String,
+    layers: usize,
+    /// PrusaSlicer's estimate, s.
+    real: f64,
+    /// varilayer's, s.
+    model: f64,
+    /// The stack's mean volumetric error, mm.
+    error: f64,
+}
 
 fn apply(mesh: &Path, out: &Path, args: &[&str]) {
     let o = bin()
@@ -27,73 +51,199 @@ fn apply(mesh: &Path, out: &Path, args: &[&str]) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
-fn layer_count(mesh: &Path, args: &[&str]) -> usize {
-    crate::util::report_json(mesh, args)["stack"]["layers"]
-        .as_u64()
-        .unwrap() as usize
+/// Writes the stack `args` chooses into a project, slices it with the shared
+/// settings and reads both estimates and the error.
+fn run_case(ps: &Path, ini: &Path, mesh: &Path, dir: &Path, label: &str, args: &[&str]) -> Case {
+    let name = mesh.file_stem().unwrap().to_string_lossy().to_string();
+    let p = dir.join(format!("{name}-{}.3mf", label.replace([' ', '.'], "_")));
+    apply(mesh, &p, args);
+    let g = prusa_gcode(
+        ps,
+        &p,
+        &[OsStr::new("--load"), ini.as_os_str()],
+        &p.with_extension("gcode"),
+    );
+    let r = report_json(&p, &[OsStr::new("--print-settings"), ini.as_os_str()]);
+    Case {
+        mesh: name,
+        stack: label.to_string(),
+        layers: r["stack"]["layers"].as_u64().unwrap() as usize,
+        real: prusa_estimate(&g).expect("PrusaSlicer writes its estimate"),
+        model: r["time"]["stack_seconds"].as_f64().unwrap(),
+        error: r["stack"]["mean_error"].as_f64().unwrap(),
+    }
 }
 
-/// Model estimate of the layers PrusaSlicer printed.
-fn model_estimate(mesh: &Path, gcode: &Path, ini: &Path) -> f64 {
-    let m = varilayer::load_model(mesh).unwrap();
-    let settings = varilayer::read_print_settings(ini).unwrap();
-    let model = varilayer::PrintModel::from_settings(&settings);
-    let text = std::fs::read(gcode).unwrap();
-    let mut tops: Vec<f64> = varilayer::gcode_layers(&text)
-        .unwrap()
-        .iter()
-        .map(|l| l.top)
-        .filter(|t| *t > 0.0)
-        .collect();
-    tops.dedup_by(|b, a| *b <= *a);
-    let stack = varilayer::LayerStack::from_tops(tops);
-    varilayer::TimeProfile::new(&m, model, 0.2).stack_time(&stack)
+fn print_cases(title: &str, cases: &[Case]) {
+    eprintln!("{title}");
+    eprintln!(
+        "| mesh | stack | layers | PrusaSlicer (s) | varilayer (s) | difference | mean error (mm) |"
+    );
+    eprintln!("|---|---|---|---|---|---|---|");
+    for c in cases {
+        eprintln!(
+            "| {} | {} | {} | {:.0} | {:.0} | {:+.1} % | {:.5} |",
+            c.mesh,
+            c.stack,
+            c.layers,
+            c.real,
+            c.model,
+            100.0 * (c.model / c.real - 1.0),
+            c.error
+        );
+    }
 }
 
+/// The 3DBenchy mesh as an STL (its 2.8 project's custom G-code does not
+/// parse in PrusaSlicer 2.5).
+fn benchy_stl(dir: &Path) -> Option<PathBuf> {
+    let mesh = crate::util::benchy()?;
+    let p = dir.join("benchy.stl");
+    std::fs::write(&p, varilayer::write_binary_stl(&mesh, "benchy")).unwrap();
+    Some(p)
+}
+
+/// For ≥ 5 meshes × 3 stacks: varilayer's estimate within ±25 % of
+/// PrusaSlicer's, and the saving of the adaptive stack over uniform 0.2 mm
+/// within ±25 % of PrusaSlicer's saving (or 3 % of the uniform time when the
+/// saving is small). Prints the whole table.
 #[test]
 fn estimates_follow_prusaslicer() {
     let Some(ps) = slicer("prusa-slicer") else {
         return;
     };
-    let Some(ini) = testdata("generated_recipes/ps_marlin2_relE.ini") else {
-        return;
-    };
+    let Some(ini) = testdata(INI) else { return };
     let dir = tempdir();
-    let mut rows = Vec::new();
+    let mut cases = Vec::new();
+    let mut savings = Vec::new();
     for rel in MESHES {
-        let Some(mesh) = testdata(rel) else { continue };
-        let name = Path::new(rel)
-            .file_stem()
+        let Some(mesh) = testdata(rel) else { return };
+        let n = report_json(&mesh, &["-q", "0.5"])["stack"]["layers"]
+            .as_u64()
             .unwrap()
-            .to_string_lossy()
             .to_string();
-        let n = layer_count(&mesh, &["-q", "0.5"]);
-        let n_s = n.to_string();
-        for (label, args) in [
-            ("uniform 0.2", vec!["--uniform", "0.2"]),
-            ("Q 0.5", vec!["-q", "0.5"]),
-            ("budget", vec!["--layers", n_s.as_str()]),
-        ] {
-            let p = dir
-                .path()
-                .join(format!("{name}-{}.3mf", label.replace(' ', "_")));
-            apply(&mesh, &p, &args);
-            let g = prusa_gcode(
-                &ps,
-                &p,
-                &[OsStr::new("--load"), ini.as_os_str()],
-                &p.with_extension("gcode"),
-            );
-            let real = prusa_estimate(&g).unwrap();
-            let est = model_estimate(&mesh, &g, &ini);
-            rows.push((name.clone(), label, real, est));
+        let u = run_case(
+            &ps,
+            &ini,
+            &mesh,
+            dir.path(),
+            "uniform 0.2",
+            &["--uniform", "0.2"],
+        );
+        let q = run_case(&ps, &ini, &mesh, dir.path(), "Q 0.5", &["-q", "0.5"]);
+        let b = run_case(&ps, &ini, &mesh, dir.path(), "budget", &["--layers", &n]);
+        for other in [&q, &b] {
+            savings.push((
+                u.mesh.clone(),
+                other.stack.clone(),
+                u.real - other.real,
+                u.model - other.model,
+                u.real,
+            ));
         }
+        cases.extend([u, q, b]);
     }
-    for (n, l, r, e) in &rows {
-        eprintln!(
-            "{n:<30} {l:<12} ps {r:>8.0} s  model {e:>8.0} s  {:+.1} %",
-            100.0 * (e / r - 1.0)
+    print_cases("estimates", &cases);
+    eprintln!("\n| mesh | uniform 0.2 → | PrusaSlicer saving (s) | varilayer saving (s) |");
+    eprintln!("|---|---|---|---|");
+    for (m, s, real, model, _) in &savings {
+        eprintln!("| {m} | {s} | {real:.0} | {model:.0} |");
+    }
+    for c in &cases {
+        let d = c.model / c.real - 1.0;
+        assert!(
+            d.abs() <= 0.25,
+            "{} {}: {:+.1} %",
+            c.mesh,
+            c.stack,
+            100.0 * d
         );
     }
-    let _: Option<PathBuf> = None;
+    for (m, s, real, model, uniform) in &savings {
+        assert!(
+            (model - real).abs() <= (0.25 * real.abs()).max(0.03 * uniform),
+            "{m} {s}: saving {model:.0} s against PrusaSlicer's {real:.0} s"
+        );
+    }
+}
+
+/// Benchy and 4 more meshes at the time of the paper's Q 0.5 stack: the
+/// time-budget stack against uniform, the Q stack and the layer budget, all
+/// sliced by PrusaSlicer. The time budget gets the model's time of the Q stack
+/// as its limit; where the layer budget's model time is no larger, the time
+/// budget's error must not be larger (the DP's optimality).
+#[test]
+fn time_budget_at_equal_time() {
+    let Some(ps) = slicer("prusa-slicer") else {
+        return;
+    };
+    let Some(ini) = testdata(INI) else { return };
+    let dir = tempdir();
+    let mut meshes: Vec<PathBuf> = benchy_stl(dir.path()).into_iter().collect();
+    for rel in EQUAL_TIME {
+        let Some(m) = testdata(rel) else { return };
+        meshes.push(m);
+    }
+    let mut cases = Vec::new();
+    for mesh in &meshes {
+        // PrusaSlicer's thinnest layer in the shared settings (the flat faces of
+        // the 32-bit Benchy STL need layers under 0.1 mm to land on a top).
+        let lo = ["--min-height", "0.07"];
+        let with =
+            |a: &[&'static str]| -> Vec<&'static str> { lo.iter().chain(a).copied().collect() };
+        let q = run_case(&ps, &ini, mesh, dir.path(), "Q 0.5", &with(&["-q", "0.5"]));
+        let n = q.layers.to_string();
+        let minutes = format!("{:.4}", q.model / 60.0);
+        let height = report_json(mesh, &with(&["-q", "0.5"]))["object_height"]
+            .as_f64()
+            .unwrap();
+        let uh = format!("{:.4}", (height - 0.2) / (q.layers - 1) as f64);
+        let u = run_case(&ps, &ini, mesh, dir.path(), "uniform", &["--uniform", &uh]);
+        let b = run_case(
+            &ps,
+            &ini,
+            mesh,
+            dir.path(),
+            "layer budget",
+            &["--layers", &n],
+        );
+        let ini_s = ini.to_str().unwrap();
+        let t = run_case(
+            &ps,
+            &ini,
+            mesh,
+            dir.path(),
+            "time budget",
+            &[
+                &lo[..],
+                &["-q", "0.5", "--time", &minutes, "--print-settings", ini_s],
+            ]
+            .concat(),
+        );
+        assert!(t.model <= q.model + 0.5, "{}: the limit holds", t.mesh);
+        if b.model <= t.model {
+            assert!(
+                t.error <= b.error + 1e-9,
+                "{}: {} > {}",
+                t.mesh,
+                t.error,
+                b.error
+            );
+        }
+        cases.extend([u, q, b, t]);
+    }
+    print_cases(
+        "equal time (time budget at the model's time of Q 0.5)",
+        &cases,
+    );
+    eprintln!("\n| mesh | time budget vs layer budget: error | PrusaSlicer time |");
+    eprintln!("|---|---|---|");
+    for w in cases.chunks(4) {
+        eprintln!(
+            "| {} | {:+.1} % | {:+.1} % |",
+            w[0].mesh,
+            100.0 * (w[3].error / w[2].error - 1.0),
+            100.0 * (w[3].real / w[2].real - 1.0)
+        );
+    }
 }

@@ -320,7 +320,11 @@ fn write_time(out: &mut impl Write, t: &TimeFigures) -> std::io::Result<()> {
         ),
         None => "no uniform height in the printer's range has the same surface error".to_string(),
     };
-    writeln!(out, "{same}; times estimated from {} (docs/print-time.md)", t.settings)
+    writeln!(
+        out,
+        "{same}; times estimated from {} (docs/print-time.md)",
+        t.settings
+    )
 }
 
 fn time_json(t: &TimeFigures) -> Value {
