@@ -91,7 +91,8 @@ mod print_time;
 mod section;
 pub use print_time::*;
 pub use section::{
-    sections_at, sections_with_tolerance, stack_sections, Section, Sections, GAP_TOLERANCE,
+    loop_stats, sections_at, sections_with_tolerance, stack_sections, LoopStats, Section, Sections,
+    GAP_TOLERANCE,
 };
 
 // 3MF projects (issue 3): read slicer projects, write layer-height profiles.

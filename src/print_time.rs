@@ -19,9 +19,11 @@
 //!   thick layers may print slower per mm of height than their count suggests;
 //! - acceleration: each straight infill line (about `π·A/L` long) starts and
 //!   ends at rest: `v/a` extra seconds each; perimeter corners are ignored;
-//! - a section whose contour is shorter than [`SMALL_PERIMETER`] gets the
-//!   small-perimeter speed, an infill region under `solid_infill_below_area`
-//!   is solid (both judged on the whole section: islands are not told apart);
+//! - loops shorter than [`SMALL_PERIMETER`] (holes, thin pins) get the
+//!   small-perimeter speed, and every loop costs a travel and a retraction
+//!   (loops counted every [`LOOP_STEP`] mm by [`crate::section::loop_stats`]);
+//!   an infill region under `solid_infill_below_area` is solid (judged on the
+//!   whole section: islands are not told apart);
 //! - a layer faster than the minimum layer time is slowed to it (not below
 //!   the minimum print speed);
 //! - a fixed overhead per layer (layer change, retractions, travel to the
@@ -95,6 +97,9 @@ pub struct PrintModel {
     /// An infill region smaller than this is solid, mm² (`solid_infill_below_area`,
     /// Orca `minimum_sparse_infill_area`).
     pub solid_infill_below_area: f64,
+    /// Seconds per loop of the section for the travel to it and a retraction
+    /// (`2·retract_length/retract_speed + 10 mm/travel_speed`).
+    pub loop_overhead: f64,
     /// Seconds per layer for layer change, retractions and travel.
     pub layer_overhead: f64,
 }
@@ -130,6 +135,7 @@ impl Default for PrintModel {
             infill_anchor: 2.7,
             small_perimeter_speed: 15.0,
             solid_infill_below_area: 70.0,
+            loop_overhead: 2.0 * 0.8 / 40.0 + 10.0 / 130.0,
             layer_overhead: 0.5,
         }
     }
@@ -388,6 +394,16 @@ impl PrintModel {
             ])
             .filter(|&v| v >= 0.0)
             .unwrap_or(d.solid_infill_below_area),
+            loop_overhead: {
+                let len = num(&["retract_length", "retraction_length"]).unwrap_or(0.8);
+                let speed = num(&["retract_speed", "retraction_speed"])
+                    .filter(|&v| v > 0.0)
+                    .unwrap_or(40.0);
+                let travel = num(&["travel_speed"])
+                    .filter(|&v| v > 0.0)
+                    .unwrap_or(d.travel_speed);
+                2.0 * len / speed + 10.0 / travel
+            },
             layer_overhead: d.layer_overhead,
         }
     }
@@ -430,9 +446,15 @@ pub struct TimeProfile {
     lengths: Vec<f64>,
     /// Area at `k·PROFILE_STEP`, mm²; `mins[j][k]` is the least area of the 2^j samples from k.
     mins: Vec<Vec<f64>>,
+    /// Loops per section every [`LOOP_STEP`] mm, and the share of the contour
+    /// in loops shorter than [`SMALL_PERIMETER`].
+    loops: Vec<(f64, f64)>,
     /// Gaps the section sweep closed.
     pub closed_gaps: usize,
 }
+
+/// Sampling step of the loop counts, mm.
+pub const LOOP_STEP: f64 = 0.2;
 
 impl TimeProfile {
     /// Tabulates the mesh's sections.
@@ -455,12 +477,30 @@ impl TimeProfile {
             mins.push(next);
             span *= 2;
         }
+        let nl = (height / LOOP_STEP).ceil() as usize + 1;
+        let zl: Vec<f64> = (0..nl)
+            .map(|k| (k as f64 * LOOP_STEP).clamp(1e-4, (height - 1e-4).max(0.0)))
+            .collect();
+        let loops = crate::section::loop_stats(mesh, &zl, SMALL_PERIMETER)
+            .iter()
+            .zip(&zl)
+            .map(|(l, &z)| {
+                let total = Self::sample(&lengths, z);
+                let share = if total > 0.0 {
+                    (l.short_length / total).min(1.0)
+                } else {
+                    0.0
+                };
+                (l.loops as f64, share)
+            })
+            .collect();
         TimeProfile {
             model,
             height,
             first_layer,
             lengths,
             mins,
+            loops,
             closed_gaps: s.closed_gaps,
         }
     }
@@ -566,14 +606,16 @@ impl TimeProfile {
             }
             len / seg.max(1e-3) * m.move_time(seg.max(1e-3), sp(v))
         };
-        let small = l <= SMALL_PERIMETER;
-        let (outer_v, inner_v) = if small {
-            (m.small_perimeter_speed, m.small_perimeter_speed)
-        } else {
-            (m.external_perimeter_speed, m.perimeter_speed)
-        };
-        let mut t = path(outer_len, outer_v, f64::INFINITY)
-            + path(perim_len - outer_len, inner_v, f64::INFINITY)
+        let k = ((z / LOOP_STEP).round() as usize).min(self.loops.len().saturating_sub(1));
+        let (loops, small) = self.loops.get(k).copied().unwrap_or((1.0, 0.0));
+        let inner_len = perim_len - outer_len;
+        let mut t = path(
+            outer_len * (1.0 - small),
+            m.external_perimeter_speed,
+            f64::INFINITY,
+        ) + path(inner_len * (1.0 - small), m.perimeter_speed, f64::INFINITY)
+            + path(perim_len * small, m.small_perimeter_speed, f64::INFINITY)
+            + loops * m.loop_overhead
             + path(top_len, m.top_solid_infill_speed, chord)
             + path(solid_len, m.solid_infill_speed, chord)
             + path(sparse_len, m.infill_speed, sparse_move);
@@ -650,6 +692,7 @@ mod tests {
         let model = PrintModel {
             acceleration: 0.0,
             infill_anchor: 0.0,
+            loop_overhead: 0.0,
             layer_overhead: 0.0,
             min_layer_time: 0.0,
             ..PrintModel::default()

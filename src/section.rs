@@ -82,6 +82,78 @@ pub fn stack_sections(mesh: &Mesh, stack: &LayerStack) -> Sections {
     sections_at(mesh, &mids)
 }
 
+/// The closed contours (loops) of one section.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopStats {
+    /// Height of the plane above the mesh's lowest point, mm.
+    pub z: f64,
+    /// Number of loops (outlines and holes; an open chain counts as one).
+    pub loops: usize,
+    /// Total length of the loops no longer than the given limit, mm.
+    pub short_length: f64,
+}
+
+/// Chains each section's segments into loops (matching exact end and start
+/// points, as the facets of a closed mesh give them) and counts them: what the
+/// contour length alone cannot tell, such as how much of it is small holes.
+/// Slower than [`sections_at`] (it keeps the segments), so meant for a few
+/// hundred heights.
+pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
+    use std::collections::HashMap;
+    let bottom = mesh
+        .triangles
+        .iter()
+        .flatten()
+        .map(|v| v.z)
+        .fold(f64::INFINITY, f64::min);
+    let mut order: Vec<usize> = (0..heights.len()).collect();
+    order.sort_by(|&a, &b| heights[a].total_cmp(&heights[b]));
+    let planes: Vec<f64> = order.iter().map(|&i| heights[i] + bottom).collect();
+    let mut segments: Vec<Vec<(DVec2, DVec2)>> = vec![Vec::new(); planes.len()];
+    for tri in &mesh.triangles {
+        for_each_crossing(tri, &planes, |k, p, q| segments[k].push((p, q)));
+    }
+    let key = |p: DVec2| ((p.x + 0.0).to_bits(), (p.y + 0.0).to_bits());
+    let mut out = vec![LoopStats::default(); heights.len()];
+    for (k, segs) in segments.iter().enumerate() {
+        let starts: HashMap<(u64, u64), usize> = segs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (key(s.0), i))
+            .collect();
+        let ends: std::collections::HashSet<(u64, u64)> = segs.iter().map(|s| key(s.1)).collect();
+        let mut seen = vec![false; segs.len()];
+        let mut stats = LoopStats {
+            z: heights[order[k]],
+            ..LoopStats::default()
+        };
+        // Open chains from their first segment, then the closed loops.
+        let (open, closed): (Vec<usize>, Vec<usize>) =
+            (0..segs.len()).partition(|&i| !ends.contains(&key(segs[i].0)));
+        for i in open.into_iter().chain(closed) {
+            if seen[i] {
+                continue;
+            }
+            let mut len = 0.0;
+            let mut j = i;
+            while !seen[j] {
+                seen[j] = true;
+                len += (segs[j].1 - segs[j].0).length();
+                match starts.get(&key(segs[j].1)) {
+                    Some(&n) => j = n,
+                    None => break,
+                }
+            }
+            stats.loops += 1;
+            if len <= short {
+                stats.short_length += len;
+            }
+        }
+        out[order[k]] = stats;
+    }
+    out
+}
+
 /// Per-section running sums.
 #[derive(Clone, Copy, Default)]
 struct Acc {
@@ -362,6 +434,24 @@ mod tests {
         let s = sections_with_tolerance(&open, &[2.0], 0.0);
         assert_eq!(s.closed_gaps, 0);
         assert_eq!(s.open_ends, 2 * (whole.closed_gaps + 1));
+    }
+
+    #[test]
+    fn loops_are_counted_and_measured() {
+        let big = shapes::prism(10.0, 5.0, 64);
+        let mut small = shapes::prism(2.0, 5.0, 64);
+        for t in &mut small.triangles {
+            for v in t.iter_mut() {
+                v.x += 20.0;
+            }
+        }
+        let both = shapes::merge(&[big, small]);
+        let l = loop_stats(&both, &[2.5, 7.0], 20.0);
+        assert_eq!(l[0].loops, 2);
+        let small_len = sections_at(&shapes::prism(2.0, 5.0, 64), &[2.5]).sections[0].length;
+        // The seam's hairline gap splits no loop's length.
+        close(l[0].short_length, small_len, 1e-9);
+        assert_eq!((l[1].loops, l[1].short_length), (0, 0.0));
     }
 
     #[test]

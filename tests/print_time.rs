@@ -205,7 +205,7 @@ fn time_budget_at_equal_time() {
             mesh,
             dir.path(),
             "layer budget",
-            &["--layers", &n],
+            &[&lo[..], &["--layers", &n]].concat(),
         );
         let ini_s = ini.to_str().unwrap();
         let t = run_case(
