@@ -238,11 +238,13 @@ fn for_each_crossing(tri: &[DVec3; 3], planes: &[f64], mut f: impl FnMut(usize, 
     if first >= planes.len() || planes[first] > hi {
         return;
     }
-    let last = planes.partition_point(|&z| z <= hi);
     let n = (b - a).cross(c - a);
     // The contour's direction: e_z × n (counter-clockwise around material).
     let tangent = DVec2::new(-n.y, n.x);
-    for (k, &z) in planes.iter().enumerate().take(last).skip(first) {
+    for (k, &z) in planes.iter().enumerate().skip(first) {
+        if z > hi {
+            break;
+        }
         let below = [a.z < z, b.z < z, c.z < z];
         let mut pts = [DVec2::ZERO; 2];
         let mut m = 0;
