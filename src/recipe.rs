@@ -314,3 +314,77 @@ fn with_forced_tops(
     all.sort_by(|a, b| a.bottom.total_cmp(&b.bottom));
     all
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_budget_round_trips_and_old_budgets_still_read() {
+        let b = Budget::Time {
+            seconds: 1234.5,
+            model: crate::print_time::PrintModel::default(),
+        };
+        let text = serde_json::to_string(&b).unwrap();
+        assert!(text.starts_with("{\"time\":{\"seconds\":1234.5,"), "{text}");
+        assert_eq!(serde_json::from_str::<Budget>(&text).unwrap(), b);
+        // The earlier forms read as before.
+        assert_eq!(
+            serde_json::from_str::<Budget>("{\"layers\":90}").unwrap(),
+            Budget::Layers(90)
+        );
+        assert_eq!(
+            serde_json::from_str::<Budget>("\"fewest_layers\"").unwrap(),
+            Budget::FewestLayers
+        );
+    }
+
+    #[test]
+    fn a_time_budget_recipe_builds_within_its_limit() {
+        let mesh = crate::shapes::fig6_tower(4.0, 1.5, 24);
+        let model = crate::print_time::PrintModel::default();
+        let profile = crate::print_time::TimeProfile::new(&mesh, model, 0.2);
+        let base = Recipe {
+            metric: Some(Metric::Volumetric { quality: 0.5 }),
+            uniform: None,
+            params: SliceParams::default(),
+            smoothing: 0.0,
+            keep_bound: false,
+            z_step: Some(0.02),
+            edits: vec![Edit::Linear {
+                from: 2.0,
+                to: 3.0,
+                h: 0.12,
+            }],
+            budget: None,
+            match_flats: true,
+        };
+        let paper = build_stack_for_mesh(&mesh, &base).unwrap();
+        let limit = profile.stack_time(&paper);
+        let timed = build_stack_for_mesh(
+            &mesh,
+            &Recipe {
+                budget: Some(Budget::Time {
+                    seconds: limit,
+                    model,
+                }),
+                ..base.clone()
+            },
+        )
+        .unwrap();
+        assert!(profile.stack_time(&timed) <= limit + 1e-6);
+        // The edited layers are kept, the tops are on the Z step.
+        for (b, t) in paper
+            .layers()
+            .filter(|&(b, t)| b < 3.0 && t > 2.0 && b > 0.0)
+        {
+            assert!(timed.tops.iter().any(|&x| (x - t).abs() < 1e-9), "{b}..{t}");
+        }
+        for t in &timed.tops[..timed.len() - 1] {
+            let k = t / 0.02;
+            assert!((k - k.round()).abs() < 1e-6, "{t}");
+        }
+        let es = crate::report::ErrorSurface::new(&mesh);
+        assert!(es.mean_error(&timed).unwrap() <= es.mean_error(&paper).unwrap() + 1e-12);
+    }
+}

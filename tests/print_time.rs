@@ -247,3 +247,58 @@ fn time_budget_at_equal_time() {
         );
     }
 }
+
+/// Without a slicer: the report's time keys, `--time` keeps its limit and
+/// beats uniform at that time, `--time-budget` needs `--layer-height`, and a
+/// bad settings file is a one-line error naming it.
+#[test]
+fn report_and_time_budget_from_the_command_line() {
+    let dir = tempdir();
+    let stl = dir.path().join("tower.stl");
+    let mesh = varilayer::shapes::fig6_tower(4.0, 1.5, 48);
+    std::fs::write(&stl, varilayer::write_binary_stl(&mesh, "tower")).unwrap();
+    let q = report_json(&stl, &["-q", "0.5"]);
+    let t = &q["time"];
+    let stack_s = t["stack_seconds"].as_f64().unwrap();
+    assert!(stack_s > 0.0 && t["uniform_seconds"].as_f64().unwrap() > 0.0);
+    assert_eq!(t["settings"], "PrusaSlicer's defaults");
+    // The old keys are all there.
+    for k in [
+        "object_height",
+        "surface_area",
+        "stack",
+        "uniform",
+        "relative_difference",
+        "flats",
+    ] {
+        assert!(q.get(k).is_some(), "{k}");
+    }
+    let minutes = format!("{:.4}", stack_s / 60.0);
+    let tb = report_json(&stl, &["-q", "0.5", "--time", &minutes]);
+    let tb_s = tb["time"]["stack_seconds"].as_f64().unwrap();
+    assert!(tb_s <= stack_s + 0.1, "{tb_s} > {stack_s}");
+    assert!(
+        tb["stack"]["mean_error"].as_f64().unwrap() <= q["stack"]["mean_error"].as_f64().unwrap()
+    );
+    assert_eq!(tb["time"]["settings"], "the recipe's time budget");
+    let out = bin()
+        .arg("report")
+        .arg(&stl)
+        .args(["--time-budget", "0.8"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let bad = dir.path().join("bad.ini");
+    std::fs::write(&bad, "perimeters = three\n").unwrap();
+    let out = bin()
+        .arg("report")
+        .arg(&stl)
+        .arg("--print-settings")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.ini") && err.contains("line 1"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
