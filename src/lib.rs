@@ -79,7 +79,7 @@ mod budget;
 mod report;
 pub use budget::{
     budget_layer_count, budget_stack, exact_budget_stack, fewest_layers_stack, fixed_runs,
-    greedy_lattice_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
+    greedy_lattice_stack, time_budget_stack, BudgetError, FixedRun, Lattice, DEFAULT_LATTICE,
 };
 pub use report::{
     stack_figures, stack_report, uniform_with_count, AreaProfile, ErrorFacet, ErrorSurface,
@@ -88,6 +88,14 @@ pub use report::{
 
 // The interactive layer editor: a local web page and its server (paper Fig. 9).
 pub mod editor;
+// Cross-sections and the print-time model.
+mod print_time;
+mod section;
+pub use print_time::*;
+pub use section::{
+    loop_stats, sections_at, sections_with_tolerance, stack_sections, LoopStats, Section, Sections,
+    GAP_TOLERANCE,
+};
 
 // 3MF projects (issue 3): read slicer projects, write layer-height profiles.
 mod threemf;

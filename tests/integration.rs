@@ -14,4 +14,5 @@ mod editor;
 mod flats;
 mod gcode;
 mod octoprint;
+mod print_time;
 mod threemf;
