@@ -14,7 +14,7 @@
 //! object's bottom and top are not "inside" and are left out.
 
 use crate::slicing::SliceParams;
-use crate::stack::{LayerStack, TOUCH_EPS};
+use crate::stack::LayerStack;
 use crate::surface::Surface;
 
 /// Tolerance on `|n_z|`: a flat facet is tilted less than
@@ -82,7 +82,9 @@ pub fn flat_targets(
     z_step: Option<f64>,
 ) -> Vec<f64> {
     let h_min = params.limits.min;
-    let tol = TOUCH_EPS;
+    // As tight as the budget lattice's height tolerance: a gap a hair under
+    // h_min would be a layer no budget stack may have.
+    let tol = 1e-9;
     let mut out: Vec<f64> = Vec::new();
     let mut last = params.first_layer;
     for f in flats {

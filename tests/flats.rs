@@ -331,3 +331,26 @@ fn flat_table_on_real_meshes() {
     }
     eprintln!("{table}");
 }
+
+/// 3DBenchy's flats sit at heights with float noise; a gap a hair under
+/// h_min between two of them must not make the budget stack impossible.
+#[test]
+fn benchy_budget_stack_matches_its_flats() {
+    let Some(mesh) = crate::util::benchy() else {
+        return;
+    };
+    let r = Recipe {
+        budget: Some(Budget::Layers(257)),
+        ..recipe(0.5, None)
+    };
+    let stack = build_stack_for_mesh(&mesh, &r).unwrap();
+    assert_eq!(stack.len(), 257);
+    let targets = r.flat_targets(&Surface::new(&mesh));
+    assert!(targets.len() > 20, "{targets:?}");
+    for t in &targets {
+        assert!(
+            stack.tops.iter().any(|x| (x - t).abs() <= 1e-6),
+            "no top at {t}"
+        );
+    }
+}
