@@ -43,8 +43,8 @@ mod slicing;
 mod stack;
 mod surface;
 pub use mesh::{
-    detect_format, parse_mesh, read_mesh, write_binary_stl, Bounds, Mesh, MeshError, MeshFormat,
-    MeshProblem,
+    detect_format, parse_mesh, read_mesh, read_surface, write_binary_stl, Bounds, Mesh, MeshError,
+    MeshFormat, MeshProblem,
 };
 pub use metric::{volumetric_delta, volumetric_error, HeightLimits, Metric, C_R, P_R};
 pub use slicing::{adaptive_stack, adaptive_stack_through, uniform_stack, SliceParams};

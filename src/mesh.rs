@@ -20,6 +20,8 @@ use std::path::{Path, PathBuf};
 
 use glam::DVec3;
 
+use crate::surface::{Analysed, Surface};
+
 /// A triangle soup with f64 coordinates in millimetres.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
@@ -264,22 +266,125 @@ type ParseResult = Result<Mesh, (String, String)>;
 fn parse_binary_stl(bytes: &[u8]) -> ParseResult {
     let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as usize;
     let mut triangles = Vec::with_capacity(n);
-    for (i, rec) in bytes[84..].chunks_exact(50).enumerate() {
-        let f = |o: usize| f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]) as f64;
-        // Bytes 0..12 hold the stored normal, which exporters often get wrong:
-        // normals are recomputed from the vertices in `surface`.
-        let v = |k: usize| DVec3::new(f(12 + 12 * k), f(16 + 12 * k), f(20 + 12 * k));
-        let t = [v(0), v(1), v(2)];
-        if t.iter().any(|p| !p.is_finite()) {
-            return Err((
-                format!("facet {} (byte {})", i + 1, 84 + 50 * i),
-                "a vertex coordinate is NaN or infinite; repair the mesh".into(),
-            ));
-        }
-        triangles.push(t);
+    for (i, rec) in bytes[84..].chunks_exact(STL_RECORD).enumerate() {
+        triangles.push(stl_facet(rec).ok_or_else(|| non_finite_facet(i))?);
     }
     Ok(Mesh { triangles })
 }
+
+/// Bytes per binary STL facet record.
+const STL_RECORD: usize = 50;
+
+/// The three vertices of one 50-byte binary STL record, `None` when a
+/// coordinate is NaN or infinite. Bytes 0..12 hold the stored normal, which
+/// exporters often get wrong: normals are recomputed from the vertices in
+/// `surface`.
+#[inline(always)]
+fn stl_facet(rec: &[u8]) -> Option<[DVec3; 3]> {
+    let rec: &[u8; 48] = rec[..48].try_into().ok()?;
+    let mut c = [0f32; 9];
+    for (k, slot) in c.iter_mut().enumerate() {
+        let o = 12 + 4 * k;
+        *slot = f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]);
+    }
+    if !c.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let v = |k: usize| DVec3::new(c[3 * k] as f64, c[3 * k + 1] as f64, c[3 * k + 2] as f64);
+    Some([v(0), v(1), v(2)])
+}
+
+fn non_finite_facet(i: usize) -> (String, String) {
+    (
+        format!("facet {} (byte {})", i + 1, 84 + STL_RECORD * i),
+        "a vertex coordinate is NaN or infinite; repair the mesh".into(),
+    )
+}
+
+/// Reads a mesh file straight into its [`Surface`], the same surface as
+/// `Surface::new(&read_mesh(path)?)` with the same errors, without holding
+/// the file or a triangle mesh in memory: a binary STL is read in
+/// [`STL_CHUNK`]-facet pieces by two threads (each its half of the file),
+/// each facet analysed as it is read. ASCII STL and OBJ go through
+/// [`read_mesh`].
+///
+/// The surface is the same because every coordinate of a binary STL is an
+/// f32, so dropping the mesh to the bed (z − z_min in f64) is exact and the
+/// normals and areas come out bit for bit as from the dropped mesh.
+pub fn read_surface(path: &Path) -> Result<Surface, MeshError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let io = |source| MeshError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    let mut head = [0u8; 84];
+    let n = if len >= 84 && file.read_exact(&mut head).is_ok() {
+        u32::from_le_bytes([head[80], head[81], head[82], head[83]]) as u64
+    } else {
+        u64::MAX
+    };
+    if n == u64::MAX || len != 84 + STL_RECORD as u64 * n || n == 0 {
+        let mesh = read_mesh(path)?;
+        return Ok(Surface::new(&mesh));
+    }
+    let n = n as usize;
+    // Facets [from, to) of the file, analysed in file order; the second
+    // thread opens its own handle (a shared one would share the offset).
+    let read =
+        |file: Option<std::fs::File>, from: usize, to: usize| -> Result<Analysed, MeshError> {
+            let mut file = match file {
+                Some(f) => f,
+                None => std::fs::File::open(path).map_err(io)?,
+            };
+            file.seek(SeekFrom::Start(84 + (STL_RECORD * from) as u64))
+                .map_err(io)?;
+            let mut out = Analysed::with_capacity(to - from);
+            let mut buf = vec![0u8; STL_CHUNK * STL_RECORD];
+            let mut i = from;
+            while i < to {
+                let m = STL_CHUNK.min(to - i);
+                let bytes = &mut buf[..m * STL_RECORD];
+                file.read_exact(bytes).map_err(io)?;
+                for (k, rec) in bytes.chunks_exact(STL_RECORD).enumerate() {
+                    let t = stl_facet(rec).ok_or_else(|| {
+                        let (place, message) = non_finite_facet(i + k);
+                        MeshError::Parse {
+                            path: path.to_path_buf(),
+                            place,
+                            message,
+                        }
+                    })?;
+                    out.push(t);
+                }
+                i += m;
+            }
+            Ok(out)
+        };
+    let parts = if n > 2 * STL_CHUNK {
+        let half = n / 2;
+        let (a, b) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| read(None, half, n));
+            let a = read(Some(file), 0, half);
+            (a, h.join().expect("STL reader thread"))
+        });
+        vec![a?, b?]
+    } else {
+        vec![read(Some(file), 0, n)?]
+    };
+    let surface = Surface::from_parts(parts);
+    if surface.height <= 1e-9 {
+        return Err(MeshError::Invalid {
+            path: path.to_path_buf(),
+            problem: MeshProblem::ZeroHeight,
+        });
+    }
+    Ok(surface)
+}
+
+/// Facets per read of [`read_surface`]: 250 kB, small enough to stay in cache.
+const STL_CHUNK: usize = 5000;
 
 fn parse_ascii_stl(bytes: &[u8]) -> ParseResult {
     let text = String::from_utf8_lossy(bytes);
@@ -520,5 +625,76 @@ mod tests {
         assert_eq!(m.validate(), Err(MeshProblem::ZeroHeight));
         m.triangles[1][0].x = f64::NAN;
         assert_eq!(m.validate(), Err(MeshProblem::NonFinite { facet: 1 }));
+    }
+}
+
+#[cfg(test)]
+mod surface_reader_tests {
+    use super::*;
+
+    fn temp(name: &str, bytes: &[u8]) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("varilayer-mesh-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, bytes).unwrap();
+        p
+    }
+
+    #[test]
+    fn read_surface_equals_the_surface_of_read_mesh() {
+        // Above two chunks, so both reader threads run; lifted off the bed so
+        // the drop to z = 0 is exercised.
+        let mut sphere = crate::shapes::sphere(7.5, 90, 120);
+        for t in &mut sphere.triangles {
+            for v in t.iter_mut() {
+                v.z += 3.25;
+            }
+        }
+        assert!(sphere.len() > 2 * STL_CHUNK);
+        for (name, mesh) in [
+            ("big.stl", sphere),
+            ("small.stl", crate::shapes::cone(30.0, 4.0, 16)),
+        ] {
+            let p = temp(name, &write_binary_stl(&mesh, "solid binary"));
+            let want = Surface::new(&read_mesh(&p).unwrap());
+            let got = read_surface(&p).unwrap();
+            assert_eq!(got.facets, want.facets, "{name}");
+            assert_eq!(
+                (got.height, got.degenerate),
+                (want.height, want.degenerate),
+                "{name}"
+            );
+        }
+    }
+
+    #[test]
+    fn read_surface_errors_match_read_mesh() {
+        let sphere = crate::shapes::sphere(5.0, 90, 120);
+        let mut bytes = write_binary_stl(&sphere, "");
+        // NaN in a facet of the second reader's half, and a later one.
+        for facet in [sphere.len() - 10, sphere.len() * 3 / 4] {
+            let at = 84 + STL_RECORD * facet + 12 + 8;
+            bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        }
+        let mut flat = crate::shapes::cuboid(2.0, 2.0, 1.0);
+        for t in &mut flat.triangles {
+            for v in t.iter_mut() {
+                v.z = 1.0;
+            }
+        }
+        let cases = [
+            ("nan.stl", bytes),
+            ("flat.stl", write_binary_stl(&flat, "")),
+            ("empty.stl", write_binary_stl(&Mesh::default(), "")),
+            (
+                "ascii.stl",
+                b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\n".to_vec(),
+            ),
+        ];
+        for (name, b) in cases {
+            let p = temp(name, &b);
+            let want = read_mesh(&p).unwrap_err().to_string();
+            assert_eq!(read_surface(&p).unwrap_err().to_string(), want, "{name}");
+        }
     }
 }

@@ -93,8 +93,14 @@ pub fn allowed_height(metric: &Metric, limits: &HeightLimits, n_z: f64) -> f64 {
     limits.clamp(metric.limit(n_z, limits))
 }
 
-/// Counts bound violations of a stack (first layer exempt) with a sweep over
-/// the z-sorted facets; `tests` hold an independent brute-force check.
+/// Counts bound violations of a stack (first layer exempt); `tests` hold an
+/// independent brute-force check. A facet takes part in the layers with
+/// `z_min < top − TOUCH_EPS` and `z_max > bottom + TOUCH_EPS`: the first of
+/// them only moves up as the facets (sorted by `z_min`) do, so one pointer
+/// walks the layers once, and a layer no thicker than the facet allows
+/// cannot break the bound, so the ratio is divided out only for the rare
+/// pairs that do. Facet and layer heights are finite (the mesh readers
+/// reject the rest), so `>=` is the negation of `<` here.
 pub fn violations(
     surface: &Surface,
     stack: &LayerStack,
@@ -105,28 +111,25 @@ pub fn violations(
         pairs: 0,
         worst_ratio: 1.0,
     };
-    let facets = &surface.facets;
-    let allowed: Vec<f64> = facets
-        .iter()
-        .map(|f| allowed_height(metric, limits, f.n_z))
-        .collect();
-    let mut active: Vec<usize> = Vec::new();
-    let mut next = 0;
-    for (i, (b, t)) in stack.layers().enumerate() {
-        while next < facets.len() && facets[next].z_min < t - TOUCH_EPS {
-            active.push(next);
-            next += 1;
+    let layers: Vec<(f64, f64)> = stack.layers().collect();
+    let mut first = 0;
+    for f in &surface.facets {
+        while first < layers.len() && f.z_min >= layers[first].1 - TOUCH_EPS {
+            first += 1;
         }
-        active.retain(|&k| facets[k].z_max > b + TOUCH_EPS);
-        if i == 0 {
-            continue;
-        }
-        let h = t - b;
-        for &k in &active {
-            let ratio = h / allowed[k];
-            if ratio > 1.0 + 1e-9 {
-                v.pairs += 1;
-                v.worst_ratio = v.worst_ratio.max(ratio);
+        let allowed = allowed_height(metric, limits, f.n_z);
+        for &(b, t) in &layers[first.max(1).min(layers.len())..] {
+            if f.z_max <= b + TOUCH_EPS {
+                break;
+            }
+            let h = t - b;
+            // h ≤ allowed gives h / allowed ≤ 1 (and a NaN ratio never counts).
+            if h > allowed {
+                let ratio = h / allowed;
+                if ratio > 1.0 + 1e-9 {
+                    v.pairs += 1;
+                    v.worst_ratio = v.worst_ratio.max(ratio);
+                }
             }
         }
     }
@@ -158,4 +161,63 @@ pub fn limit_breaks(stack: &LayerStack, limits: &HeightLimits) -> LimitBreaks {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The active-set sweep the binary searches replaced: facets enter when a
+    /// layer's top passes their `z_min` and leave when its bottom passes their `z_max`.
+    fn sweep_violations(
+        s: &Surface,
+        stack: &LayerStack,
+        m: &Metric,
+        l: &HeightLimits,
+    ) -> Violations {
+        let mut v = Violations {
+            pairs: 0,
+            worst_ratio: 1.0,
+        };
+        let (mut active, mut next) = (Vec::new(), 0);
+        for (i, (b, t)) in stack.layers().enumerate() {
+            while next < s.facets.len() && s.facets[next].z_min < t - TOUCH_EPS {
+                active.push(next);
+                next += 1;
+            }
+            active.retain(|&k| s.facets[k].z_max > b + TOUCH_EPS);
+            for &k in active.iter().filter(|_| i > 0) {
+                let ratio = (t - b) / allowed_height(m, l, s.facets[k].n_z);
+                if ratio > 1.0 + 1e-9 {
+                    v.pairs += 1;
+                    v.worst_ratio = v.worst_ratio.max(ratio);
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn binary_searches_count_what_the_sweep_counts() {
+        let s = Surface::new(&crate::shapes::sphere(10.0, 60, 80));
+        let limits = HeightLimits {
+            min: 0.05,
+            max: 0.3,
+        };
+        for (k, q) in [0.0, 0.3, 0.9].into_iter().enumerate() {
+            let m = Metric::Volumetric { quality: q };
+            // Uneven stacks: thick layers everywhere break the bound at the poles.
+            let mut tops = vec![0.2];
+            let mut i = 0;
+            while *tops.last().unwrap() < s.height {
+                i += 1;
+                let h = 0.05 + 0.05 * ((i * (k + 3)) % 6) as f64;
+                tops.push((tops.last().unwrap() + h).min(s.height));
+            }
+            let stack = LayerStack { tops };
+            let want = sweep_violations(&s, &stack, &m, &limits);
+            assert!(want.pairs > 0, "q {q}: the stack should break the bound");
+            assert_eq!(violations(&s, &stack, &m, &limits), want, "q {q}");
+        }
+    }
 }

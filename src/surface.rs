@@ -2,6 +2,8 @@
 //! per facet its z-span, `|n_z|` and area, computed from the vertices (stored
 //! STL normals are never trusted), sorted by the facet's lowest z.
 
+use glam::DVec3;
+
 use crate::mesh::Mesh;
 
 /// What adaptive slicing needs to know about one facet.
@@ -45,6 +47,11 @@ impl Surface {
         } else {
             vec![analyse(tris)]
         };
+        Surface::from_parts(parts)
+    }
+
+    /// Joins runs of analysed facets, given in mesh order, into one sorted surface.
+    pub(crate) fn from_parts(parts: Vec<Analysed>) -> Surface {
         let bottom = parts.iter().map(|p| p.bottom).fold(f64::INFINITY, f64::min);
         let top = parts
             .iter()
@@ -54,9 +61,8 @@ impl Surface {
             return Surface::default();
         }
         let degenerate = parts.iter().map(|p| p.degenerate).sum();
-        let lists: Vec<&[Facet]> = parts.iter().map(|p| p.facets.as_slice()).collect();
         Surface {
-            facets: bucket_sort(&lists, bottom, top - bottom),
+            facets: bucket_sort(parts, bottom, top - bottom),
             height: top - bottom,
             degenerate,
         }
@@ -69,42 +75,62 @@ impl Surface {
 }
 
 /// Facets of a run of triangles in the file's z (unsorted), and that run's z range.
-struct Analysed {
-    facets: Vec<Facet>,
-    bottom: f64,
-    top: f64,
-    degenerate: usize,
+#[derive(Debug)]
+pub(crate) struct Analysed {
+    pub(crate) facets: Vec<Facet>,
+    pub(crate) bottom: f64,
+    pub(crate) top: f64,
+    pub(crate) degenerate: usize,
 }
 
-/// One pass: each facet's z-span, `|n_z|` and area from its vertices; the
-/// z range covers degenerate facets too (they still bound the object).
-fn analyse(tris: &[[glam::DVec3; 3]]) -> Analysed {
-    let mut out = Analysed {
-        facets: Vec::with_capacity(tris.len()),
-        bottom: f64::INFINITY,
-        top: f64::NEG_INFINITY,
-        degenerate: 0,
-    };
-    for &[a, b, c] in tris {
-        let z_min = a.z.min(b.z).min(c.z);
-        let z_max = a.z.max(b.z).max(c.z);
-        out.bottom = out.bottom.min(z_min);
-        out.top = out.top.max(z_max);
-        let n = (b - a).cross(c - a);
-        let len = n.length();
+impl Analysed {
+    /// An empty run with room for `n` facets.
+    pub(crate) fn with_capacity(n: usize) -> Analysed {
+        Analysed {
+            facets: Vec::with_capacity(n),
+            bottom: f64::INFINITY,
+            top: f64::NEG_INFINITY,
+            degenerate: 0,
+        }
+    }
+
+    /// Adds one triangle: its z-span, `|n_z|` and area from its vertices;
+    /// the z range covers degenerate facets too (they still bound the
+    /// object). Coordinates are finite (the readers reject the rest), so
+    /// plain comparisons stand in for the NaN-aware `f64::min`/`max`.
+    #[inline(always)]
+    pub(crate) fn push(&mut self, [a, b, c]: [DVec3; 3]) {
+        let lo = |x: f64, y: f64| if y < x { y } else { x };
+        let hi = |x: f64, y: f64| if y > x { y } else { x };
+        let z_min = lo(lo(a.z, b.z), c.z);
+        let z_max = hi(hi(a.z, b.z), c.z);
+        self.bottom = lo(self.bottom, z_min);
+        self.top = hi(self.top, z_max);
+        let (u, v) = (b - a, c - a);
+        let n = u.cross(v);
+        let len2 = n.length_squared();
+        let len = len2.sqrt();
         // Relative threshold: a sliver far from the origin still has a
         // meaningful normal as long as its cross product is not rounding noise.
-        let scale = (b - a).length_squared().max((c - a).length_squared());
+        let scale = hi(u.length_squared(), v.length_squared());
         if len.is_nan() || len <= 1e-12 * scale || len == 0.0 {
-            out.degenerate += 1;
-            continue;
+            self.degenerate += 1;
+            return;
         }
-        out.facets.push(Facet {
+        self.facets.push(Facet {
             z_min,
             z_max,
             n_z: (n.z / len).abs(),
             area: 0.5 * len,
         });
+    }
+}
+
+/// One pass over a run of triangles (see [`Analysed::push`]).
+fn analyse(tris: &[[DVec3; 3]]) -> Analysed {
+    let mut out = Analysed::with_capacity(tris.len());
+    for &t in tris {
+        out.push(t);
     }
     out
 }
@@ -114,33 +140,43 @@ fn analyse(tris: &[[glam::DVec3; 3]]) -> Analysed {
 /// bits of `z_min` quantised to 32 bits over the object's height (monotone in
 /// `z_min`), then an insertion pass that puts the few facets sharing a
 /// bucket with a different `z_min` in exact order. Measured on 3DBenchy: 3× faster than a bucket sort with comparison
-/// sorts inside the buckets, 10× faster than a comparison sort.
-fn bucket_sort(lists: &[&[Facet]], bottom: f64, span: f64) -> Vec<Facet> {
-    let all = || lists.iter().flat_map(|l| l.iter());
+/// sorts inside the buckets, 10× faster than a comparison sort. Above
+/// [`PARALLEL`] facets the bucket digits and the gather run on two threads
+/// (each writes its own half, so the result is the same).
+fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     let shifted = |f: &Facet| Facet {
         z_min: f.z_min - bottom,
         z_max: f.z_max - bottom,
         ..*f
     };
-    let n: usize = lists.iter().map(|l| l.len()).sum();
+    let n: usize = parts.iter().map(|p| p.facets.len()).sum();
     if n < 64 || span.is_nan() || span <= 0.0 {
-        let mut f: Vec<Facet> = all().map(shifted).collect();
+        let mut f: Vec<Facet> = parts.iter().flat_map(|p| &p.facets).map(shifted).collect();
         f.sort_by(order);
         return f;
     }
+    let lists: Vec<&[Facet]> = parts.iter().map(|p| p.facets.as_slice()).collect();
     let scale = (u32::MAX as f64) / span;
-    let keys: Vec<(u32, u32)> = all()
-        .enumerate()
-        .map(|(i, f)| ((((f.z_min - bottom) * scale) as u32), i as u32))
-        .collect();
     // One counting pass on the key's top bits, about one bucket per facet;
     // inside a bucket (a sub-micron band of z) facets stay in mesh order and
     // the insertion pass below orders the rare distinct ones.
     let bits = (usize::BITS - n.leading_zeros()).clamp(8, 24);
-    let digit = |k: u32| (k >> (32 - bits)) as usize;
+    let digit = |f: &Facet| (((f.z_min - bottom) * scale) as u32) >> (32 - bits);
+    let digits: Vec<u32> = if n > PARALLEL {
+        std::thread::scope(|sc| {
+            let (first, rest) = lists.split_at(1);
+            let h = sc.spawn(|| first[0].iter().map(digit).collect::<Vec<u32>>());
+            let tail: Vec<u32> = rest.iter().flat_map(|l| l.iter()).map(digit).collect();
+            let mut d = h.join().expect("digit thread");
+            d.extend_from_slice(&tail);
+            d
+        })
+    } else {
+        lists.iter().flat_map(|l| l.iter()).map(digit).collect()
+    };
     let mut count = vec![0u32; 1 << bits];
-    for &(k, _) in &keys {
-        count[digit(k)] += 1;
+    for &d in &digits {
+        count[d as usize] += 1;
     }
     let mut sum = 0;
     for c in count.iter_mut() {
@@ -148,27 +184,52 @@ fn bucket_sort(lists: &[&[Facet]], bottom: f64, span: f64) -> Vec<Facet> {
         *c = sum;
         sum += here;
     }
-    let mut tmp = vec![(0u32, 0u32); n];
-    for &(k, i) in &keys {
-        let d = digit(k);
-        tmp[count[d] as usize] = (k, i);
-        count[d] += 1;
+    let mut perm = vec![0u32; n];
+    for (i, &d) in digits.iter().enumerate() {
+        let slot = &mut count[d as usize];
+        perm[*slot as usize] = i as u32;
+        *slot += 1;
     }
-    let keys = tmp;
+    drop(digits);
+    drop(count);
     // Indices run over the lists back to back.
-    let offsets: Vec<usize> = lists
-        .iter()
-        .scan(0, |o, l| {
-            let here = *o;
-            *o += l.len();
-            Some(here)
-        })
-        .collect();
+    let mut offsets = Vec::with_capacity(lists.len());
+    let mut o = 0;
+    for l in &lists {
+        offsets.push(o);
+        o += l.len();
+    }
     let at = |i: usize| {
-        let li = offsets.partition_point(|&o| o <= i) - 1;
-        &lists[li][i - offsets[li]]
+        let mut li = offsets.len() - 1;
+        while offsets[li] > i {
+            li -= 1;
+        }
+        shifted(&lists[li][i - offsets[li]])
     };
-    let mut out: Vec<Facet> = keys.iter().map(|&(_, i)| shifted(at(i as usize))).collect();
+    let fill = |dst: &mut [Facet], idx: &[u32]| {
+        for (d, &i) in dst.iter_mut().zip(idx) {
+            *d = at(i as usize);
+        }
+    };
+    let zero = Facet {
+        z_min: 0.0,
+        z_max: 0.0,
+        n_z: 0.0,
+        area: 0.0,
+    };
+    let mut out = vec![zero; n];
+    if n > PARALLEL {
+        let (lo, hi) = out.split_at_mut(n / 2);
+        let (plo, phi) = perm.split_at(n / 2);
+        std::thread::scope(|sc| {
+            sc.spawn(|| fill(hi, phi));
+            fill(lo, plo);
+        });
+    } else {
+        fill(&mut out, &perm);
+    }
+    drop(perm);
+    drop(parts);
     for i in 1..out.len() {
         let mut j = i;
         while j > 0 && out[j - 1].z_min > out[j].z_min {
@@ -179,6 +240,9 @@ fn bucket_sort(lists: &[&[Facet]], bottom: f64, span: f64) -> Vec<Facet> {
     out
 }
 
+/// Facet count above which the sort uses a second thread.
+const PARALLEL: usize = 100_000;
+
 /// The order facets are sorted in: by `z_min`, ties in mesh order (the sort
 /// is stable), so the result is the same however the analysis was split.
 fn order(p: &Facet, q: &Facet) -> std::cmp::Ordering {
@@ -188,7 +252,6 @@ fn order(p: &Facet, q: &Facet) -> std::cmp::Ordering {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::DVec3;
 
     #[test]
     fn normal_from_vertices_not_stored() {

@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::ValueEnum;
 use varilayer::numbers::fixed;
 
-use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
+use super::stack_args::{load_model, stack, stored, warn_about_surface, StackArgs, Stored};
 
 /// Output format of `layers`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -33,13 +33,40 @@ pub struct Args {
     pub format: Format,
 }
 
+/// True when the file starts like a zip archive (a 3MF project).
+fn is_zip(path: &std::path::Path) -> bool {
+    let mut magic = [0u8; 2];
+    std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
+        .is_ok()
+        && &magic == b"PK"
+}
+
 /// Runs `layers`.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let model = load_model(&a.model)?;
-    let recipe = a.stack.recipe(&model.mesh, stored(&model))?;
-    let stack = stack(&model.mesh, &recipe)
-        .with_context(|| format!("{}: computing the stack", a.model.display()))?;
-    warn_about(&a.model.display().to_string(), &model.mesh, &stack, &recipe);
+    // A mesh file without a budget needs only its surface (a budget needs
+    // the triangles, a 3MF its stored recipe): read the file straight into it.
+    let surface_only = !a.stack.budget.is_set() && !is_zip(&a.model);
+    let (model, surface) = if surface_only {
+        let s = varilayer::read_surface(&a.model).context("reading the model")?;
+        (None, s)
+    } else {
+        let m = load_model(&a.model)?;
+        let s = varilayer::Surface::new(&m.mesh);
+        (Some(m), s)
+    };
+    let no_mesh = varilayer::Mesh::default();
+    let (mesh, st) = match &model {
+        Some(m) => (&m.mesh, stored(m)),
+        None => (&no_mesh, Stored::default()),
+    };
+    let recipe = a.stack.recipe(mesh, st)?;
+    let stack = match recipe.budget {
+        Some(_) => stack(mesh, &recipe),
+        None => varilayer::build_stack(&surface, &recipe).map_err(anyhow::Error::from),
+    }
+    .with_context(|| format!("{}: computing the stack", a.model.display()))?;
+    warn_about_surface(&a.model.display().to_string(), || &surface, &stack, &recipe);
     let heights = stack.heights();
     let (lo, hi) = stack.min_max_height();
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());

@@ -289,6 +289,17 @@ pub fn stored(m: &ModelFile) -> Stored<'_> {
 /// outside the printer's limits (only where the object's height leaves no
 /// other way), and the metric's bound where the recipe is meant to keep it.
 pub fn warn_about(label: &str, mesh: &Mesh, stack: &LayerStack, recipe: &Recipe) {
+    warn_about_surface(label, || varilayer::Surface::new(mesh), stack, recipe);
+}
+
+/// [`warn_about`] for a caller that has the mesh's surface (or makes it only
+/// when the bound check needs it).
+pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
+    label: &str,
+    surface: impl FnOnce() -> S,
+    stack: &LayerStack,
+    recipe: &Recipe,
+) {
     let limits = recipe.params.limits;
     let b = varilayer::limit_breaks(stack, &limits);
     if b.below + b.above > 0 {
@@ -315,8 +326,8 @@ pub fn warn_about(label: &str, mesh: &Mesh, stack: &LayerStack, recipe: &Recipe)
     if !keeps {
         return;
     }
-    let surface = varilayer::Surface::new(mesh);
-    let v = varilayer::violations(&surface, stack, &metric, &limits);
+    let surface = surface();
+    let v = varilayer::violations(surface.borrow(), stack, &metric, &limits);
     if v.pairs > 0 {
         let why = match metric {
             Metric::Volumetric { quality: 0.0 } => {
