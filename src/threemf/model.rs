@@ -155,7 +155,7 @@ fn line_at(text: &str, pos: usize) -> usize {
 }
 
 fn memchr_count(b: &[u8]) -> usize {
-    b.iter().filter(|&&c| c == b'\n').count()
+    memchr::memchr_iter(b'\n', b).count()
 }
 
 /// Tracks line numbers lazily: counts newlines only up to the positions asked
@@ -263,6 +263,34 @@ fn raw_pairs(raw: &str, mut f: impl FnMut(&str, &str) -> Option<()>) -> Option<(
     }
 }
 
+/// `v.trim()`, skipped when `v` starts and ends with a visible ASCII
+/// character (nearly every number in a model): `str::trim` walks chars.
+fn trim(v: &str) -> &str {
+    let b = v.as_bytes();
+    match (b.first(), b.last()) {
+        (Some(f), Some(l)) if f.is_ascii_graphic() && l.is_ascii_graphic() => v,
+        _ => v.trim(),
+    }
+}
+
+/// A plain decimal index of at most nine digits (no sign, no spaces), the
+/// same value `str::parse::<u32>` gives; `None` for anything else.
+fn digits(v: &str) -> Option<u32> {
+    let b = v.as_bytes();
+    if b.is_empty() || b.len() > 9 {
+        return None;
+    }
+    let mut n = 0u32;
+    for &c in b {
+        let d = c.wrapping_sub(b'0');
+        if d > 9 {
+            return None;
+        }
+        n = n * 10 + u32::from(d);
+    }
+    Some(n)
+}
+
 fn fast_numbers(raw: &str, keys: [&str; 3]) -> Option<[f64; 3]> {
     let mut out = [f64::NAN; 3];
     let mut seen = [false; 3];
@@ -272,7 +300,7 @@ fn fast_numbers(raw: &str, keys: [&str; 3]) -> Option<[f64; 3]> {
                 return None;
             }
             seen[j] = true;
-            out[j] = v.trim().parse::<f64>().ok().filter(|x| x.is_finite())?;
+            out[j] = trim(v).parse::<f64>().ok().filter(|x| x.is_finite())?;
         }
         Some(())
     })?;
@@ -293,10 +321,97 @@ fn fast_ids(raw: &str) -> Option<[u32; 3]> {
             return None;
         }
         seen[j] = true;
-        out[j] = v.trim().parse::<u32>().ok()?;
+        out[j] = digits(v).or_else(|| v.trim().parse::<u32>().ok())?;
         Some(())
     })?;
     seen.iter().all(|&s| s).then_some(out)
+}
+
+/// A run of `<vertex …/>` or `<triangle …/>` elements read without the XML
+/// reader, on two threads for long runs: `Some(value)` per element, and the
+/// bytes used (up to the end of the last element taken). The run stops
+/// before the first element that is not plain (another tag, `>` or `<` or an
+/// escape in a value, a missing or repeated attribute, a bad number or
+/// index): the reader then takes it from there and reports it the careful
+/// way, so results and errors are those of the element-by-element path.
+fn bulk_run<T: Send>(
+    rest: &str,
+    close: &str,
+    elem: &str,
+    parse: impl Fn(&str) -> Option<T> + Sync,
+) -> (Vec<T>, usize) {
+    // Only the run before the closing tag is scanned (found with SIMD search).
+    let end = memchr::memmem::find(rest.as_bytes(), close.as_bytes()).unwrap_or(rest.len());
+    let scan = |from: usize, to: usize| bulk_scan(&rest[from..to], elem, &parse);
+    let half = end / 2;
+    let split = rest.as_bytes()[half..end]
+        .iter()
+        .position(|&c| c == b'<')
+        .map(|i| half + i);
+    match split {
+        Some(mid) if end > BULK_PARALLEL => {
+            let ((mut a, used_a, whole_a), (b, used_b, _)) = std::thread::scope(|sc| {
+                let h = sc.spawn(|| scan(mid, end));
+                (scan(0, mid), h.join().expect("model reader thread"))
+            });
+            if !whole_a {
+                return (a, used_a);
+            }
+            a.extend(b);
+            (a, mid + used_b)
+        }
+        _ => {
+            let (v, used, _) = scan(0, end);
+            (v, used)
+        }
+    }
+}
+
+/// Long runs (bytes) are split between two threads.
+const BULK_PARALLEL: usize = 1 << 16;
+
+/// [`bulk_run`] over one slice: the values, the bytes used, and whether the
+/// slice held nothing but plain elements and whitespace.
+fn bulk_scan<T>(
+    text: &str,
+    elem: &str,
+    parse: &impl Fn(&str) -> Option<T>,
+) -> (Vec<T>, usize, bool) {
+    let b = text.as_bytes();
+    let mut out = Vec::with_capacity(b.len() / 48);
+    let mut used = 0;
+    let mut i = 0;
+    loop {
+        while i < b.len() && b[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        if i == b.len() {
+            return (out, used, true);
+        }
+        let Some(after) = b[i..]
+            .strip_prefix(b"<")
+            .and_then(|r| r.strip_prefix(elem.as_bytes()))
+        else {
+            return (out, used, false);
+        };
+        let a0 = i + 1 + elem.len();
+        if !after.first().is_some_and(|c| c.is_ascii_whitespace()) {
+            return (out, used, false);
+        }
+        let Some(gt) = memchr::memchr2(b'>', b'<', &b[a0..]) else {
+            return (out, used, false);
+        };
+        let close = a0 + gt;
+        if b[close] != b'>' || b[close - 1] != b'/' {
+            return (out, used, false);
+        }
+        let Some(v) = parse(&text[a0..close - 1]) else {
+            return (out, used, false);
+        };
+        out.push(v);
+        i = close + 1;
+        used = i;
+    }
 }
 
 #[derive(Default)]
@@ -510,6 +625,33 @@ pub fn parse_model(text: &str) -> Result<ModelPart, ModelParseError> {
                 }
                 if !is_empty {
                     stack.push(qname.to_string());
+                    // The bulk of a model: its vertex and triangle runs.
+                    if let Some(c) = cur.as_mut() {
+                        // The reader's input is the rest of `text` from its position.
+                        let rest = text.get(reader.buffer_position() as usize..).unwrap_or("");
+                        debug_assert_eq!(rest.len(), reader.get_ref().len());
+                        let used = match tag {
+                            "vertices" => {
+                                let unit = part.unit;
+                                let (v, used) = bulk_run(rest, "</vertices", "vertex", |raw| {
+                                    fast_numbers(raw, ["x", "y", "z"])
+                                        .map(|[x, y, z]| DVec3::new(x, y, z) * unit)
+                                });
+                                c.vertices.extend(v);
+                                used
+                            }
+                            "triangles" => {
+                                let n = c.vertices.len() as u32;
+                                let (t, used) = bulk_run(rest, "</triangles", "triangle", |raw| {
+                                    fast_ids(raw).filter(|t| t.iter().all(|&v| v < n))
+                                });
+                                c.triangles.extend(t);
+                                used
+                            }
+                            _ => 0,
+                        };
+                        std::io::BufRead::consume(&mut reader.stream(), used);
+                    }
                 } else if tag == "object" && parent == "resources" {
                     finish_object(&mut cur, &mut part);
                 }
@@ -637,6 +779,58 @@ mod tests {
             other => panic!("{other:?}"),
         }
         assert_eq!(p.build[0].transform.matrix3.x_axis.x, 2.0);
+    }
+
+    /// A model with long vertex and triangle runs; `odd` adds irregular
+    /// elements (a comment, an entity, spaces, a non-self-closing vertex).
+    fn big_model(n: usize, odd: bool, bad_index_at: Option<usize>) -> String {
+        let mut t = String::from("<?xml version=\"1.0\"?>\n<model unit=\"millimeter\"><resources><object id=\"1\" type=\"model\"><mesh>\n<vertices>\n");
+        for i in 0..n {
+            if odd && i == n / 2 + 3 {
+                t += "<!-- half way -->\n<vertex x = \"1\" y=\"&#50;\" z=\"3\"></vertex>\n";
+            }
+            t += &format!(
+                "  <vertex x=\"{}.{i}\" y='-{i}.25' z=\"{}e-1\"/>\n",
+                i % 7,
+                i % 100
+            );
+        }
+        t += "</vertices>\n<triangles>\n";
+        for i in 0..n - 2 {
+            let v3 = if bad_index_at == Some(i) {
+                10 * n
+            } else {
+                i + 2
+            };
+            t += &format!("  <triangle v1=\"{i}\" v2=\"{}\" v3=\"{v3}\"/>\n", i + 1);
+        }
+        t += "</triangles>\n</mesh></object></resources><build><item objectid=\"1\"/></build></model>\n";
+        t
+    }
+
+    /// The same text, with a comment first in each run, so the XML reader
+    /// takes every element the careful way.
+    fn careful(text: &str) -> String {
+        text.replace("<vertices>", "<vertices><!-- -->")
+            .replace("<triangles>", "<triangles><!-- -->")
+    }
+
+    #[test]
+    fn bulk_runs_agree_with_the_xml_reader() {
+        for odd in [false, true] {
+            let text = big_model(5000, odd, None);
+            assert!(text.len() > 2 * BULK_PARALLEL);
+            let bulk = parse_model(&text).unwrap();
+            let mut slow = parse_model(&careful(&text)).unwrap();
+            slow.xml_bytes = bulk.xml_bytes;
+            assert_eq!(bulk, slow, "odd {odd}");
+        }
+        for at in [10, 4000] {
+            let text = big_model(5000, true, Some(at));
+            let bulk = parse_model(&text).unwrap_err();
+            let slow = parse_model(&careful(&text)).unwrap_err();
+            assert_eq!(bulk, slow, "bad index at {at}");
+        }
     }
 
     #[test]
