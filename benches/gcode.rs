@@ -20,6 +20,11 @@ use varilayer::{regrade_bytes, regrade_file, RegradeOptions};
 
 fn main() {
     divan::main();
+    if let Some((p, _)) = BIG.get() {
+        if let Some(dir) = p.parent() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
 }
 
 const TARGET: usize = 50 << 20;
@@ -47,8 +52,9 @@ fn synthetic() -> Vec<u8> {
 }
 
 /// The big input file (built once per run in a temp dir).
+static BIG: OnceLock<(PathBuf, Vec<u8>)> = OnceLock::new();
+
 fn big() -> &'static (PathBuf, Vec<u8>) {
-    static BIG: OnceLock<(PathBuf, Vec<u8>)> = OnceLock::new();
     BIG.get_or_init(|| {
         let src = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../shared/testdata/gcode/gcodepreview_benchy_prusaslicer261.gcode");
@@ -158,4 +164,26 @@ fn regrade_cli_in_place_50mb(b: divan::Bencher) {
                 .unwrap();
             assert!(st.success());
         });
+}
+
+/// Linearity: `regrade_file` on the big input repeated to about 64 MB,
+/// 256 MB and 1 GB (counter: bytes, so the MB/s should stay flat; memory
+/// stays at the two 1 MB blocks, see docs/speed.md for `/usr/bin/time -v`).
+/// Each file is written next to the big input and deleted afterwards.
+#[divan::bench(args = [64, 256, 1024], sample_count = 2, sample_size = 1)]
+fn regrade_file_scaling(b: divan::Bencher, mb: usize) {
+    let (p, one) = big();
+    let path = p.with_file_name(format!("scaled-{mb}.gcode"));
+    let out = p.with_file_name(format!("scaled-{mb}-out.gcode"));
+    let mut f = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let mut n = 0;
+    while n < mb << 20 {
+        std::io::Write::write_all(&mut f, one).unwrap();
+        n += one.len();
+    }
+    drop(f);
+    b.counter(divan::counter::BytesCount::new(n))
+        .bench(|| divan::black_box(regrade_file(&path, &out, &opts()).unwrap()));
+    let _ = std::fs::remove_file(&path);
+    let _ = std::fs::remove_file(&out);
 }
