@@ -496,18 +496,29 @@ fn engine_slices_varilayer_layers_for_every_mesh_and_stack() {
         let secs = t.elapsed().as_secs_f64();
         let engine = sliced.tops(&object_name(MESHES[m])).to_vec();
         let _ = std::fs::remove_file(&gcode);
+        // varilayer's own estimate from the project's settings, beside the engine's.
+        let mut report_args = vec!["--reset"];
+        report_args.extend(args.iter().map(String::as_str));
+        let estimate = crate::util::report_json(&p, &report_args)["time"]["stack_seconds"]
+            .as_f64()
+            .unwrap_or(f64::NAN);
         (
             m,
             stack,
             ours.len(),
             engine.len(),
             worst(&engine, &ours),
-            sliced.time.unwrap_or_default(),
+            format!(
+                "{} | varilayer {}m {:02}s",
+                sliced.time.unwrap_or_default(),
+                (estimate / 60.0).floor(),
+                (estimate % 60.0).round()
+            ),
             secs,
         )
     });
     println!(
-        "{:<30} {:<20} {:>6} {:>6} {:>10} {:>6}  engine time estimate",
+        "{:<30} {:<20} {:>6} {:>6} {:>10} {:>6}  engine time estimate | varilayer's",
         "mesh", "stack", "ours", "engine", "worst mm", "slice s"
     );
     let mut failures = Vec::new();
