@@ -209,11 +209,18 @@ fn grade_run(
     'search: loop {
         let base = *g.last().expect("never empty");
         let rest = top - base as f64 * step;
-        let original = stack
+        // The layer count the original layers above the base ask for, at
+        // their mean height held to the thickest multiple: counting the
+        // original tops instead would split what one graded layer covers.
+        let above = stack
             .tops
-            .iter()
-            .filter(|&&t| t > base as f64 * step + 1e-9)
-            .count();
+            .partition_point(|&t| t <= base as f64 * step + 1e-9);
+        let original = if above >= 1 && above < n {
+            let mean = (top - stack.tops[above - 1]) / (n - above) as f64;
+            ((rest / mean.min(hi as f64 * step)).round() as usize).max(1)
+        } else {
+            n - above
+        };
         for (m, p) in last_spans(rest, step, lo, hi, f_min, f_max, original) {
             let mut cand = g.clone();
             if m > 1 {

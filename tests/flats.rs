@@ -229,8 +229,7 @@ fn gradation_does_not_split_layers_one_multiple_covers() {
             ungraded.len(),
             graded.len()
         );
-        // The fitted top end may add one more thin layer at high Q.
-        assert!(graded.len() <= ungraded.len() + 3, "Q {q}");
+        assert!(graded.len() <= ungraded.len() + 2, "Q {q}");
         assert!(graded.tops.iter().any(|t| (t - 10.0).abs() < 1e-6));
         for h in &graded.heights()[1..] {
             let k = h / 0.08;
