@@ -132,35 +132,24 @@ fn gcode_z(path: &Path) -> Vec<f64> {
 /// Slices a project with PrusaSlicer's CLI; custom G-code is blanked because
 /// 2.8 projects use macros 2.5 cannot parse.
 pub(crate) fn prusa_slice(slicer: &Path, project: &Path, extra: &[&str]) -> Vec<f64> {
+    let blanks = [
+        "--before-layer-gcode",
+        "",
+        "--layer-gcode",
+        "G92 E0",
+        "--use-relative-e-distances",
+        "--start-gcode",
+        "",
+        "--end-gcode",
+        "",
+    ];
+    let args: Vec<&std::ffi::OsStr> = blanks
+        .iter()
+        .chain(extra)
+        .map(std::ffi::OsStr::new)
+        .collect();
     let out = project.with_extension("gcode");
-    let o = std::process::Command::new(slicer)
-        .args([
-            "--export-gcode",
-            "--before-layer-gcode",
-            "",
-            "--layer-gcode",
-            "G92 E0",
-        ])
-        .arg("--use-relative-e-distances")
-        .args(["--start-gcode", "", "--end-gcode", ""])
-        .args(extra)
-        .arg("-o")
-        .arg(&out)
-        .arg(project)
-        .output()
-        .unwrap();
-    assert!(
-        out.exists(),
-        "prusa-slicer failed on {}: {}",
-        project.display(),
-        String::from_utf8_lossy(&o.stdout)
-            .lines()
-            .chain(String::from_utf8_lossy(&o.stderr).lines())
-            .filter(|l| !l.contains("[trace]"))
-            .collect::<Vec<_>>()
-            .join("\n")
-    );
-    gcode_z(&out)
+    gcode_z(&crate::util::prusa_gcode(slicer, project, &args, &out))
 }
 
 /// Each object's stack recomputed from the recipe stored in the project.
