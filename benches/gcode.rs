@@ -1,6 +1,6 @@
 //! Benchmarks (divan): `cargo bench --bench gcode`.
 //!
-//! Issue 5's speed target: regrading a 50+ MB file takes no longer than
+//! The regrader's speed target: regrading a 50+ MB file takes no longer than
 //! `sed -E 's/Z([0-9.]+)/Z\1/'` over the same file, measured in the same run.
 //! The file is the shared Benchy G-code concatenated 26 times (about 53 MB),
 //! or, when the shared test data is absent, generated layered G-code of the

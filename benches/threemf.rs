@@ -1,6 +1,6 @@
 //! Benchmarks (divan): `cargo bench --bench threemf`.
 //!
-//! The target (issue 3): the 225k-facet Benchy project in, the project with a
+//! The target: the 225k-facet Benchy project in, the project with a
 //! profile out, in at most 0.25 s (PrusaSlicer 2.5 needs 2.1 s to load and
 //! re-save it). Reading speed is reported in bytes of model XML per second.
 

@@ -32,7 +32,7 @@
 //! ## Edits
 //! Edits ([`Edit`]) apply in order to the curve's value at every z:
 //! `h ← h + (t − h)·w(z)` with the edit's weight `w`. At each interpolation
-//! point that is exactly the formula on `h_i`. Applying the weight to
+//! point that is exactly the modifier's formula on `h_i`. Applying the weight to
 //! the curve, instead of re-fitting a spline through the edited values, keeps
 //! an edit exactly local: a re-fitted interpolating cubic ripples outward over
 //! the whole object (each knot passes roughly a quarter of a change on), while

@@ -36,7 +36,7 @@
 
 #![warn(missing_docs)]
 
-// Core: mesh → surface → metric → stack (issue 2).
+// Core: mesh → surface → metric → stack.
 mod mesh;
 mod metric;
 mod slicing;
@@ -60,7 +60,7 @@ pub mod flats;
 pub mod numbers;
 pub mod shapes;
 
-// Height curve, edits, gradation, plot, recipes (issue 4, paper section VI).
+// Height curve, edits, gradation, plot, recipes (paper section VI).
 mod curve;
 mod edit;
 mod grade;
@@ -74,7 +74,7 @@ pub use recipe::{
     build, build_stack, build_stack_for_mesh, Budget, Build, Edit, Recipe, RecipeError,
 };
 
-// Stack report and budget mode (issue 7).
+// Stack report and budget mode.
 mod budget;
 mod report;
 pub use budget::{
@@ -97,7 +97,7 @@ pub use section::{
     GAP_TOLERANCE,
 };
 
-// 3MF projects (issue 3): read slicer projects, write layer-height profiles.
+// 3MF projects: read slicer projects, write layer-height profiles.
 mod threemf;
 pub use threemf::{check_orca_profile, OrcaChecked, OrcaObject, OrcaRuleError};
 pub use threemf::{
@@ -109,7 +109,7 @@ pub use threemf::{
     PRUSA_PROFILE, VARILAYER_META,
 };
 
-// G-code regrading (issue 5) and the Slic3r-family post-processing hook (issue 6).
+// G-code regrading and the Slic3r-family post-processing hook.
 mod gcode;
 pub use gcode::{
     gcode_layers, is_hook_run, options_from_env, regrade_bytes, regrade_file, write_atomically,
@@ -117,7 +117,7 @@ pub use gcode::{
     BGCODE_MAGIC, MAX_LINE,
 };
 
-// Binary G-code (.bgcode, issue 6).
+// Binary G-code (.bgcode).
 mod bgcode;
 pub use bgcode::{
     is_bgcode, map_gcode, read_bgcode, BgCode, BgcodeError, Block, BlockKind, ChecksumType,

@@ -1,4 +1,4 @@
-//! Integration tests: the stack report and budget mode (issue 7), through the
+//! Integration tests: the stack report and budget mode, through the
 //! real binary and on real meshes.
 
 use std::path::{Path, PathBuf};
@@ -214,7 +214,7 @@ fn benchy_budget_beats_paper_and_uniform() {
     );
     eprintln!("3DBenchy at {n} layers: budget {eb:.5}, paper {ep:.5}, uniform {eu:.5}");
     assert!(eb < ep && ep < eu);
-    // The issue's claim: at least 21 % below uniform.
+    // Budget mode's claim: at least 21 % below uniform.
     assert!(eb < 0.79 * eu, "{eb} vs {eu}");
 }
 

@@ -1,4 +1,4 @@
-//! Integration tests: meshes in, the adaptive layer stack out (issue 2).
+//! Integration tests: meshes in, the adaptive layer stack out.
 
 use std::path::Path;
 
@@ -569,7 +569,7 @@ proptest! {
     }
 }
 
-/// Issue 7: the budget stack goes everywhere a stack goes, the plot included.
+/// The budget stack goes everywhere a stack goes, the plot included.
 #[test]
 fn plot_draws_a_budget_stack() {
     let dir = util::tempdir();

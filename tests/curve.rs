@@ -1,4 +1,4 @@
-//! Integration tests: curve (height curve, edits, gradation, plot; issue 4).
+//! Integration tests: curve (height curve, edits, gradation, plot).
 
 use std::process::Command;
 
@@ -517,7 +517,7 @@ fn plot_output_error_names_the_file() {
     assert!(err.contains("p.svg"), "{err}");
 }
 
-/// The issue's closing numbers for 3DBenchy (Q 0.5, 0.1–0.3 mm, first layer
+/// The closing numbers for 3DBenchy (Q 0.5, 0.1–0.3 mm, first layer
 /// 0.2): printed with `--nocapture`; asserts what the issue requires.
 #[test]
 fn benchy_numbers() {

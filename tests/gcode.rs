@@ -1,5 +1,5 @@
-//! Integration tests: the G-code regrader (issue 5) and the Slic3r-family
-//! post-processing hook (issue 6).
+//! Integration tests: the G-code regrader and the Slic3r-family
+//! post-processing hook.
 //!
 //! The invariant checker here is written independently of the rewriter: its
 //! own tokenizer (whitespace words), its own modal tracking and its own idea
@@ -157,7 +157,7 @@ pub(crate) struct Checked {
     e_new: f64,
 }
 
-/// Checks every invariant of issue 5 between `old` and `new`.
+/// Checks every invariant of a regrade between `old` and `new`.
 /// `continuous`: spiral-vase G-code, whose Z rises within layers (only the
 /// order and the bounded shift are checked for Z).
 pub(crate) fn check(old: &str, new: &str, step: f64, origin: f64, continuous: bool) -> Checked {
@@ -980,7 +980,7 @@ fn klipper_m486_checksums_and_arcs_are_preserved() {
     );
 }
 
-/// Issue 6: the real PrusaSlicer runs `varilayer regrade --z-step 0.04` as its
+/// The hook: the real PrusaSlicer runs `varilayer regrade --z-step 0.04` as its
 /// post-processing script, and the exported layers are on the lattice.
 #[test]
 fn prusa_slicer_post_process_hook_end_to_end() {
@@ -1054,7 +1054,7 @@ fn prusa_slicer_post_process_hook_end_to_end() {
     );
 }
 
-/// Issue 6's bad input for binary G-code through the hook command: a bad CRC
+/// Bad binary G-code through the hook command: a bad CRC
 /// is a one-line error naming the block, exit 2, the file untouched.
 #[test]
 fn binary_gcode_with_a_bad_crc_is_refused_untouched() {

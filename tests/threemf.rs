@@ -285,9 +285,9 @@ fn prusa_reproduces_a_project_made_from_a_generated_mesh() {
     );
 }
 
-/// Issue 4's proof: a graded (0.04 mm), smoothed, edited stack written into a
+/// The curve's proof: a graded (0.04 mm), smoothed, edited stack written into a
 /// 3MF comes back layer for layer from PrusaSlicer, every top on the grid;
-/// and issue 7's: so does a budget stack of exactly 90 layers.
+/// and budget mode's: so does a budget stack of exactly 90 layers.
 #[test]
 fn prusa_reproduces_graded_and_edited_stacks() {
     let Some(ps) = slicer("prusa-slicer") else {
@@ -308,7 +308,7 @@ fn prusa_reproduces_graded_and_edited_stacks() {
             "--edit",
             "linear:from=10,to=12,h=0.28",
         ],
-        // Issue 7: the budget stack goes everywhere a stack goes.
+        // The budget stack goes everywhere a stack goes.
         vec!["--z-step", "0.04", "--layers", "90"],
     ]
     .iter()

@@ -1,4 +1,4 @@
-//! Budget-mode options (issue 7): a clap `Args` group meant to be flattened
+//! Budget-mode options: a clap `Args` group meant to be flattened
 //! into the shared stack options.
 
 use anyhow::{bail, Context};
