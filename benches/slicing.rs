@@ -77,7 +77,7 @@ fn read_stl_varilayer(b: Bencher) {
     b.bench(|| varilayer::parse_mesh(bytes, std::path::Path::new("g.stl")).map(|m| m.len()));
 }
 
-/// …and `stl_io::read_stl` on the same bytes (the baseline the issue names).
+/// …and `stl_io::read_stl` on the same bytes (the baseline the reader is measured against).
 #[divan::bench]
 fn read_stl_stl_io(b: Bencher) {
     let Some(bytes) = GANTRY.as_ref() else { return };

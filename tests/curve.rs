@@ -518,7 +518,7 @@ fn plot_output_error_names_the_file() {
 }
 
 /// The closing numbers for 3DBenchy (Q 0.5, 0.1–0.3 mm, first layer
-/// 0.2): printed with `--nocapture`; asserts what the issue requires.
+/// 0.2): printed with `--nocapture`; asserts the figures budget and smoothing promise.
 #[test]
 fn benchy_numbers() {
     let Some(mesh) = crate::util::benchy() else {
