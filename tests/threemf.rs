@@ -650,8 +650,10 @@ fn show_lists_objects_settings_and_profiles() {
         .replace(p(&out), "OUT.3mf")
         .replace(env!("CARGO_PKG_VERSION"), "VERSION");
     snap!("threemf_show_tower", text);
-    let js = run(&["show", "--json", p(&out)]);
-    let v: serde_json::Value = serde_json::from_slice(&js.stdout).expect("show --json prints JSON");
+    let js = run(&["show", "--format", "json", p(&out)]);
+    assert_eq!(js.stdout, run(&["show", "--json", p(&out)]).stdout);
+    let v: serde_json::Value =
+        serde_json::from_slice(&js.stdout).expect("show --format json prints JSON");
     assert_eq!(v["objects"][0]["index"], 1);
     let prof = v["objects"][0]["profile"].as_array().unwrap();
     assert_eq!(

@@ -9,13 +9,25 @@ use std::process::ExitCode;
 use varilayer::numbers::{fixed, trimmed};
 use varilayer::read_project;
 
+/// Output format of `show`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Text, one section per object.
+    Table,
+    /// One JSON object.
+    Json,
+}
+
 /// Arguments of `show`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The 3MF project.
     pub project: PathBuf,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
+    /// Output format, as on every command that prints data.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+    /// The same as `--format json` (kept for scripts written before `--format`).
+    #[arg(long, hide = true)]
     pub json: bool,
 }
 
@@ -64,7 +76,7 @@ fn profile_summary(p: &[(f64, f64)]) -> String {
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let p = read_project(&a.project)?;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
-    if a.json {
+    if a.json || a.format == Format::Json {
         writeln!(out, "{}", json(&p))?;
         out.flush()?;
         return Ok(ExitCode::SUCCESS);
