@@ -17,7 +17,7 @@ use clap::{Parser, Subcommand};
 
 /// Variable layer heights for FDM printing (Wasserfall et al., "Adaptive Slicing for the FDM Process Revisited").
 #[derive(Debug, Parser)]
-#[command(name = "varilayer", version, about, long_about = None)]
+#[command(name = "varilayer", version, about, long_about = None, after_help = EXIT_CODES)]
 pub struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -39,7 +39,17 @@ enum Cmd {
     Report(report::Args),
     /// Edit layer heights interactively in a local web page (paper Fig. 9): 3D preview, height plot, drag edits, Save.
     Edit(edit::Args),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell) to stdout.
+    Completions {
+        /// The shell.
+        shell: clap_complete::Shell,
+    },
+    /// Print the man page (roff) to stdout: `varilayer man > varilayer.1`.
+    Man,
 }
+
+/// The exit codes, the same for every command.
+const EXIT_CODES: &str = "Exit codes: 0 done; 2 an error (one line on stderr naming the file and the place), or in a batch any file failed; 1 a usage error from the argument parser.";
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -51,11 +61,88 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Regrade(a) => regrade::run(a),
         Cmd::Report(a) => report::run(a),
         Cmd::Edit(a) => edit::run(a),
+        Cmd::Completions { shell } => {
+            use clap::CommandFactory;
+            let mut cmd = Cli::command();
+            clap_complete::generate(shell, &mut cmd, "varilayer", &mut std::io::stdout());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Man => {
+            use clap::CommandFactory;
+            clap_mangen::Man::new(Cli::command()).render(&mut std::io::stdout())?;
+            Ok(ExitCode::SUCCESS)
+        }
     }
+}
+
+/// The CLI reference (`docs/cli.md`): every command's `--help`, generated
+/// from the clap definitions so it cannot drift from them (a test compares).
+#[cfg(test)]
+fn reference() -> String {
+    use clap::CommandFactory;
+    let mut cmd = Cli::command();
+    let mut out = String::from(
+        "# CLI reference\n\nEvery command's `--help`, generated from the clap definitions (a test fails when this file drifts from them; `UPDATE_CLI_REFERENCE=1 cargo test --bin varilayer` rewrites it). Back to the [README](../README.md).\n\n## varilayer\n\n```\n",
+    );
+    out.push_str(cmd.render_long_help().to_string().trim_end());
+    out.push_str("\n```\n");
+    let names: Vec<String> = cmd
+        .get_subcommands()
+        .map(|c| c.get_name().to_string())
+        .filter(|n| n != "help")
+        .collect();
+    for name in names {
+        let sub = cmd.find_subcommand_mut(&name).expect("listed");
+        out.push_str(&format!("\n## varilayer {name}\n\n```\n"));
+        out.push_str(sub.render_long_help().to_string().trim_end());
+        out.push_str("\n```\n");
+    }
+    out
 }
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn cli_reference_matches_the_clap_definitions() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/cli.md");
+        let want = super::reference();
+        if std::env::var("UPDATE_CLI_REFERENCE").as_deref() == Ok("1") {
+            std::fs::write(path, &want).unwrap();
+        }
+        let have = std::fs::read_to_string(path).unwrap_or_default();
+        assert!(
+            have == want,
+            "docs/cli.md drifted from the clap definitions: run `UPDATE_CLI_REFERENCE=1 cargo test --bin varilayer`"
+        );
+    }
+
+    #[test]
+    fn completions_and_man_page_render() {
+        use clap::CommandFactory;
+        let mut man = Vec::new();
+        clap_mangen::Man::new(super::Cli::command())
+            .render(&mut man)
+            .unwrap();
+        let man = String::from_utf8(man).unwrap();
+        assert!(
+            man.contains(".TH varilayer") && man.contains("regrade"),
+            "{man}"
+        );
+        for shell in [
+            clap_complete::Shell::Bash,
+            clap_complete::Shell::Zsh,
+            clap_complete::Shell::Fish,
+        ] {
+            let mut out = Vec::new();
+            clap_complete::generate(shell, &mut super::Cli::command(), "varilayer", &mut out);
+            let text = String::from_utf8(out).unwrap();
+            assert!(
+                text.contains("regrade") && text.contains("--z-step"),
+                "{shell}"
+            );
+        }
+    }
+
     #[test]
     fn clap_definition_is_consistent() {
         use clap::CommandFactory;
