@@ -606,3 +606,22 @@ fn plot_draws_a_budget_stack() {
         "{err}"
     );
 }
+
+/// The exit codes `--help` and the README give: 0 done, 2 for a usage error
+/// and for bad input (one line on stderr).
+#[test]
+fn exit_codes_are_as_documented() {
+    let code = |args: &[&str]| {
+        let o = crate::util::bin().args(args).output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    assert_eq!(code(&["--version"]).0, Some(0));
+    assert_eq!(code(&["layers", "--no-such-option"]).0, Some(2));
+    let (c, err) = code(&["layers", "/nonexistent/model.stl"]);
+    assert_eq!(c, Some(2));
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("/nonexistent/model.stl"), "{err}");
+}

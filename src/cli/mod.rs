@@ -49,7 +49,7 @@ enum Cmd {
 }
 
 /// The exit codes, the same for every command.
-const EXIT_CODES: &str = "Exit codes: 0 done; 2 an error (one line on stderr naming the file and the place), or in a batch any file failed; 1 a usage error from the argument parser.";
+const EXIT_CODES: &str = "Exit codes: 0 done; 2 an error (one line on stderr naming the file and the place), in a batch any file failed, or a usage error from the argument parser.";
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
