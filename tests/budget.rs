@@ -247,3 +247,43 @@ fn fewest_layers_beat_the_greedy_stack() {
     );
     assert!(few.len() <= greedy.len());
 }
+
+/// `report --format csv` carries the table's rows, with the same numbers as
+/// the JSON.
+#[test]
+fn report_csv_has_the_table_rows() {
+    let dir = crate::util::tempdir();
+    let stl = dir.path().join("cone.stl");
+    std::fs::write(
+        &stl,
+        varilayer::write_binary_stl(&varilayer::shapes::cone(30.0, 6.0, 48), "generated"),
+    )
+    .unwrap();
+    let o = crate::util::bin()
+        .arg("report")
+        .arg(&stl)
+        .args(["--format", "csv"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let csv = String::from_utf8(o.stdout).unwrap();
+    let cell = |row: &str, col: usize| -> String {
+        csv.lines()
+            .find(|l| l.split(',').next() == Some(row))
+            .unwrap_or_else(|| panic!("no row {row} in {csv}"))
+            .split(',')
+            .nth(col)
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(csv.lines().next(), Some("figure,stack,uniform"));
+    let json = report_json::<&str>(&stl, &[]);
+    assert_eq!(cell("layers", 1), json["stack"]["layers"].to_string());
+    assert_eq!(
+        cell("violations", 2),
+        json["uniform"]["violations"].to_string()
+    );
+    let e: f64 = cell("mean error (mm)", 1).parse().unwrap();
+    assert!((e - json["stack"]["mean_error"].as_f64().unwrap()).abs() < 1e-5);
+    assert!(csv.lines().any(|l| l.starts_with("print time (min),")));
+}

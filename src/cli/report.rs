@@ -20,6 +20,8 @@ use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
 pub enum Format {
     /// Aligned columns: the stack next to the uniform stack.
     Table,
+    /// `figure,stack,uniform` per line: the table's rows.
+    Csv,
     /// One JSON object.
     Json,
 }
@@ -106,6 +108,25 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
             write_time(&mut out, &times)?;
             out.flush()?;
         }
+        Format::Csv => {
+            let mut out = std::io::BufWriter::new(sink.stdout());
+            writeln!(out, "figure,stack,uniform")?;
+            for (name, cell) in rows() {
+                writeln!(
+                    out,
+                    "{name},{},{}",
+                    cell(&report.stack),
+                    cell(&report.uniform)
+                )?;
+            }
+            writeln!(
+                out,
+                "print time (min),{},{}",
+                fixed(times.stack / 60.0, 1),
+                fixed(times.uniform / 60.0, 1)
+            )?;
+            out.flush()?;
+        }
         Format::Json => {
             let mut v = to_json(&report);
             v["time"] = time_json(&times);
@@ -170,8 +191,9 @@ fn profile_stack(
 /// A table row: its label and how to print one stack's cell.
 type Row = (&'static str, fn(&StackFigures) -> String);
 
-fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
-    let rows: [Row; 8] = [
+/// The rows the table and the CSV share.
+fn rows() -> [Row; 8] {
+    [
         ("layers", |f| f.layers.to_string()),
         ("min height (mm)", |f| fixed(f.min_height, 4)),
         ("max height (mm)", |f| fixed(f.max_height, 4)),
@@ -180,9 +202,12 @@ fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
         ("mean error (mm)", |f| fixed(f.mean_error, 5)),
         ("violations", |f| f.violations.pairs.to_string()),
         ("worst ratio", |f| fixed(f.violations.worst_ratio, 3)),
-    ];
+    ]
+}
+
+fn write_table(out: &mut impl Write, r: &StackReport) -> std::io::Result<()> {
     writeln!(out, "{:<22} {:>12} {:>12}", "", "stack", "uniform")?;
-    for (name, cell) in rows {
+    for (name, cell) in rows() {
         writeln!(
             out,
             "{:<22} {:>12} {:>12}",
