@@ -161,6 +161,17 @@ pub enum BudgetError {
     },
 }
 
+/// The path from the start node (1) to `last`, following each node's best
+/// predecessor.
+fn back_from(prev: &[u32], last: usize) -> Vec<usize> {
+    let mut nodes = vec![last];
+    while *nodes.last().expect("never empty") != 1 {
+        nodes.push(prev[*nodes.last().expect("never empty")] as usize);
+    }
+    nodes.reverse();
+    nodes
+}
+
 /// How one DP pass ranks paths: by `(α·cost + β·count, γ·cost + δ·count)`,
 /// lexicographically.
 #[derive(Clone, Copy, Debug)]
@@ -408,11 +419,7 @@ impl Graph {
         if prim[last] == f64::INFINITY {
             return None;
         }
-        let mut nodes = vec![last];
-        while *nodes.last().unwrap() != 1 {
-            nodes.push(prev[*nodes.last().unwrap()] as usize);
-        }
-        nodes.reverse();
+        let nodes = back_from(&prev, last);
         Some(Path {
             nodes,
             cost: cost[last],
@@ -822,11 +829,7 @@ impl Graph {
         if prim[last] == f64::INFINITY {
             return None;
         }
-        let mut nodes = vec![last];
-        while *nodes.last().unwrap() != 1 {
-            nodes.push(prev[*nodes.last().unwrap()] as usize);
-        }
-        nodes.reverse();
+        let nodes = back_from(&prev, last);
         Some(TimedPath {
             path: Path {
                 nodes,

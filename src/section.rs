@@ -93,13 +93,9 @@ pub struct LoopStats {
     pub short_length: f64,
 }
 
-/// Chains each section's segments into loops (matching exact end and start
-/// points, as the facets of a closed mesh give them) and counts them: what the
-/// contour length alone cannot tell, such as how much of it is small holes.
-/// Slower than [`sections_at`] (it keeps the segments), so meant for a few
-/// hundred heights.
-pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
-    use std::collections::HashMap;
+/// The heights (above the mesh's lowest vertex) as planes in the mesh's own
+/// frame, ascending, with the order that sorts them.
+fn planes_for(mesh: &Mesh, heights: &[f64]) -> (Vec<usize>, Vec<f64>) {
     let bottom = mesh
         .triangles
         .iter()
@@ -109,6 +105,17 @@ pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
     let mut order: Vec<usize> = (0..heights.len()).collect();
     order.sort_by(|&a, &b| heights[a].total_cmp(&heights[b]));
     let planes: Vec<f64> = order.iter().map(|&i| heights[i] + bottom).collect();
+    (order, planes)
+}
+
+/// Chains each section's segments into loops (matching exact end and start
+/// points, as the facets of a closed mesh give them) and counts them: what the
+/// contour length alone cannot tell, such as how much of it is small holes.
+/// Slower than [`sections_at`] (it keeps the segments), so meant for a few
+/// hundred heights.
+pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
+    use std::collections::HashMap;
+    let (order, planes) = planes_for(mesh, heights);
     let mut segments: Vec<Vec<(DVec2, DVec2)>> = vec![Vec::new(); planes.len()];
     for tri in &mesh.triangles {
         for_each_crossing(tri, &planes, |k, p, q| segments[k].push((p, q)));
@@ -166,16 +173,7 @@ struct Acc {
 
 /// [`sections_at`] with a chosen gap tolerance (mm; 0 closes nothing).
 pub fn sections_with_tolerance(mesh: &Mesh, heights: &[f64], tolerance: f64) -> Sections {
-    let bottom = mesh
-        .triangles
-        .iter()
-        .flatten()
-        .map(|v| v.z)
-        .fold(f64::INFINITY, f64::min);
-    let mut order: Vec<usize> = (0..heights.len()).collect();
-    order.sort_by(|&a, &b| heights[a].total_cmp(&heights[b]));
-    // Planes in the mesh's own frame, ascending.
-    let planes: Vec<f64> = order.iter().map(|&i| heights[i] + bottom).collect();
+    let (order, planes) = planes_for(mesh, heights);
     let mut acc = vec![Acc::default(); planes.len()];
     for tri in &mesh.triangles {
         for_each_crossing(tri, &planes, |k, p, q| {
