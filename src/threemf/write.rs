@@ -3,7 +3,22 @@
 //! PrusaSlicer project from a mesh; and the warnings about what the slicer
 //! would ignore.
 
-use super::*;
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use glam::DVec3;
+
+use crate::numbers::{fixed, trimmed};
+use crate::{LayerStack, Mesh, Recipe, SliceParams};
+use super::orca_rules::check_orca_profile;
+use super::package::{self, Package};
+use super::profile::{format_profile_text, parse_profile_text, ProfileLine};
+use super::project::{
+    read_project, MetaObject, ObjectProfile, Project, ProjectObject, SlicerTarget, VarilayerMeta,
+    WriteOptions,
+};
+use super::{ThreeMfError, ORCA_PROFILE, PRUSA_PROFILE, ROOT_MODEL, VARILAYER_META};
 
 /// Writes `output` as a copy of the project `input` with the given profiles;
 /// see [`write_project_with`].
