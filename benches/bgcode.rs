@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
-use varilayer::{read_bgcode, BgCode};
+use varilayer::bgcode::{read_bgcode, BgCode};
 
 fn testdata(rel: &str) -> Option<Vec<u8>> {
     std::fs::read(

@@ -7,10 +7,9 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Instant;
 
-use varilayer::{
-    adaptive_stack, budget_stack, fewest_layers_stack, greedy_lattice_stack, uniform_with_count,
-    ErrorSurface, Lattice, LayerStack, Mesh, Metric, SliceParams, Surface,
-};
+use varilayer::budget::{budget_stack, fewest_layers_stack, greedy_lattice_stack, Lattice};
+use varilayer::report::{uniform_with_count, ErrorSurface};
+use varilayer::{adaptive_stack, LayerStack, Mesh, Metric, SliceParams, Surface};
 
 #[path = "../tests/benchy_mesh.rs"]
 mod benchy_mesh;
@@ -19,7 +18,7 @@ mod benchy_mesh;
 const QUALITIES: &[f64] = &[0.25, 0.5, 0.75];
 
 const PARAMS: SliceParams = SliceParams {
-    limits: varilayer::HeightLimits { min: 0.1, max: 0.3 },
+    limits: varilayer::stack::HeightLimits { min: 0.1, max: 0.3 },
     first_layer: 0.2,
 };
 

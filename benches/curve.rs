@@ -10,10 +10,8 @@ mod benchy_mesh;
 use std::sync::OnceLock;
 
 use divan::{black_box, Bencher};
-use varilayer::{
-    adaptive_stack, grade, layers_from_curve, shapes, BoundCap, Edit, HeightCurve, LayerStack,
-    Metric, SliceParams, Surface,
-};
+use varilayer::curve::{grade, layers_from_curve, BoundCap, Edit, HeightCurve};
+use varilayer::{adaptive_stack, shapes, LayerStack, Metric, SliceParams, Surface};
 
 const Q05: Metric = Metric::Volumetric { quality: 0.5 };
 

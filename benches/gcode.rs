@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
-use varilayer::{regrade_bytes, regrade_file, RegradeOptions};
+use varilayer::gcode::{regrade_bytes, RegradeOptions};
+use varilayer::regrade_file;
 
 fn main() {
     divan::main();

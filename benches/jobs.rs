@@ -62,14 +62,14 @@ fn files() -> Option<&'static Files> {
     FILES
         .get_or_init(|| {
             let src = benchy_3mf();
-            let Ok(mesh) = varilayer::load_model(&src) else {
+            let Ok(mesh) = varilayer::threemf::load_model(&src) else {
                 eprintln!("skipping: {} is absent", src.display());
                 return None;
             };
             let dir = std::env::temp_dir().join(format!("varilayer-jobs-{}", std::process::id()));
             std::fs::create_dir_all(&dir).unwrap();
             let binary = dir.join("benchy.stl");
-            std::fs::write(&binary, varilayer::write_binary_stl(&mesh, "benchy")).unwrap();
+            std::fs::write(&binary, varilayer::mesh::write_binary_stl(&mesh, "benchy")).unwrap();
             // ASCII and OBJ from the f32 values the binary file holds, as an
             // exporter would print them.
             let mesh = varilayer::read_mesh(&binary).unwrap();

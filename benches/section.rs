@@ -4,16 +4,17 @@
 
 use std::sync::OnceLock;
 
-use varilayer::{
-    budget_stack, stack_sections, time_budget_stack, uniform_with_count, ErrorSurface, Lattice,
-    Mesh, PrintModel, SliceParams, TimeProfile,
-};
+use varilayer::budget::{budget_stack, time_budget_stack, Lattice};
+use varilayer::print_time::{PrintModel, TimeProfile};
+use varilayer::report::{uniform_with_count, ErrorSurface};
+use varilayer::section::stack_sections;
+use varilayer::{Mesh, SliceParams};
 
 #[path = "../tests/benchy_mesh.rs"]
 mod benchy_mesh;
 
 const PARAMS: SliceParams = SliceParams {
-    limits: varilayer::HeightLimits { min: 0.1, max: 0.3 },
+    limits: varilayer::stack::HeightLimits { min: 0.1, max: 0.3 },
     first_layer: 0.2,
 };
 

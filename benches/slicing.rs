@@ -5,7 +5,8 @@
 use std::sync::LazyLock;
 
 use divan::Bencher;
-use varilayer::{adaptive_stack, shapes, HeightLimits, Mesh, Metric, SliceParams, Surface};
+use varilayer::stack::HeightLimits;
+use varilayer::{adaptive_stack, shapes, Mesh, Metric, SliceParams, Surface};
 
 #[path = "../tests/benchy_mesh.rs"]
 mod benchy_mesh;
@@ -74,7 +75,7 @@ static GANTRY: LazyLock<Option<Vec<u8>>> = LazyLock::new(|| {
 #[divan::bench]
 fn read_stl_varilayer(b: Bencher) {
     let Some(bytes) = GANTRY.as_ref() else { return };
-    b.bench(|| varilayer::parse_mesh(bytes, std::path::Path::new("g.stl")).map(|m| m.len()));
+    b.bench(|| varilayer::mesh::parse_mesh(bytes, std::path::Path::new("g.stl")).map(|m| m.len()));
 }
 
 /// …and `stl_io::read_stl` on the same bytes (the baseline the reader is measured against).

@@ -8,10 +8,9 @@ use std::path::{Path, PathBuf};
 
 use divan::counter::BytesCount;
 use divan::Bencher;
-use varilayer::{
-    build_stack, profile_from_stack, read_project, write_project, Metric, ObjectProfile, Recipe,
-    SlicerTarget, Surface,
-};
+use varilayer::recipe::build_stack;
+use varilayer::threemf::{profile_from_stack, ObjectProfile, SlicerTarget};
+use varilayer::{read_project, write_project, Metric, Recipe, Surface};
 
 fn main() {
     divan::main();
@@ -42,7 +41,7 @@ fn read_benchy(b: Bencher) {
 fn inflate_benchy(b: Bencher) {
     let Some(p) = benchy() else { return };
     b.bench(|| {
-        let mut pkg = varilayer::Package::open(&p).unwrap();
+        let mut pkg = varilayer::threemf::Package::open(&p).unwrap();
         pkg.read("3D/3dmodel.model").unwrap().unwrap().len()
     });
 }
@@ -51,10 +50,14 @@ fn inflate_benchy(b: Bencher) {
 #[divan::bench(sample_count = 10)]
 fn parse_benchy(b: Bencher) {
     let Some(p) = benchy() else { return };
-    let mut pkg = varilayer::Package::open(&p).unwrap();
+    let mut pkg = varilayer::threemf::Package::open(&p).unwrap();
     let text = pkg.read_text("3D/3dmodel.model").unwrap().unwrap();
-    b.counter(BytesCount::new(text.len()))
-        .bench(|| varilayer::parse_model(&text).unwrap().objects.len());
+    b.counter(BytesCount::new(text.len())).bench(|| {
+        varilayer::threemf::parse_model(&text)
+            .unwrap()
+            .objects
+            .len()
+    });
 }
 
 /// The whole `apply`: read, adaptive stack, profile, write with raw copies.
@@ -71,17 +74,7 @@ fn apply_benchy(b: Bencher) {
             .iter()
             .map(|o| {
                 // What `apply` runs with default options.
-                let recipe = Recipe {
-                    metric: Some(Metric::Volumetric { quality: 0.5 }),
-                    uniform: None,
-                    params,
-                    smoothing: 0.0,
-                    keep_bound: false,
-                    z_step: None,
-                    edits: Vec::new(),
-                    budget: None,
-                    match_flats: true,
-                };
+                let recipe = Recipe::adaptive(Metric::Volumetric { quality: 0.5 }, params);
                 let stack = build_stack(&Surface::new(&o.mesh), &recipe).unwrap();
                 ObjectProfile {
                     index: o.index,

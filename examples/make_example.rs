@@ -15,7 +15,7 @@ fn main() {
         profile.push((if i == 24 { 0.0 } else { r }, 8.0 + 4.3 * a.sin()));
     }
     let mesh = varilayer::shapes::revolve(&profile, 72);
-    let bytes = varilayer::write_binary_stl(&mesh, "varilayer example tower");
+    let bytes = varilayer::mesh::write_binary_stl(&mesh, "varilayer example tower");
     let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tower.stl");
     std::fs::write(&out, bytes).expect("write examples/tower.stl");
     println!("{}: {} facets", out.display(), mesh.len());

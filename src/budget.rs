@@ -40,12 +40,26 @@
 //! Layers the user edited are passed as [`FixedRun`]s: they are kept as given
 //! (their tops become forced path nodes), they count towards N, and the budget
 //! is spent on the free segments between them.
+//!
+//! ```
+//! use varilayer::budget::{budget_stack, Lattice};
+//! use varilayer::report::ErrorSurface;
+//! use varilayer::shapes;
+//! use varilayer::stack::SliceParams;
+//! let errors = ErrorSurface::new(&shapes::sphere(10.0, 32, 64));
+//! let params = SliceParams::default();
+//! // The least mean volumetric error for exactly 120 layers.
+//! let stack = budget_stack(&errors, &params, 120, Lattice::default(), None, &[]).unwrap();
+//! assert_eq!(stack.len(), 120);
+//! let uniform = varilayer::report::uniform_with_count(20.0, 120, params.first_layer);
+//! assert!(errors.mean_error(&stack).unwrap() < errors.mean_error(&uniform).unwrap());
+//! ```
 
 use thiserror::Error;
 
-use crate::metric::Metric;
 use crate::report::{AreaProfile, ErrorSurface, Locator};
-use crate::slicing::SliceParams;
+use crate::stack::metric::Metric;
+use crate::stack::slicing::SliceParams;
 use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
 
 /// The default lattice step when no printer Z step is given, mm.
@@ -562,7 +576,7 @@ fn flat_levels(surface: &ErrorSurface) -> Vec<f64> {
 }
 
 /// Least allowed height per elementary lattice interval and per lattice point,
-/// with the touch rule of [`crate::violations`]: a facet meets the layer
+/// with the touch rule of [`crate::stack::violations`]: a facet meets the layer
 /// `(a, b)` when `z_min < b − ε` and `z_max > a + ε`, i.e. when it meets one of
 /// the open gaps `(p_k + ε, p_k+1 − ε)` or closed points `[p_k − ε, p_k + ε]`
 /// that tile `(a + ε, b − ε)`.
@@ -843,7 +857,7 @@ impl Graph {
 /// Time-budget mode: the stack with the least mean volumetric error whose
 /// estimated print time is at most `seconds`, where `layer_time(bottom, top)`
 /// is a layer's time (the first layer's included; a time additive over layers,
-/// as [`crate::TimeProfile::layer_time`]). Same lattice, limits, bound and
+/// as [`crate::print_time::TimeProfile::layer_time`]). Same lattice, limits, bound and
 /// fixed runs as [`budget_stack`].
 ///
 /// A multiplier λ on time makes the layer cost `error + λ·time`, still a
@@ -952,11 +966,11 @@ fn single_layer(g: &Graph, layers: usize, step: f64) -> Result<LayerStack, Budge
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metric::HeightLimits;
+    use crate::mesh::Mesh;
     use crate::shapes;
+    use crate::stack::metric::HeightLimits;
+    use crate::stack::surface::Surface;
     use crate::stack::violations;
-    use crate::surface::Surface;
-    use crate::Mesh;
 
     const PARAMS: SliceParams = SliceParams {
         limits: HeightLimits { min: 0.1, max: 0.3 },

@@ -44,12 +44,30 @@
 //! each layer read from the curve is lowered to the largest height the facets
 //! it crosses allow, wherever the curve asks for more, except inside an
 //! edit's range, where the user's value wins.
+//!
+//! ```
+//! use varilayer::curve::{layers_from_curve, parse_edit, HeightCurve};
+//! use varilayer::stack::{LayerStack, SliceParams};
+//! let params = SliceParams::default();
+//! let stack = LayerStack::from_heights(&[0.2; 50]); // 10 mm of 0.2 mm layers
+//! let curve = HeightCurve::from_stack(&stack).unwrap();
+//! // Fig. 9's linear modifier: 0.1 mm layers from z = 4 to z = 6.
+//! let edited = curve.with_edits(&[parse_edit("linear:from=4,to=6,h=0.1").unwrap()]);
+//! let layers = layers_from_curve(&edited, 10.0, &params, None);
+//! assert_eq!(layers.len(), 60);
+//! assert!((layers.top() - 10.0).abs() < 1e-9);
+//! ```
 
-use crate::metric::{HeightLimits, Metric};
-use crate::recipe::Edit;
-use crate::slicing::SliceParams;
+pub mod edit;
+pub mod grade;
+
+pub use edit::{parse_edit, Edit, EditError};
+pub use grade::{grade, GradeError};
+
+use crate::stack::metric::{HeightLimits, Metric};
+use crate::stack::slicing::SliceParams;
+use crate::stack::surface::{Facet, Surface};
 use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
-use crate::surface::{Facet, Surface};
 
 /// A height curve h(z): cubic spline with zero-slope ends through fixed
 /// interpolation points, optionally smoothed, with edits on top.
@@ -380,7 +398,7 @@ pub struct BoundCap<'a> {
 
 impl<'a> BoundCap<'a> {
     /// The cap for a surface under a metric (facet limits clamped to the
-    /// printer's range, as [`allowed_height`] and [`crate::violations`] do).
+    /// printer's range, as [`allowed_height`] and [`crate::stack::violations`] do).
     pub fn new(surface: &'a Surface, metric: &Metric, limits: &HeightLimits) -> BoundCap<'a> {
         BoundCap {
             facets: &surface.facets,
@@ -405,7 +423,7 @@ impl<'a> BoundCap<'a> {
     }
 
     /// A check "does the layer `[b, t]` respect the bound (or reach into an
-    /// exempt range)", for [`crate::grade_with`]. Layers asked about bottom
+    /// exempt range)", for [`crate::curve::grade::grade_with`]. Layers asked about bottom
     /// to top are checked with a sweep; a layer below the sweep with a scan.
     pub fn checker(&self) -> impl FnMut(f64, f64) -> bool + '_ {
         let mut sweep = CapSweep::new(self);

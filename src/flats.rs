@@ -12,10 +12,24 @@
 //! [`FLAT_SPAN`]; flat facets whose heights lie within [`FLAT_SPAN`] of each
 //! other form one flat, at their area-weighted mean height. Flats at the
 //! object's bottom and top are not "inside" and are left out.
+//!
+//! ```
+//! use varilayer::{flats, shapes, stack::Surface};
+//! // A 10 mm block with a 5 mm block on top: its ledge at z = 10 is a flat.
+//! let base = shapes::cuboid(20.0, 20.0, 10.0);
+//! let mut top = shapes::cuboid(5.0, 5.0, 5.0);
+//! for t in &mut top.triangles {
+//!     for v in t {
+//!         v.z += 10.0;
+//!     }
+//! }
+//! let found = flats::find_flats(&Surface::new(&shapes::merge(&[base, top])));
+//! assert!(found.iter().any(|f| (f.z - 10.0).abs() < 1e-9));
+//! ```
 
-use crate::slicing::SliceParams;
+use crate::stack::slicing::SliceParams;
+use crate::stack::surface::Surface;
 use crate::stack::LayerStack;
-use crate::surface::Surface;
 
 /// Tolerance on `|n_z|`: a flat facet is tilted less than
 /// `acos(1 − FLAT_EPS)` ≈ 0.8° from horizontal.
@@ -144,7 +158,7 @@ mod tests {
     use super::*;
     use crate::shapes;
 
-    fn steps(levels: &[(f64, f64)]) -> crate::Mesh {
+    fn steps(levels: &[(f64, f64)]) -> crate::mesh::Mesh {
         // Boxes stacked like a staircase: (side, top z) per tier.
         let mut parts = Vec::new();
         let mut bottom = 0.0;

@@ -14,13 +14,25 @@
 //! Our reader decides binary vs. ASCII by the size rule `84 + 50·n` first
 //! (so a binary header that starts with `solid` is read right) and only then
 //! by the `solid` keyword.
+//! ```
+//! use varilayer::mesh::{parse_mesh, write_binary_stl, MeshFormat, detect_format};
+//! use varilayer::shapes;
+//! use std::path::Path;
+//! // Any mesh round-trips through binary STL; the format is told by content.
+//! let cube = shapes::cuboid(20.0, 10.0, 5.0);
+//! let bytes = write_binary_stl(&cube, "example");
+//! assert_eq!(detect_format(&bytes, Path::new("cube.stl")), Some(MeshFormat::BinaryStl));
+//! let back = parse_mesh(&bytes, Path::new("cube.stl")).unwrap();
+//! assert_eq!(back.len(), cube.len());
+//! assert!((back.height() - 5.0).abs() < 1e-6);
+//! ```
 
 use std::fmt;
 use std::path::{Path, PathBuf};
 
 use glam::DVec3;
 
-use crate::surface::{Analysed, Surface};
+use crate::stack::surface::{Analysed, Surface};
 
 /// A triangle soup with f64 coordinates in millimetres.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -304,7 +316,7 @@ fn non_finite_facet(i: usize) -> (String, String) {
 /// Reads a mesh file straight into its [`Surface`], the same surface as
 /// `Surface::new(&read_mesh(path)?)` with the same errors, without holding
 /// the file or a triangle mesh in memory: a binary STL is read in
-/// [`STL_CHUNK`]-facet pieces by two threads (each its half of the file),
+/// `STL_CHUNK`-facet pieces by two threads (each its half of the file),
 /// each facet analysed as it is read. ASCII STL and OBJ go through
 /// [`read_mesh`].
 ///

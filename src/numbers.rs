@@ -1,5 +1,11 @@
 //! Printing numbers for G-code, 3MF profiles and tables: fixed decimals that
 //! carry the needed precision, never a shortest-round-trip `0.30000000000000004`.
+//!
+//! ```
+//! use varilayer::numbers::{fixed, trimmed};
+//! assert_eq!(fixed(0.1 + 0.2, 3), "0.300");
+//! assert_eq!(trimmed(0.1 + 0.2, 6), "0.3");
+//! ```
 
 /// Formats `x` with exactly `decimals` digits after the point; `-0.000` prints
 /// as `0.000`.

@@ -5,14 +5,25 @@
 //!
 //! The SVG is written as text: a handful of element kinds, coordinates with
 //! two decimals (a hundredth of a pixel), so the output is deterministic.
+//!
+//! ```
+//! use varilayer::plot::{plot_svg, PlotInput};
+//! use varilayer::stack::{HeightLimits, LayerStack};
+//! let stack = LayerStack::from_heights(&[0.2; 20]);
+//! let svg = plot_svg(&PlotInput {
+//!     stack: &stack, curve: None, edits: &[], silhouette: None,
+//!     limits: HeightLimits { min: 0.1, max: 0.3 }, title: "20 layers".into(),
+//! });
+//! assert!(svg.starts_with("<svg") && svg.contains("20 layers"));
+//! ```
 
 use std::fmt::Write;
 
+use crate::curve::edit::Edit;
 use crate::curve::HeightCurve;
 use crate::mesh::Mesh;
-use crate::metric::HeightLimits;
 use crate::numbers::{fixed, trimmed};
-use crate::recipe::Edit;
+use crate::stack::metric::HeightLimits;
 use crate::stack::LayerStack;
 
 /// The object's largest width at sampled heights: the larger of the x and y

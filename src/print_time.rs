@@ -33,6 +33,17 @@
 //! stack is additive over its layers: [`crate::budget`]'s time-budget mode
 //! relies on that. Sections come from a table sampled every
 //! [`PROFILE_STEP`] mm and interpolated linearly.
+//!
+//! ```
+//! use varilayer::print_time::{PrintModel, TimeProfile};
+//! use varilayer::{shapes, stack::uniform_stack, SliceParams};
+//! let mesh = shapes::cuboid(20.0, 20.0, 10.0);
+//! let times = TimeProfile::new(&mesh, PrintModel::default(), 0.2);
+//! let params = SliceParams::default();
+//! let fine = times.stack_time(&uniform_stack(10.0, 0.1, &params));
+//! let coarse = times.stack_time(&uniform_stack(10.0, 0.3, &params));
+//! assert!(coarse < fine);
+//! ```
 
 use std::path::Path;
 
@@ -726,7 +737,7 @@ mod tests {
             (t - m.min_layer_time - m.layer_overhead).abs() < 1e-9,
             "{t}"
         );
-        let uniform = crate::uniform_stack(10.0, 0.2, &crate::SliceParams::default());
+        let uniform = crate::stack::uniform_stack(10.0, 0.2, &crate::stack::SliceParams::default());
         assert!(p.stack_time(&uniform) >= uniform.len() as f64 * m.min_layer_time);
     }
 

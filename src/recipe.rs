@@ -1,50 +1,29 @@
 //! How a stack was made: the parameters and the user's edits, stored in a 3MF
 //! as varilayer's own metadata entry so `apply` can reproduce the profile and
 //! stack new edits on the old ones.
+//!
+//! ```
+//! use varilayer::recipe::{build_stack_for_mesh, Recipe};
+//! use varilayer::shapes;
+//! use varilayer::stack::{Metric, SliceParams};
+//! let mut recipe = Recipe::adaptive(Metric::Volumetric { quality: 0.5 }, SliceParams::default());
+//! recipe.z_step = Some(0.04);
+//! let stack = build_stack_for_mesh(&shapes::cone(45.0, 10.0, 64), &recipe).unwrap();
+//! assert!(stack.tops.iter().all(|z| (z / 0.04 - (z / 0.04).round()).abs() < 1e-9));
+//! // A recipe is what varilayer stores in a 3MF: it reads back as it was.
+//! let json = serde_json::to_string(&recipe).unwrap();
+//! assert_eq!(serde_json::from_str::<Recipe>(&json).unwrap(), recipe);
+//! ```
 
 use serde::{Deserialize, Serialize};
 
+use crate::curve::edit::Edit;
+use crate::curve::grade::grade_through;
 use crate::curve::{layers_from_curve_through, BoundCap, HeightCurve};
-use crate::grade::grade_through;
-use crate::metric::Metric;
-use crate::slicing::{adaptive_stack_through, uniform_stack, SliceParams};
+use crate::stack::metric::Metric;
+use crate::stack::slicing::{adaptive_stack_through, uniform_stack, SliceParams};
+use crate::stack::surface::Surface;
 use crate::stack::LayerStack;
-use crate::surface::Surface;
-
-/// A user edit of the height curve (paper section VI, Fig. 9).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "lowercase")]
-pub enum Edit {
-    /// Quadratic modifier (left-drag): `h_i += (t − h_i)·max(0, 1 − ((z_i − z)/r)²)`.
-    Quadratic {
-        /// Centre z, mm.
-        z: f64,
-        /// Radius r, mm.
-        r: f64,
-        /// Target height t, mm.
-        h: f64,
-    },
-    /// Linear modifier (right-drag): every point in `[from, to)` set to `h`.
-    Linear {
-        /// Range start z, mm.
-        from: f64,
-        /// Range end z (exclusive), mm.
-        to: f64,
-        /// Target height, mm.
-        h: f64,
-    },
-    /// Gaussian modifier (the paper's future work): `h_i += (t − h_i)·w`, with
-    /// `w = (e^(−u²/2) − e^(−9/2)) / (1 − e^(−9/2))`, `u = (z_i − z)/σ`, for
-    /// `|u| < 3` (cut at 3σ, rescaled to reach 0 there), else 0.
-    Gaussian {
-        /// Centre z, mm.
-        z: f64,
-        /// Standard deviation σ, mm.
-        sigma: f64,
-        /// Target height t, mm.
-        h: f64,
-    },
-}
 
 /// Everything needed to recompute one object's stack.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -126,7 +105,7 @@ pub enum RecipeError {
     Curve(#[from] crate::curve::CurveError),
     /// Gradation is impossible with these limits.
     #[error(transparent)]
-    Grade(#[from] crate::grade::GradeError),
+    Grade(#[from] crate::curve::grade::GradeError),
     /// No budget stack exists for these constraints.
     #[error(transparent)]
     Budget(#[from] crate::budget::BudgetError),
@@ -147,6 +126,22 @@ pub struct Build {
 }
 
 impl Recipe {
+    /// The paper's adaptive stack under `metric`: no smoothing, edits, Z step
+    /// or budget; flat faces matched (as `varilayer layers` does by default).
+    pub fn adaptive(metric: Metric, params: SliceParams) -> Recipe {
+        Recipe {
+            metric: Some(metric),
+            uniform: None,
+            params,
+            smoothing: 0.0,
+            keep_bound: false,
+            z_step: None,
+            edits: Vec::new(),
+            budget: None,
+            match_flats: true,
+        }
+    }
+
     /// The layer tops this recipe's stack must have for the surface's flat
     /// faces, on the Z step when it has one (none for a uniform stack or with
     /// flat matching off).
@@ -246,7 +241,7 @@ pub fn build_stack(surface: &Surface, recipe: &Recipe) -> Result<LayerStack, Rec
 /// layers of the edited stack that overlap an edit's range are kept and the
 /// budget is spent on the rest.
 pub fn build_stack_for_mesh(
-    mesh: &crate::Mesh,
+    mesh: &crate::mesh::Mesh,
     recipe: &Recipe,
 ) -> Result<LayerStack, RecipeError> {
     let surface = Surface::new(mesh);

@@ -26,15 +26,28 @@
 //! Everything reduces to one prefix function of z (the weighted area below a
 //! plane, [`AreaProfile`]), so a layer's error is O(1) once the profile is
 //! tabulated at the layer boundaries; the budget mode (`budget`) builds on it.
+//!
+//! ```
+//! use varilayer::report::{stack_report, ErrorSurface};
+//! use varilayer::{adaptive_stack, shapes, Metric, SliceParams, Surface};
+//! let mesh = shapes::sphere(10.0, 48, 96);
+//! let (surface, errors) = (Surface::new(&mesh), ErrorSurface::new(&mesh));
+//! let (metric, params) = (Metric::Volumetric { quality: 0.5 }, SliceParams::default());
+//! let stack = adaptive_stack(&surface, &metric, &params);
+//! let report = stack_report(&errors, &surface, &stack, &metric, &params).unwrap();
+//! // The adaptive stack leaves less error than uniform layers of the same count.
+//! assert_eq!(report.uniform.layers, report.stack.layers);
+//! assert!(report.stack.mean_error < report.uniform.mean_error);
+//! ```
 
 use serde::Serialize;
 use thiserror::Error;
 
 use crate::mesh::Mesh;
-use crate::metric::{volumetric_error, Metric};
-use crate::slicing::SliceParams;
+use crate::stack::metric::{volumetric_error, Metric};
+use crate::stack::slicing::SliceParams;
+use crate::stack::surface::Surface;
 use crate::stack::{violations, LayerStack, Violations, TOUCH_EPS};
-use crate::surface::Surface;
 
 /// A facet whose z-span is at most this is horizontal: a point mass in z
 /// (the same tolerance as a facet "touching" a layer, 10 nm).
@@ -433,8 +446,8 @@ pub fn stack_report(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metric::C_R;
     use crate::shapes;
+    use crate::stack::metric::C_R;
     use glam::DVec3;
 
     /// Area of a triangle clipped to `lo ≤ z ≤ hi` by polygon clipping: an

@@ -26,6 +26,13 @@
 //! the area: the contour a slicer's gap closing would make. [`Sections::closed_gaps`]
 //! counts the joins, [`Sections::open_ends`] the ends left open (farther than
 //! the tolerance; their section's figures then miss the missing piece).
+//!
+//! ```
+//! use varilayer::{section::sections_at, shapes};
+//! let s = sections_at(&shapes::cuboid(20.0, 10.0, 5.0), &[2.5]);
+//! assert!((s.sections[0].length - 60.0).abs() < 1e-9);
+//! assert!((s.sections[0].area - 200.0).abs() < 1e-9);
+//! ```
 
 use glam::{DVec2, DVec3};
 

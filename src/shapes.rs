@@ -1,5 +1,11 @@
 //! Generated meshes with known analytic answers: the fixtures of the tests, the
 //! benchmarks and the bundled example. Every solid is closed and outward-facing.
+//!
+//! ```
+//! let cone = varilayer::shapes::cone(45.0, 10.0, 64);
+//! assert!(cone.validate().is_ok());
+//! assert!((cone.height() - 10.0).abs() < 1e-9);
+//! ```
 
 use std::f64::consts::PI;
 

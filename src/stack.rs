@@ -1,11 +1,34 @@
 //! The layer stack: the tops of the layers from the bed up, and the checks every
 //! stack must pass (monotone, within limits, ends at the object's top, respects
 //! the metric's bound).
+//!
+//! Surface analysis ([`surface`]), the metrics ([`metric`], eq. 1-8) and the
+//! accelerated slicing of section V ([`slicing`]) live here too, with their
+//! main items re-exported.
+//!
+//! ```
+//! use varilayer::shapes;
+//! use varilayer::stack::{adaptive_stack, violations, Metric, SliceParams, Surface};
+//! let surface = Surface::new(&shapes::sphere(10.0, 48, 96));
+//! let metric = Metric::Volumetric { quality: 0.5 };
+//! let params = SliceParams::default();
+//! let stack = adaptive_stack(&surface, &metric, &params);
+//! // Thin layers near the poles, thick ones at the equator.
+//! let (thinnest, thickest) = stack.min_max_height();
+//! assert!(thinnest < 0.15 && thickest > 0.25);
+//! // The paper's bound holds on every facet the stack crosses.
+//! assert_eq!(violations(&surface, &stack, &metric, &params.limits).pairs, 0);
+//! ```
+
+pub mod metric;
+pub mod slicing;
+pub mod surface;
+
+pub use metric::{HeightLimits, Metric};
+pub use slicing::{adaptive_stack, uniform_stack, SliceParams};
+pub use surface::{Facet, Surface};
 
 use serde::Serialize;
-
-use crate::metric::{HeightLimits, Metric};
-use crate::surface::Surface;
 
 /// Facets overlapping a layer by at most this much only touch it (10 nm).
 pub const TOUCH_EPS: f64 = 1e-5;

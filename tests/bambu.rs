@@ -13,10 +13,11 @@ use std::sync::{Mutex, OnceLock};
 use std::time::Instant;
 
 use crate::util::{bambu_engine, bin, testdata};
-use varilayer::{
-    format_profile_text, parse_profile_text, read_project, slicer_layers, write_project,
-    ObjectProfile, ProfileLine, SlicerModel, SlicerTarget, ThreeMfError, ORCA_PROFILE,
+use varilayer::threemf::{
+    format_profile_text, parse_profile_text, slicer_layers, ObjectProfile, ProfileLine,
+    SlicerModel, SlicerTarget, ThreeMfError, ORCA_PROFILE,
 };
+use varilayer::{read_project, write_project};
 
 /// The meshes of the layer matrix: round, tiny, flat, conical, overhanging, boxy.
 const MESHES: [&str; 6] = [
@@ -43,11 +44,11 @@ const TOL: f64 = 1e-4;
 fn stack_args(stack: &str, height: f64) -> Vec<String> {
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     match stack {
-        "adaptive" => s(&["-q", "0.5"]),
-        "smoothed+keep-bound" => s(&["-q", "0.5", "--smooth", "4", "--keep-bound"]),
-        "graded-0.04" => s(&["-q", "0.5", "--z-step", "0.04"]),
+        "adaptive" => s(&["-Q", "0.5"]),
+        "smoothed+keep-bound" => s(&["-Q", "0.5", "--smooth", "4", "--keep-bound"]),
+        "graded-0.04" => s(&["-Q", "0.5", "--z-step", "0.04"]),
         "edited" => vec![
-            "-q".into(),
+            "-Q".into(),
             "0.5".into(),
             "--edit".into(),
             format!(
@@ -912,12 +913,12 @@ fn varilayer_refuses_or_fixes_each_kind_of_bad_profile() {
     combine(&pieces, &[0, 1, 2], &[], &p);
     let thin = apply(
         &p,
-        &["--object", "1", "--min-height", "0.05", "-q", "0.05"].map(String::from),
+        &["--object", "1", "--min-height", "0.05", "-Q", "0.05"].map(String::from),
     );
     assert!(thin.contains("clamped"), "{thin}");
     let thick = apply(
         &p,
-        &["--object", "2", "--max-height", "0.35", "-q", "1"].map(String::from),
+        &["--object", "2", "--max-height", "0.35", "-Q", "1"].map(String::from),
     );
     assert!(thick.contains("clamped"), "{thick}");
     let h3 = read_project(&p).unwrap().objects[2].height;

@@ -20,5 +20,5 @@ pub fn benchy_path() -> Option<PathBuf> {
 /// The Benchy mesh, `None` when the data is absent.
 pub fn benchy() -> Option<varilayer::Mesh> {
     let path = benchy_path()?;
-    Some(varilayer::load_model(&path).expect("the Benchy 3MF reads"))
+    Some(varilayer::threemf::load_model(&path).expect("the Benchy 3MF reads"))
 }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use crate::util;
-use varilayer::{
+use varilayer::bgcode::{
     is_bgcode, map_gcode, read_bgcode, BgCode, BgcodeError, Block, BlockKind, Compression,
     GcodeEncoding,
 };

@@ -4,10 +4,11 @@
 use std::path::{Path, PathBuf};
 
 use serde_json::Value;
-use varilayer::{
-    adaptive_stack, budget_layer_count, budget_stack, fewest_layers_stack, shapes, uniform_stack,
-    write_binary_stl, ErrorSurface, Lattice, Mesh, Metric, SliceParams, Surface,
-};
+use varilayer::budget::{budget_layer_count, budget_stack, fewest_layers_stack, Lattice};
+use varilayer::mesh::write_binary_stl;
+use varilayer::report::ErrorSurface;
+use varilayer::stack::uniform_stack;
+use varilayer::{adaptive_stack, shapes, Mesh, Metric, SliceParams, Surface};
 
 use crate::util::report_json;
 use crate::util::{bin, tempdir, testdata};
@@ -18,7 +19,7 @@ macro_rules! snap { ($name:expr, $v:expr) => {
 }; }
 
 const PARAMS: SliceParams = SliceParams {
-    limits: varilayer::HeightLimits { min: 0.1, max: 0.3 },
+    limits: varilayer::stack::HeightLimits { min: 0.1, max: 0.3 },
     first_layer: 0.2,
 };
 
@@ -42,7 +43,7 @@ fn f(v: &Value, path: &[&str]) -> f64 {
 fn report_of_the_adaptive_stack_matches_the_library() {
     let dir = tempdir();
     let (path, mesh) = tower(dir.path());
-    let r = report_json(&path, &["-q", "0.4"]);
+    let r = report_json(&path, &["-Q", "0.4"]);
     let metric = Metric::Volumetric { quality: 0.4 };
     let stack = adaptive_stack(&Surface::new(&mesh), &metric, &PARAMS);
     let es = ErrorSurface::new(&mesh);
@@ -65,7 +66,7 @@ fn report_of_the_adaptive_stack_matches_the_library() {
 fn budget_layers_beats_the_paper_and_uniform_at_equal_count() {
     let dir = tempdir();
     let (path, _) = tower(dir.path());
-    let paper = report_json(&path, &["-q", "0.5"]);
+    let paper = report_json(&path, &["-Q", "0.5"]);
     let n = f(&paper, &["stack", "layers"]) as usize;
     let budget = report_json(&path, &["--layers", &n.to_string()]);
     assert_eq!(f(&budget, &["stack", "layers"]) as usize, n);
@@ -92,7 +93,7 @@ fn budget_ratio_counts_against_the_uniform_stack() {
 fn fewest_layers_keeps_the_bound() {
     let dir = tempdir();
     let (path, mesh) = tower(dir.path());
-    let r = report_json(&path, &["--fewest-layers", "-q", "0.3"]);
+    let r = report_json(&path, &["--fewest-layers", "-Q", "0.3"]);
     let metric = Metric::Volumetric { quality: 0.3 };
     let few = fewest_layers_stack(
         &ErrorSurface::new(&mesh),
@@ -170,7 +171,7 @@ fn report_on_real_meshes() {
         );
         assert_eq!(
             n,
-            varilayer::adaptive_stack_through(
+            varilayer::stack::slicing::adaptive_stack_through(
                 &surface,
                 &Metric::Volumetric { quality: 0.5 },
                 &PARAMS,
@@ -206,7 +207,7 @@ fn benchy_budget_beats_paper_and_uniform() {
     let n = paper.len();
     let budget = budget_stack(&es, &PARAMS, n, Lattice::default(), None, &[]).unwrap();
     assert_eq!(budget.len(), n);
-    let uniform = varilayer::uniform_with_count(es.height, n, 0.2);
+    let uniform = varilayer::report::uniform_with_count(es.height, n, 0.2);
     let (eb, ep, eu) = (
         es.mean_error(&budget).unwrap(),
         es.mean_error(&paper).unwrap(),
@@ -234,8 +235,9 @@ fn fewest_layers_beat_the_greedy_stack() {
     let es = ErrorSurface::new(&mesh);
     let few = fewest_layers_stack(&es, &PARAMS, &metric, Lattice::default(), &[]).unwrap();
     let greedy =
-        varilayer::greedy_lattice_stack(&es, &PARAMS, &metric, Lattice::default(), &[]).unwrap();
-    let v = |s| varilayer::violations(&surface, s, &metric, &PARAMS.limits).pairs;
+        varilayer::budget::greedy_lattice_stack(&es, &PARAMS, &metric, Lattice::default(), &[])
+            .unwrap();
+    let v = |s| varilayer::stack::violations(&surface, s, &metric, &PARAMS.limits).pairs;
     assert_eq!(v(&paper), 0);
     assert_eq!(v(&few), 0);
     assert_eq!(v(&greedy), 0);
@@ -256,7 +258,7 @@ fn report_csv_has_the_table_rows() {
     let stl = dir.path().join("cone.stl");
     std::fs::write(
         &stl,
-        varilayer::write_binary_stl(&varilayer::shapes::cone(30.0, 6.0, 48), "generated"),
+        varilayer::mesh::write_binary_stl(&varilayer::shapes::cone(30.0, 6.0, 48), "generated"),
     )
     .unwrap();
     let o = crate::util::bin()

@@ -3,9 +3,10 @@
 use std::path::Path;
 
 use proptest::prelude::*;
+use varilayer::mesh::write_binary_stl;
+use varilayer::stack::{uniform_stack, HeightLimits};
 use varilayer::{
-    adaptive_stack, read_mesh, shapes, uniform_stack, write_binary_stl, HeightLimits, LayerStack,
-    Mesh, Metric, SliceParams, Surface,
+    adaptive_stack, read_mesh, shapes, LayerStack, Mesh, Metric, SliceParams, Surface,
 };
 
 use crate::util::{self, bin, testdata};
@@ -93,7 +94,7 @@ fn benchy_beats_slic3r_13() {
     let (n, worst) = brute_force_violations(&mesh, &st, &q, &BENCHY_PARAMS);
     assert_eq!(n, 0, "{n} violations, worst ratio {worst}");
     assert_eq!(
-        varilayer::violations(&s, &st, &q, &BENCHY_PARAMS.limits).pairs,
+        varilayer::stack::violations(&s, &st, &q, &BENCHY_PARAMS.limits).pairs,
         0
     );
     eprintln!(
@@ -242,13 +243,13 @@ fn stl_io_misreads() {
         "stl_io now reads both; reconsider the own reader"
     );
     assert_eq!(
-        varilayer::parse_mesh(&binary_solid, Path::new("a.stl"))
+        varilayer::mesh::parse_mesh(&binary_solid, Path::new("a.stl"))
             .unwrap()
             .len(),
         12
     );
     assert_eq!(
-        varilayer::parse_mesh(ascii_bare.as_bytes(), Path::new("b.stl"))
+        varilayer::mesh::parse_mesh(ascii_bare.as_bytes(), Path::new("b.stl"))
             .unwrap()
             .len(),
         1
@@ -548,21 +549,21 @@ proptest! {
     /// Readers never panic on arbitrary bytes: STL/OBJ, G-code, binary G-code.
     #[test]
     fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..600)) {
-        let _ = varilayer::parse_mesh(&bytes, Path::new("x.stl"));
-        let _ = varilayer::parse_mesh(&bytes, Path::new("x.obj"));
-        let _ = varilayer::regrade_bytes(&bytes, &varilayer::RegradeOptions { z_step: 0.04, ..Default::default() });
+        let _ = varilayer::mesh::parse_mesh(&bytes, Path::new("x.stl"));
+        let _ = varilayer::mesh::parse_mesh(&bytes, Path::new("x.obj"));
+        let _ = varilayer::gcode::regrade_bytes(&bytes, &varilayer::gcode::RegradeOptions { z_step: 0.04, ..Default::default() });
         let mut bg = b"GCDE".to_vec();
         bg.extend_from_slice(&bytes);
-        let _ = varilayer::read_bgcode(&bg);
+        let _ = varilayer::bgcode::read_bgcode(&bg);
     }
 
     /// The regrader never panics on G-code-like input, and what it accepts
     /// it regrades to a fixed point.
     #[test]
     fn gcode_like_text_never_panics(text in arb_gcode(), step in prop_oneof![Just(0.04), Just(0.0025), Just(0.1)]) {
-        let opts = varilayer::RegradeOptions { z_step: step, ..Default::default() };
-        if let Ok((out, _)) = varilayer::regrade_bytes(&text, &opts) {
-            if let Ok((again, _)) = varilayer::regrade_bytes(&out, &opts) {
+        let opts = varilayer::gcode::RegradeOptions { z_step: step, ..Default::default() };
+        if let Ok((out, _)) = varilayer::gcode::regrade_bytes(&text, &opts) {
+            if let Ok((again, _)) = varilayer::gcode::regrade_bytes(&out, &opts) {
                 prop_assert!(again == out, "regrading a regraded file changed it");
             }
         }
@@ -624,4 +625,70 @@ fn exit_codes_are_as_documented() {
     assert_eq!(c, Some(2));
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(err.contains("/nonexistent/model.stl"), "{err}");
+}
+
+/// One convention on every command: `-q/--quiet` leaves stderr to errors
+/// (the data on stdout is the same), `-Q` is the quality, and `show` prints
+/// CSV rows of what its JSON lists.
+#[test]
+fn quiet_silences_notes_and_warnings_only() {
+    let dir = util::tempdir();
+    let stl = dir.path().join("cone.stl");
+    std::fs::write(
+        &stl,
+        write_binary_stl(&varilayer::shapes::cone(40.0, 19.97, 48), "generated"),
+    )
+    .unwrap();
+    let layers = |extra: &[&str]| {
+        let o = bin()
+            .arg("layers")
+            .arg(&stl)
+            .args(["-Q", "0.3", "--min-height", "0.1", "--max-height", "0.1"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success());
+        (o.stdout, String::from_utf8(o.stderr).unwrap())
+    };
+    let (loud_out, loud_err) = layers(&[]);
+    assert!(loud_err.contains("warning"), "{loud_err}");
+    for q in ["-q", "--quiet"] {
+        let (out, err) = layers(&[q]);
+        assert_eq!(err, "", "{q}");
+        assert_eq!(out, loud_out, "{q}");
+    }
+    // Errors still reach stderr under --quiet, with exit code 2.
+    let o = bin()
+        .args(["-q", "layers"])
+        .arg(dir.path().join("absent.stl"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("absent.stl"));
+
+    // `show --format csv`: a header and one row per object, as the JSON.
+    let Some(chess) = testdata("3mf/prusaslicer_xs_chess.3mf") else {
+        return;
+    };
+    let show = |format: &str| {
+        let o = bin()
+            .arg("show")
+            .arg(&chess)
+            .args(["--format", format])
+            .output()
+            .unwrap();
+        assert!(o.status.success());
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let json: serde_json::Value = serde_json::from_str(&show("json")).unwrap();
+    let csv = show("csv");
+    let rows: Vec<&str> = csv.lines().collect();
+    let objects = json["objects"].as_array().unwrap();
+    assert_eq!(rows.len(), objects.len() + 1, "{csv}");
+    assert!(rows[0].starts_with("index,name,"), "{}", rows[0]);
+    for (row, o) in rows[1..].iter().zip(objects) {
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells[0], o["index"].to_string());
+        assert_eq!(cells[4], o["facets"].to_string());
+    }
 }

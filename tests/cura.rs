@@ -134,7 +134,7 @@ fn engine_gcode(c: &Cura, dir: &Path) -> String {
     let stl = dir.join("sphere.stl");
     std::fs::write(
         &stl,
-        varilayer::write_binary_stl(
+        varilayer::mesh::write_binary_stl(
             &varilayer::shapes::sphere(10.0, 24, 48),
             "varilayer cura test",
         ),

@@ -3,11 +3,12 @@
 use std::process::Command;
 
 use proptest::prelude::*;
-use varilayer::{
-    adaptive_stack, build, grade, layers_from_curve, numbers::fixed, shapes, violations,
-    write_binary_stl, Edit, HeightCurve, HeightLimits, LayerStack, Metric, Recipe, SliceParams,
-    Surface,
-};
+use varilayer::curve::{grade, layers_from_curve, Edit, HeightCurve};
+use varilayer::mesh::write_binary_stl;
+use varilayer::numbers::fixed;
+use varilayer::recipe::build;
+use varilayer::stack::{violations, HeightLimits};
+use varilayer::{adaptive_stack, shapes, LayerStack, Metric, Recipe, SliceParams, Surface};
 
 use crate::util;
 
@@ -249,7 +250,7 @@ proptest! {
         let limits = HeightLimits { min, max };
         prop_assume!(stack.top() >= stack.tops[0] + 2.0 * max);
         let g = grade(&stack, step, &limits).unwrap();
-        let (lo, hi) = varilayer::graded_limits(step, &limits).unwrap();
+        let (lo, hi) = varilayer::curve::grade::graded_limits(step, &limits).unwrap();
         prop_assert_eq!(g.top(), stack.top());
         for w in g.tops.windows(2) {
             prop_assert!(w[1] > w[0]);
@@ -527,7 +528,7 @@ fn benchy_numbers() {
     let surface = Surface::new(&mesh);
     assert!(surface.facets.len() > 200_000);
     // The mean volumetric error (area-weighted eq. 3) is the report's exact one.
-    let errors = varilayer::ErrorSurface::new(&mesh);
+    let errors = varilayer::report::ErrorSurface::new(&mesh);
     let limits = SliceParams::default().limits;
     let mut report = String::new();
     let mut row = |name: &str, s: &LayerStack| {

@@ -7,127 +7,24 @@
 //! writes, what `layers` and `report` describe, and what PrusaSlicer slices.
 //! The security tests talk plain HTTP to the server.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
-use varilayer::{read_project, shapes, write_binary_stl, Edit, Metric, Recipe};
+use varilayer::curve::Edit;
+use varilayer::mesh::write_binary_stl;
+use varilayer::{read_project, shapes, Metric, Recipe};
 
 use crate::threemf::{assert_raw_copies, assert_same_layers, prusa_slice};
 use crate::util::{bin, report_json, slicer, tempdir, testdata};
+use crate::webdriver::{self, Browser, Reply};
 
-// ---------- a tiny HTTP/1.1 client ----------
-
-/// Status, lower-case headers and body of one response.
-struct Reply {
-    status: u16,
-    body: Vec<u8>,
-}
-
-impl Reply {
-    fn json(&self) -> Value {
-        serde_json::from_slice(&self.body).unwrap_or_else(|e| {
-            panic!(
-                "not JSON ({e}): {}",
-                String::from_utf8_lossy(&self.body[..self.body.len().min(400)])
-            )
-        })
-    }
-}
-
-/// Sends one request (`Connection: close`) and reads the whole answer.
+/// One request to the editor's server (a panic when it does not answer).
 fn http(port: u16, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> Reply {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(300))).unwrap();
-    let mut head = format!("{method} {path} HTTP/1.1\r\nConnection: close\r\n");
-    if !headers.iter().any(|(k, _)| k.eq_ignore_ascii_case("host")) {
-        head.push_str(&format!("Host: 127.0.0.1:{port}\r\n"));
-    }
-    for (k, v) in headers {
-        head.push_str(&format!("{k}: {v}\r\n"));
-    }
-    head.push_str(&format!("Content-Length: {}\r\n\r\n", body.len()));
-    s.write_all(head.as_bytes()).unwrap();
-    s.write_all(body).unwrap();
-    read_reply(&mut s)
-}
-
-/// Reads one response: the head, then `Content-Length` bytes (to the end of
-/// the stream without one). chromedriver keeps connections open, so reading
-/// to the end is not enough.
-fn read_reply(s: &mut TcpStream) -> Reply {
-    let mut raw = Vec::new();
-    let mut buf = [0u8; 64 * 1024];
-    let split = loop {
-        if let Some(p) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
-            break p;
-        }
-        match s.read(&mut buf) {
-            Ok(0) | Err(_) => panic!("no HTTP head in {:?}", String::from_utf8_lossy(&raw)),
-            Ok(n) => raw.extend_from_slice(&buf[..n]),
-        }
-    };
-    let head = String::from_utf8_lossy(&raw[..split]).into_owned();
-    let status = head
-        .split(' ')
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .expect("status code");
-    let length = head.lines().find_map(|l| {
-        let (k, v) = l.split_once(':')?;
-        k.eq_ignore_ascii_case("content-length")
-            .then(|| v.trim().parse::<usize>().ok())?
-    });
-    let mut body = raw[split + 4..].to_vec();
-    match length {
-        Some(n) => {
-            while body.len() < n {
-                match s.read(&mut buf) {
-                    Ok(0) | Err(_) => break,
-                    Ok(k) => body.extend_from_slice(&buf[..k]),
-                }
-            }
-            body.truncate(n);
-        }
-        None => {
-            let _ = s.read_to_end(&mut body);
-        }
-    }
-    Reply { status, body }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// Decodes standard base64 (the screenshot PNGs).
-fn base64(text: &str) -> Vec<u8> {
-    let val = |c: u8| match c {
-        b'A'..=b'Z' => Some(c - b'A'),
-        b'a'..=b'z' => Some(c - b'a' + 26),
-        b'0'..=b'9' => Some(c - b'0' + 52),
-        b'+' => Some(62),
-        b'/' => Some(63),
-        _ => None,
-    };
-    let mut out = Vec::with_capacity(text.len() * 3 / 4);
-    let (mut acc, mut bits) = (0u32, 0);
-    for v in text.bytes().filter_map(val) {
-        acc = (acc << 6) | v as u32;
-        bits += 6;
-        if bits >= 8 {
-            bits -= 8;
-            out.push((acc >> bits) as u8);
-        }
-    }
-    out
+    webdriver::http(port, method, path, headers, body).expect("the editor answers")
 }
 
 // ---------- the editor process ----------
@@ -200,120 +97,48 @@ impl Drop for EditorProc {
 
 // ---------- WebDriver ----------
 
-/// chromedriver and chromium, or `None` with a printed reason (a panic under
-/// `VARILAYER_REQUIRE_SLICERS=1`).
-fn browser() -> Option<(PathBuf, PathBuf)> {
-    let driver = slicer("chromedriver")?;
-    let chromium = slicer("chromium")?;
-    Some((driver, chromium))
-}
-
+/// The editor's page in a browser: CSS-addressed helpers over the shared
+/// WebDriver client, and the page's own state (`#state`'s counters).
 struct Driver {
-    proc: Child,
-    port: u16,
-    session: String,
-    _profile: tempfile::TempDir,
+    browser: Browser,
     shots: PathBuf,
     shot_no: usize,
 }
 
-const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
-
 impl Driver {
-    fn start(driver: &Path, chromium: &Path, shots: PathBuf) -> Driver {
-        let port = free_port();
-        let proc = Command::new(driver)
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start chromedriver");
-        let end = Instant::now() + Duration::from_secs(30);
-        loop {
-            if TcpStream::connect(("127.0.0.1", port)).is_ok() {
-                let r = http(port, "GET", "/status", &[], b"");
-                if r.status == 200 && r.json()["value"]["ready"] == json!(true) {
-                    break;
-                }
-            }
-            assert!(Instant::now() < end, "chromedriver did not start");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        let profile = tempdir();
-        let caps = json!({"capabilities": {"alwaysMatch": {
-            "browserName": "chrome",
-            "goog:chromeOptions": {
-                "binary": chromium.to_string_lossy(),
-                "args": ["--headless", "--no-sandbox", "--disable-gpu", "--window-size=1280,800",
-                         format!("--user-data-dir={}", profile.path().display()),
-                         "--disable-background-networking", "--disable-component-update",
-                         "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
-            }
-        }}});
-        let r = http(
-            port,
-            "POST",
-            "/session",
-            &[("Content-Type", "application/json")],
-            caps.to_string().as_bytes(),
-        );
-        let v = r.json();
-        let session = v["value"]["sessionId"]
-            .as_str()
-            .unwrap_or_else(|| panic!("no WebDriver session: {v}"))
-            .to_string();
+    /// `None` (skipped with a reason) without chromium and chromedriver.
+    fn start(shots: PathBuf) -> Option<Driver> {
+        let browser = Browser::start()?;
         std::fs::create_dir_all(&shots).unwrap();
-        Driver {
-            proc,
-            port,
-            session,
-            _profile: profile,
+        Some(Driver {
+            browser,
             shots,
             shot_no: 0,
-        }
+        })
     }
 
     fn cmd(&self, method: &str, path: &str, body: Option<Value>) -> Value {
-        let body = body.map(|b| b.to_string()).unwrap_or_default();
-        let r = http(
-            self.port,
-            method,
-            &format!("/session/{}{path}", self.session),
-            &[("Content-Type", "application/json")],
-            body.as_bytes(),
-        );
-        let v = r.json();
-        assert_eq!(r.status, 200, "WebDriver {method} {path}: {v}");
-        v["value"].clone()
+        self.browser.cmd(method, path, body)
     }
 
     fn goto(&self, url: &str) {
-        self.cmd("POST", "/url", Some(json!({ "url": url })));
+        self.browser.goto(url);
     }
 
     fn find(&self, css: &str) -> String {
-        let v = self.cmd(
-            "POST",
-            "/element",
-            Some(json!({"using": "css selector", "value": css})),
-        );
-        v[ELEMENT].as_str().expect("element id").to_string()
+        self.browser.find(css)
     }
 
     fn rect(&self, css: &str) -> (f64, f64, f64, f64) {
-        let v = self.cmd("GET", &format!("/element/{}/rect", self.find(css)), None);
-        let g = |k: &str| v[k].as_f64().unwrap();
-        (g("x"), g("y"), g("width"), g("height"))
+        self.browser.rect(&self.find(css))
     }
 
     fn property(&self, css: &str, name: &str) -> Value {
-        self.cmd(
-            "GET",
-            &format!("/element/{}/property/{name}", self.find(css)),
-            None,
-        )
+        self.browser.property(&self.find(css), name)
     }
 
+    /// `textContent`: the page keeps its state in hidden elements, which
+    /// WebDriver's rendered text leaves empty.
     fn text(&self, css: &str) -> String {
         self.property(css, "textContent")
             .as_str()
@@ -322,76 +147,33 @@ impl Driver {
     }
 
     fn attr(&self, css: &str, name: &str) -> String {
-        self.cmd(
-            "GET",
-            &format!("/element/{}/attribute/{name}", self.find(css)),
-            None,
-        )
-        .as_str()
-        .unwrap_or("")
-        .to_string()
+        self.browser.attribute(&self.find(css), name)
     }
 
     fn click(&self, css: &str) {
-        self.cmd(
-            "POST",
-            &format!("/element/{}/click", self.find(css)),
-            Some(json!({})),
-        );
+        self.browser.click(&self.find(css));
     }
 
     fn type_into(&self, css: &str, text: &str) {
         let id = self.find(css);
-        self.cmd("POST", &format!("/element/{id}/clear"), Some(json!({})));
-        self.cmd(
-            "POST",
-            &format!("/element/{id}/value"),
-            Some(json!({ "text": text })),
-        );
+        self.browser.clear(&id);
+        self.browser.type_into(&id, text);
+    }
+
+    fn drag(&self, button: u8, from: (f64, f64), to: (f64, f64)) {
+        self.browser.drag(button, from, to, None);
+    }
+
+    fn drag_with(&self, button: u8, from: (f64, f64), to: (f64, f64), key: Option<&str>) {
+        self.browser.drag(button, from, to, key);
+    }
+
+    fn keys(&self, key: &str, times: usize) {
+        self.browser.keys(key, times);
     }
 
     fn actions(&self, sources: Value) {
-        self.cmd("POST", "/actions", Some(json!({ "actions": sources })));
-        self.cmd("DELETE", "/actions", None);
-    }
-
-    /// A real mouse drag in viewport coordinates, with intermediate moves.
-    fn drag(&self, button: u8, from: (f64, f64), to: (f64, f64)) {
-        self.drag_with(button, from, to, None);
-    }
-
-    /// A drag with a modifier key (e.g. Shift, `\u{E008}`) held throughout.
-    fn drag_with(&self, button: u8, from: (f64, f64), to: (f64, f64), key: Option<&str>) {
-        let mut steps = vec![
-            json!({"type": "pointerMove", "duration": 0, "origin": "viewport", "x": from.0.round() as i64, "y": from.1.round() as i64}),
-            json!({"type": "pointerDown", "button": button}),
-        ];
-        for k in 1..=12 {
-            let t = k as f64 / 12.0;
-            let x = from.0 + (to.0 - from.0) * t;
-            let y = from.1 + (to.1 - from.1) * t;
-            steps.push(json!({"type": "pointerMove", "duration": 25, "origin": "viewport", "x": x.round() as i64, "y": y.round() as i64}));
-        }
-        steps.push(json!({"type": "pointerUp", "button": button}));
-        let pointer = json!({
-            "type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": steps
-        });
-        let Some(key) = key else {
-            return self.actions(json!([pointer]));
-        };
-        // Key and pointer advance tick by tick: the key goes down in the
-        // first tick, the pointer waits for it, the key comes up last.
-        let n = pointer["actions"].as_array().unwrap().len();
-        let mut p = vec![json!({"type": "pause", "duration": 0})];
-        p.extend(pointer["actions"].as_array().unwrap().iter().cloned());
-        p.push(json!({"type": "pause", "duration": 0}));
-        let mut k = vec![json!({"type": "keyDown", "value": key})];
-        k.extend((0..n).map(|_| json!({"type": "pause", "duration": 0})));
-        k.push(json!({"type": "keyUp", "value": key}));
-        self.actions(json!([
-            {"type": "key", "id": "kbd", "actions": k},
-            {"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": p}
-        ]));
+        self.browser.actions(sources);
     }
 
     /// Clicks Save or Save as and waits for the page to report the save.
@@ -418,15 +200,6 @@ impl Driver {
             .collect()
     }
 
-    fn keys(&self, key: &str, times: usize) {
-        let mut steps = Vec::new();
-        for _ in 0..times {
-            steps.push(json!({"type": "keyDown", "value": key}));
-            steps.push(json!({"type": "keyUp", "value": key}));
-        }
-        self.actions(json!([{"type": "key", "id": "kbd", "actions": steps}]));
-    }
-
     /// Waits until the page has answered at least `after + 1` stack requests
     /// and nothing is in flight.
     fn settle(&self, after: usize) -> usize {
@@ -451,27 +224,10 @@ impl Driver {
 
     fn screenshot(&mut self, name: &str) -> PathBuf {
         self.shot_no += 1;
-        let v = self.cmd("GET", "/screenshot", None);
-        let png = base64(v.as_str().expect("base64 PNG"));
-        assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
         let path = self.shots.join(format!("{:02}-{name}.png", self.shot_no));
-        std::fs::write(&path, png).unwrap();
+        std::fs::write(&path, self.browser.screenshot()).unwrap();
         eprintln!("screenshot {}", path.display());
         path
-    }
-}
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        let _ = http(
-            self.port,
-            "DELETE",
-            &format!("/session/{}", self.session),
-            &[],
-            b"",
-        );
-        let _ = self.proc.kill();
-        let _ = self.proc.wait();
     }
 }
 
@@ -645,9 +401,6 @@ fn median(v: &Value) -> f64 {
 /// page's figures, and `apply` with the same recipe writes the same bytes.
 #[test]
 fn browser_edits_benchy_and_saves_what_apply_writes() {
-    let Some((driver, chromium)) = browser() else {
-        return;
-    };
     let Some(benchy) = testdata("3mf/prusaslicer_seam_test_object_benchy.3mf") else {
         return;
     };
@@ -657,7 +410,9 @@ fn browser_edits_benchy_and_saves_what_apply_writes() {
     std::fs::copy(&benchy, &file).unwrap();
     std::fs::copy(&benchy, &pristine).unwrap();
     let ed = EditorProc::start(&file);
-    let mut d = Driver::start(&driver, &chromium, shots_dir("benchy"));
+    let Some(mut d) = Driver::start(shots_dir("benchy")) else {
+        return;
+    };
     d.goto(&ed.url);
     let mut n = d.settle(0);
     d.screenshot("opened");
@@ -737,7 +492,7 @@ fn browser_edits_benchy_and_saves_what_apply_writes() {
     assert_same_figures(&figures, &report_json(&file, &[] as &[&str]));
     // Everything but the profile and the recipe is a raw copy, and `apply`
     // with the same recipe writes the very same bytes.
-    assert_raw_copies(&pristine, &file, &[varilayer::PRUSA_PROFILE]);
+    assert_raw_copies(&pristine, &file, &[varilayer::threemf::PRUSA_PROFILE]);
     assert_apply_writes_the_same(&pristine, &file, &recipe, dir.path());
     // Opened again, the page starts from the stored recipe: the same edits,
     // the same stack and figures.
@@ -775,11 +530,10 @@ impl MinY for (f64, f64) {
 /// project on Save as); Done stops the server.
 #[test]
 fn browser_edits_an_orca_project_and_an_stl() {
-    let Some((driver, chromium)) = browser() else {
+    let dir = tempdir();
+    let Some(mut d) = Driver::start(shots_dir("orca-and-stl")) else {
         return;
     };
-    let dir = tempdir();
-    let mut d = Driver::start(&driver, &chromium, shots_dir("orca-and-stl"));
     if let Some(orca) = testdata("3mf/orca_handy_Voron_Design_Cube_v7.3mf") {
         let file = dir.path().join("voron.3mf");
         let pristine = dir.path().join("voron-pristine.3mf");
@@ -814,7 +568,7 @@ fn browser_edits_an_orca_project_and_an_stl() {
         );
         let built = varilayer::build_stack_for_mesh(&project.objects[0].mesh, &recipe).unwrap();
         assert_close_tops(&tops, &built.tops, 1e-12, "Orca: page vs recipe");
-        assert_raw_copies(&pristine, &file, &[varilayer::ORCA_PROFILE]);
+        assert_raw_copies(&pristine, &file, &[varilayer::threemf::ORCA_PROFILE]);
         assert_apply_writes_the_same(&pristine, &file, &recipe, dir.path());
         drop(ed);
     }
@@ -920,9 +674,6 @@ fn browser_edits_an_orca_project_and_an_stl() {
 /// one with its edit and the others with the recipe they opened on.
 #[test]
 fn browser_picks_an_object_of_a_multi_object_project() {
-    let Some((driver, chromium)) = browser() else {
-        return;
-    };
     let Some(chess) = testdata("3mf/prusaslicer_xs_chess.3mf") else {
         return;
     };
@@ -930,7 +681,9 @@ fn browser_picks_an_object_of_a_multi_object_project() {
     let file = dir.path().join("chess.3mf");
     std::fs::copy(&chess, &file).unwrap();
     let ed = EditorProc::start(&file);
-    let mut d = Driver::start(&driver, &chromium, shots_dir("chess"));
+    let Some(mut d) = Driver::start(shots_dir("chess")) else {
+        return;
+    };
     d.goto(&ed.url);
     let n = d.settle(0);
     let options = d.cmd(
@@ -979,15 +732,14 @@ fn browser_picks_an_object_of_a_multi_object_project() {
 /// picker and smoothing are stored, and Reset goes back to the opening recipe.
 #[test]
 fn browser_controls_change_the_recipe() {
-    let Some((driver, chromium)) = browser() else {
-        return;
-    };
     let dir = tempdir();
     let stl = dir.path().join("tower.stl");
     let mesh = shapes::merge(&[shapes::sphere(8.02, 40, 48), shapes::cone(30.0, 8.0, 48)]);
     std::fs::write(&stl, write_binary_stl(&mesh, "generated")).unwrap();
     let ed = EditorProc::start(&stl);
-    let mut d = Driver::start(&driver, &chromium, shots_dir("controls"));
+    let Some(mut d) = Driver::start(shots_dir("controls")) else {
+        return;
+    };
     d.goto(&ed.url);
     let mut n = d.settle(0);
     let opening: Value = serde_json::from_str(&d.text("#recipe-json")).unwrap();
@@ -1014,7 +766,10 @@ fn browser_controls_change_the_recipe() {
     n = d.settle(n);
     d.click("#budget");
     n = d.settle(n);
-    assert_eq!(recipe(&d).budget, Some(varilayer::Budget::Layers(100)));
+    assert_eq!(
+        recipe(&d).budget,
+        Some(varilayer::recipe::Budget::Layers(100))
+    );
     assert_eq!(page_tops(&d).len(), 100);
     assert_eq!(page_report(&d)["stack"]["layers"], 100);
     d.screenshot("budget-100");
@@ -1205,7 +960,7 @@ fn editor_server_refuses_foreign_and_oversized_requests() {
     );
     s.write_all(head.as_bytes()).unwrap();
     let _ = s.write_all(&vec![b'x'; 64 * 1024]);
-    let r = read_reply(&mut s);
+    let r = webdriver::read_reply(&mut s).expect("a 413 reply");
     assert_eq!(r.status, 413, "{}", String::from_utf8_lossy(&r.body));
     // The server closed: more body is refused (reset) or a read gives EOF.
     let mut closed = false;

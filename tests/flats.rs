@@ -1,11 +1,14 @@
 //! Integration tests: flat faces land on layer tops in every mode, graded
 //! stacks waste no layers, and limits hold or the command says why.
 
+use varilayer::curve::Edit;
 use varilayer::flats::{find_flats, flat_figures, flat_targets};
+use varilayer::mesh::write_binary_stl;
 use varilayer::numbers::fixed;
+use varilayer::recipe::Budget;
+use varilayer::stack::{limit_breaks, violations, HeightLimits};
 use varilayer::{
-    build_stack_for_mesh, limit_breaks, shapes, violations, write_binary_stl, Budget, Edit,
-    HeightLimits, LayerStack, Mesh, Metric, Recipe, SliceParams, Surface,
+    build_stack_for_mesh, shapes, LayerStack, Mesh, Metric, Recipe, SliceParams, Surface,
 };
 
 use crate::util::{bin, tempdir, testdata};

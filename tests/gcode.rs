@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use crate::util::{bin, slicer, tempdir, testdata};
-use varilayer::{regrade_bytes, RegradeOptions};
+use varilayer::gcode::{regrade_bytes, RegradeOptions};
 
 macro_rules! snap {
     ($name:expr, $v:expr) => {
@@ -313,7 +313,11 @@ pub(crate) fn is_vase(name: &str, text: &str) -> bool {
 }
 
 /// Regrades, checks the invariants and idempotence; returns the output.
-fn regrade_and_check(name: &str, old: &[u8], step: f64) -> (String, varilayer::RegradeSummary) {
+fn regrade_and_check(
+    name: &str,
+    old: &[u8],
+    step: f64,
+) -> (String, varilayer::gcode::RegradeSummary) {
     let (new, summary) = regrade_bytes(old, &opts(step)).unwrap_or_else(|e| panic!("{name}: {e}"));
     let (o, n) = (
         String::from_utf8_lossy(old),
@@ -331,7 +335,7 @@ fn regrade_and_check(name: &str, old: &[u8], step: f64) -> (String, varilayer::R
 }
 
 /// The snapshot text: the summary, then the first changed lines as old → new.
-fn excerpt(old: &str, new: &str, summary: &varilayer::RegradeSummary, max: usize) -> String {
+fn excerpt(old: &str, new: &str, summary: &varilayer::gcode::RegradeSummary, max: usize) -> String {
     let mut s = format!("{}\n", summary.report());
     let mut n = 0;
     for (i, (o, w)) in old.lines().zip(new.lines()).enumerate() {
@@ -407,7 +411,7 @@ fn binary_gcode_is_regraded_in_place() {
     let before = std::fs::read(&p).unwrap();
     // The text API refuses binary input; the CLI decodes it.
     let err = regrade_bytes(&before, &opts(0.04)).unwrap_err();
-    assert!(matches!(err, varilayer::GcodeError::Binary));
+    assert!(matches!(err, varilayer::gcode::GcodeError::Binary));
     let dir = tempdir();
     // PrusaSlicer's temporary name ends in .gcode even for binary output.
     let q = dir.path().join("cube.gcode");
@@ -421,11 +425,11 @@ fn binary_gcode_is_regraded_in_place() {
     let after = std::fs::read(&q).unwrap();
     assert_ne!(after, before, "the layers were moved");
     let (old, new) = (
-        varilayer::read_bgcode(&before).unwrap(),
-        varilayer::read_bgcode(&after).unwrap(),
+        varilayer::bgcode::read_bgcode(&before).unwrap(),
+        varilayer::bgcode::read_bgcode(&after).unwrap(),
     );
     // Metadata and thumbnails byte for byte; G-code blocks keep their parameters.
-    let kinds = |b: &varilayer::BgCode| -> Vec<_> {
+    let kinds = |b: &varilayer::bgcode::BgCode| -> Vec<_> {
         b.blocks
             .iter()
             .map(|x| (x.kind, x.compression, x.params.clone()))
@@ -433,7 +437,7 @@ fn binary_gcode_is_regraded_in_place() {
     };
     assert_eq!(kinds(&old), kinds(&new));
     for (x, y) in old.blocks.iter().zip(&new.blocks) {
-        if x.kind != varilayer::BlockKind::Gcode {
+        if x.kind != varilayer::bgcode::BlockKind::Gcode {
             assert_eq!(x.payload, y.payload, "{:?} block changed", x.kind);
         }
     }
@@ -477,8 +481,8 @@ fn regrade_generated(name: &str, gcode: &Path, step: f64) -> String {
     let (new, summary) = regrade_and_check(name, &old, step);
     assert!(summary.layers > 5, "{name}: {} layers", summary.layers);
     let (lo, ln) = (
-        varilayer::gcode_layers(&old).unwrap(),
-        varilayer::gcode_layers(new.as_bytes()).unwrap(),
+        varilayer::gcode::gcode_layers(&old).unwrap(),
+        varilayer::gcode::gcode_layers(new.as_bytes()).unwrap(),
     );
     assert_eq!(lo.len(), ln.len());
     let mut s = format!(
@@ -491,8 +495,9 @@ fn regrade_generated(name: &str, gcode: &Path, step: f64) -> String {
         summary.max_ratio
     );
     for (o, n) in lo.iter().zip(&ln).take(12) {
-        let h =
-            |l: &varilayer::GcodeLayer| l.stated_height.map_or("-".to_string(), |h| format!("{h}"));
+        let h = |l: &varilayer::gcode::GcodeLayer| {
+            l.stated_height.map_or("-".to_string(), |h| format!("{h}"))
+        };
         s += &format!(
             "  top {} -> {}  stated {} -> {}\n",
             o.top,
@@ -894,7 +899,7 @@ fn bad_input_fails_clearly_and_leaves_file_untouched() {
         "--z-step",
         &[],
     );
-    let long = format!("{SMALL};{}\n", "x".repeat(varilayer::MAX_LINE + 10));
+    let long = format!("{SMALL};{}\n", "x".repeat(varilayer::gcode::MAX_LINE + 10));
     assert_fails_untouched(&s, "long.gcode", long.as_bytes(), "longer than 1 MB", &[]);
     assert_fails_untouched(
         &s,
@@ -1007,7 +1012,7 @@ fn prusa_slicer_post_process_hook_end_to_end() {
             .arg(&graded)
             .arg(&vlh),
     );
-    let layers = varilayer::gcode_layers(&std::fs::read(&graded).unwrap()).unwrap();
+    let layers = varilayer::gcode::gcode_layers(&std::fs::read(&graded).unwrap()).unwrap();
     assert!(layers.len() > 200);
     for l in &layers {
         assert!(
@@ -1028,7 +1033,7 @@ fn prusa_slicer_post_process_hook_end_to_end() {
             .arg(&plain)
             .arg(&vlh),
     );
-    let before = varilayer::gcode_layers(&std::fs::read(&plain).unwrap()).unwrap();
+    let before = varilayer::gcode::gcode_layers(&std::fs::read(&plain).unwrap()).unwrap();
     assert_eq!(before.len(), layers.len());
     assert!(
         before

@@ -6,12 +6,13 @@
 //! refuses must be stored byte for byte, with the reason in octoprint.log.
 
 use std::io::{Read, Write};
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use crate::util::{bin, tempdir, testdata, INCH_GCODE};
+use crate::webdriver::{free_port, http, Browser, Reply};
 
 /// OctoPrint's executable: `VARILAYER_OCTOPRINT`, else the venv `.ci/run`
 /// makes in `target/venv-octoprint`. Skips (None) when absent, panics under
@@ -118,14 +119,6 @@ fn random_hex(n: usize) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 impl Server {
     fn start(octoprint: &Path, basedir: &Path) -> Server {
         let bindir = octoprint.parent().unwrap();
@@ -216,14 +209,14 @@ plugins:
         path: &str,
         headers: &[(&str, &str)],
         body: &[u8],
-    ) -> std::io::Result<Response> {
+    ) -> std::io::Result<Reply> {
         let mut with_key = vec![("X-Api-Key", self.key.as_str())];
         with_key.extend_from_slice(headers);
         http(self.port, method, path, &with_key, body)
     }
 
     /// Uploads a file as the web UI and slicers do (multipart field `file`).
-    fn upload(&self, name: &str, bytes: &[u8]) -> Response {
+    fn upload(&self, name: &str, bytes: &[u8]) -> Reply {
         let boundary = format!("----varilayer{}", random_hex(8));
         let mut body = format!(
             "--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"{name}\"\r\nContent-Type: application/octet-stream\r\n\r\n"
@@ -264,104 +257,6 @@ plugins:
     }
 }
 
-/// One HTTP/1.1 request to 127.0.0.1 (Connection: close).
-fn http(
-    port: u16,
-    method: &str,
-    path: &str,
-    headers: &[(&str, &str)],
-    body: &[u8],
-) -> std::io::Result<Response> {
-    let mut stream = TcpStream::connect(("127.0.0.1", port))?;
-    stream.set_read_timeout(Some(Duration::from_secs(120)))?;
-    let mut head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\nContent-Length: {}\r\n",
-        body.len()
-    );
-    for (k, v) in headers {
-        head.push_str(&format!("{k}: {v}\r\n"));
-    }
-    head.push_str("\r\n");
-    stream.write_all(head.as_bytes())?;
-    stream.write_all(body)?;
-    // Read what the headers say: not every server closes after the response.
-    let mut raw = Vec::new();
-    let mut chunk = vec![0u8; 1 << 16];
-    loop {
-        if let Some(r) = Response::complete(&raw) {
-            return Ok(r);
-        }
-        let n = stream.read(&mut chunk)?;
-        if n == 0 {
-            return Response::parse(&raw);
-        }
-        raw.extend_from_slice(&chunk[..n]);
-    }
-}
-
-struct Response {
-    status: u16,
-    body: Vec<u8>,
-}
-
-impl Response {
-    /// The response once all of it has arrived (by Content-Length or the
-    /// last chunk); None while more is to come or when the server's closing
-    /// ends it.
-    fn complete(raw: &[u8]) -> Option<Response> {
-        let end = memchr_find(raw, b"\r\n\r\n")?;
-        let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
-        let length = head
-            .lines()
-            .find_map(|l| l.strip_prefix("content-length:"))
-            .and_then(|v| v.trim().parse::<usize>().ok());
-        match length {
-            Some(n) if raw.len() >= end + 4 + n => Response::parse(&raw[..end + 4 + n]).ok(),
-            Some(_) => None,
-            None if head.contains("transfer-encoding: chunked") => {
-                dechunk(&raw[end + 4..])?;
-                Response::parse(raw).ok()
-            }
-            None => None,
-        }
-    }
-
-    fn parse(raw: &[u8]) -> std::io::Result<Response> {
-        let bad = |m: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, m.to_string());
-        let end = memchr_find(raw, b"\r\n\r\n").ok_or_else(|| bad("no header end"))?;
-        let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
-        let status = head
-            .split_whitespace()
-            .nth(1)
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| bad("no status"))?;
-        let mut body = raw[end + 4..].to_vec();
-        if head.contains("transfer-encoding: chunked") {
-            body = dechunk(&body).ok_or_else(|| bad("bad chunked body"))?;
-        }
-        Ok(Response { status, body })
-    }
-}
-
-fn memchr_find(hay: &[u8], needle: &[u8]) -> Option<usize> {
-    hay.windows(needle.len()).position(|w| w == needle)
-}
-
-fn dechunk(mut b: &[u8]) -> Option<Vec<u8>> {
-    let mut out = Vec::new();
-    loop {
-        let eol = memchr_find(b, b"\r\n")?;
-        let size_text = std::str::from_utf8(&b[..eol]).ok()?;
-        let size = usize::from_str_radix(size_text.split(';').next()?.trim(), 16).ok()?;
-        b = &b[eol + 2..];
-        if size == 0 {
-            return Some(out);
-        }
-        out.extend_from_slice(b.get(..size)?);
-        b = b.get(size + 2..)?;
-    }
-}
-
 /// A web UI's push channel: OctoPrint's raw WebSocket at /sockjs/websocket,
 /// logged in with the user's session, the way the UI receives plugin messages.
 struct Socket {
@@ -393,7 +288,7 @@ impl Socket {
         };
         let until = Instant::now() + Duration::from_secs(10);
         let end = loop {
-            if let Some(i) = memchr_find(&sock.buf, b"\r\n\r\n") {
+            if let Some(i) = sock.buf.windows(4).position(|w| w == b"\r\n\r\n") {
                 break i;
             }
             assert!(sock.fill(until), "no WebSocket handshake");
@@ -689,179 +584,13 @@ fn uploads_from_four_slicers_are_regraded_and_a_bad_one_is_stored_unchanged() {
     drop(server);
 }
 
-/// Headless Chromium driven through chromedriver (WebDriver), so the test
-/// sees the web UI as a user does. Dropping it ends the session and stops
-/// the driver.
-struct Browser {
-    driver: Child,
-    port: u16,
-    session: String,
-    /// Chromium's own process: a killed driver leaves it running.
-    chromium_pid: Option<u32>,
-}
-
-const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
-
-impl Drop for Browser {
-    fn drop(&mut self) {
-        if !self.session.is_empty() {
-            let _ = http(
-                self.port,
-                "DELETE",
-                &format!("/session/{}", self.session),
-                &[],
-                b"",
-            );
-        }
-        if let Some(pid) = self.chromium_pid {
-            if Path::new(&format!("/proc/{pid}")).exists() {
-                let _ = Command::new("kill").arg(pid.to_string()).status();
-            }
-        }
-        let _ = self.driver.kill();
-        let _ = self.driver.wait();
-    }
-}
-
-impl Browser {
-    /// None (skipped with a reason) when chromium or chromedriver is absent;
-    /// a panic under `VARILAYER_REQUIRE_SLICERS=1`.
-    fn start() -> Option<Browser> {
-        let chromium = crate::util::slicer("chromium")?;
-        let chromedriver = crate::util::slicer("chromedriver")?;
-        let port = free_port();
-        let driver = Command::new(chromedriver)
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        // From here on, dropping `b` stops whatever was started.
-        let mut b = Browser {
-            driver,
-            port,
-            session: String::new(),
-            chromium_pid: None,
-        };
-        let caps = serde_json::json!({"capabilities": {"alwaysMatch": {"goog:chromeOptions": {
-            "binary": chromium,
-            "args": ["--headless", "--no-sandbox", "--window-size=1280,800", "--disable-gpu"]
-        }}}});
-        let until = Instant::now() + Duration::from_secs(60);
-        loop {
-            if let Ok(r) = http(
-                port,
-                "POST",
-                "/session",
-                &[("Content-Type", "application/json")],
-                caps.to_string().as_bytes(),
-            ) {
-                let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap_or_default();
-                let id = v["value"]["sessionId"].as_str();
-                assert!(id.is_some(), "chromedriver: no session: {v}");
-                b.session = id.unwrap().to_string();
-                b.chromium_pid = v["value"]["capabilities"]["goog:processID"]
-                    .as_u64()
-                    .map(|p| p as u32);
-                return Some(b);
-            }
-            assert!(Instant::now() < until, "chromedriver did not answer");
-            std::thread::sleep(Duration::from_millis(200));
-        }
-    }
-
-    fn cmd(&self, method: &str, what: &str, body: serde_json::Value) -> serde_json::Value {
-        let path = format!("/session/{}/{what}", self.session);
-        let payload = if method == "GET" {
-            Vec::new()
-        } else {
-            body.to_string().into_bytes()
-        };
-        let r = http(
-            self.port,
-            method,
-            &path,
-            &[("Content-Type", "application/json")],
-            &payload,
-        )
-        .expect("chromedriver");
-        let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap_or_default();
-        v["value"].clone()
-    }
-
-    /// The elements matching a CSS selector.
-    fn find(&self, css: &str) -> Vec<String> {
-        let v = self.cmd(
-            "POST",
-            "elements",
-            serde_json::json!({"using": "css selector", "value": css}),
-        );
-        v.as_array()
-            .map(|a| {
-                a.iter()
-                    .filter_map(|e| e[ELEMENT].as_str().map(String::from))
-                    .collect()
-            })
-            .unwrap_or_default()
-    }
-
-    fn wait_for(&self, css: &str, secs: u64) -> String {
-        let until = Instant::now() + Duration::from_secs(secs);
-        loop {
-            if let Some(e) = self.find(css).into_iter().next() {
-                return e;
-            }
-            assert!(Instant::now() < until, "no {css} in the page");
-            std::thread::sleep(Duration::from_millis(250));
-        }
-    }
-
-    fn type_into(&self, element: &str, text: &str) {
-        self.cmd(
-            "POST",
-            &format!("element/{element}/value"),
-            serde_json::json!({ "text": text }),
-        );
-    }
-
-    fn click(&self, element: &str) {
-        self.cmd(
-            "POST",
-            &format!("element/{element}/click"),
-            serde_json::json!({}),
-        );
-    }
-
-    fn clear(&self, element: &str) {
-        self.cmd(
-            "POST",
-            &format!("element/{element}/clear"),
-            serde_json::json!({}),
-        );
-    }
-
-    /// An input's current value (the DOM property, as the user sees it).
-    fn value(&self, element: &str) -> String {
-        self.cmd(
-            "GET",
-            &format!("element/{element}/property/value"),
-            serde_json::Value::Null,
-        )
+/// An input's current value (the DOM property, as the user sees it).
+fn value(browser: &Browser, element: &str) -> String {
+    browser
+        .property(element, "value")
         .as_str()
         .unwrap_or_default()
         .to_string()
-    }
-
-    fn text(&self, element: &str) -> String {
-        self.cmd(
-            "GET",
-            &format!("element/{element}/text"),
-            serde_json::Value::Null,
-        )
-        .as_str()
-        .unwrap_or_default()
-        .to_string()
-    }
 }
 
 #[test]
@@ -872,11 +601,7 @@ fn the_web_ui_settings_dialog_and_the_notification_when_an_upload_is_not_regrade
     };
     let base = tempdir();
     let server = Server::start(&op, base.path());
-    browser.cmd(
-        "POST",
-        "url",
-        serde_json::json!({ "url": format!("http://127.0.0.1:{}/", server.port) }),
-    );
+    browser.goto(&format!("http://127.0.0.1:{}/", server.port));
     // The login form, typed into as a user would.
     let user = browser.wait_for("#login-user", 60);
     browser.type_into(&user, "tester");
@@ -901,16 +626,16 @@ fn the_web_ui_settings_dialog_and_the_notification_when_an_upload_is_not_regrade
     };
     let z = field("z_step");
     let until = Instant::now() + Duration::from_secs(20);
-    while browser.value(&z) != "0.04" {
+    while value(&browser, &z) != "0.04" {
         assert!(
             Instant::now() < until,
             "Z step shows {:?}",
-            browser.value(&z)
+            value(&browser, &z)
         );
         std::thread::sleep(Duration::from_millis(250));
     }
     assert_eq!(
-        browser.value(&field("binary")),
+        value(&browser, &field("binary")),
         env!("CARGO_BIN_EXE_varilayer")
     );
     browser.clear(&z);
@@ -948,7 +673,7 @@ fn the_web_ui_settings_dialog_and_the_notification_when_an_upload_is_not_regrade
     let until = Instant::now() + Duration::from_secs(30);
     let shown = loop {
         let texts: Vec<String> = browser
-            .find(".ui-pnotify")
+            .find_all(".ui-pnotify")
             .iter()
             .map(|e| browser.text(e))
             .collect();

@@ -99,7 +99,7 @@ fn print_cases(title: &str, cases: &[Case]) {
 fn benchy_stl(dir: &Path) -> Option<PathBuf> {
     let mesh = crate::util::benchy()?;
     let p = dir.join("benchy.stl");
-    std::fs::write(&p, varilayer::write_binary_stl(&mesh, "benchy")).unwrap();
+    std::fs::write(&p, varilayer::mesh::write_binary_stl(&mesh, "benchy")).unwrap();
     Some(p)
 }
 
@@ -118,7 +118,7 @@ fn estimates_follow_prusaslicer() {
     let mut savings = Vec::new();
     for rel in MESHES {
         let Some(mesh) = testdata(rel) else { return };
-        let n = report_json(&mesh, &["-q", "0.5"])["stack"]["layers"]
+        let n = report_json(&mesh, &["-Q", "0.5"])["stack"]["layers"]
             .as_u64()
             .unwrap()
             .to_string();
@@ -130,7 +130,7 @@ fn estimates_follow_prusaslicer() {
             "uniform 0.2",
             &["--uniform", "0.2"],
         );
-        let q = run_case(&ps, &ini, &mesh, dir.path(), "Q 0.5", &["-q", "0.5"]);
+        let q = run_case(&ps, &ini, &mesh, dir.path(), "Q 0.5", &["-Q", "0.5"]);
         let b = run_case(&ps, &ini, &mesh, dir.path(), "budget", &["--layers", &n]);
         for other in [&q, &b] {
             savings.push((
@@ -191,10 +191,10 @@ fn time_budget_at_equal_time() {
         let lo = ["--min-height", "0.07"];
         let with =
             |a: &[&'static str]| -> Vec<&'static str> { lo.iter().chain(a).copied().collect() };
-        let q = run_case(&ps, &ini, mesh, dir.path(), "Q 0.5", &with(&["-q", "0.5"]));
+        let q = run_case(&ps, &ini, mesh, dir.path(), "Q 0.5", &with(&["-Q", "0.5"]));
         let n = q.layers.to_string();
         let minutes = format!("{:.4}", q.model / 60.0);
-        let height = report_json(mesh, &with(&["-q", "0.5"]))["object_height"]
+        let height = report_json(mesh, &with(&["-Q", "0.5"]))["object_height"]
             .as_f64()
             .unwrap();
         let uh = format!("{:.4}", (height - 0.2) / (q.layers - 1) as f64);
@@ -216,7 +216,7 @@ fn time_budget_at_equal_time() {
             "time budget",
             &[
                 &lo[..],
-                &["-q", "0.5", "--time", &minutes, "--print-settings", ini_s],
+                &["-Q", "0.5", "--time", &minutes, "--print-settings", ini_s],
             ]
             .concat(),
         );
@@ -256,8 +256,8 @@ fn report_and_time_budget_from_the_command_line() {
     let dir = tempdir();
     let stl = dir.path().join("tower.stl");
     let mesh = varilayer::shapes::fig6_tower(4.0, 1.5, 48);
-    std::fs::write(&stl, varilayer::write_binary_stl(&mesh, "tower")).unwrap();
-    let q = report_json(&stl, &["-q", "0.5"]);
+    std::fs::write(&stl, varilayer::mesh::write_binary_stl(&mesh, "tower")).unwrap();
+    let q = report_json(&stl, &["-Q", "0.5"]);
     let t = &q["time"];
     let stack_s = t["stack_seconds"].as_f64().unwrap();
     assert!(stack_s > 0.0 && t["uniform_seconds"].as_f64().unwrap() > 0.0);
@@ -274,7 +274,7 @@ fn report_and_time_budget_from_the_command_line() {
         assert!(q.get(k).is_some(), "{k}");
     }
     let minutes = format!("{:.4}", stack_s / 60.0);
-    let tb = report_json(&stl, &["-q", "0.5", "--time", &minutes]);
+    let tb = report_json(&stl, &["-Q", "0.5", "--time", &minutes]);
     let tb_s = tb["time"]["stack_seconds"].as_f64().unwrap();
     assert!(tb_s <= stack_s + 0.1, "{tb_s} > {stack_s}");
     assert!(

@@ -7,10 +7,12 @@ use std::io::{Read, Write};
 use std::path::Path;
 use std::process::Output;
 
-use varilayer::{
-    parse_profile_text, read_project, read_project_with, shapes, write_binary_stl, LayerStack,
-    Limits, Mesh, Project, ThreeMfError, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META,
+use varilayer::mesh::write_binary_stl;
+use varilayer::threemf::{
+    parse_profile_text, read_project_with, Limits, Project, ThreeMfError, ORCA_PROFILE,
+    PRUSA_PROFILE, VARILAYER_META,
 };
+use varilayer::{read_project, shapes, LayerStack, Mesh};
 
 use crate::util::{bin, slicer, tempdir, testdata};
 
@@ -511,7 +513,10 @@ fn orca_numbering_follows_build_order() {
     let names: Vec<&str> = project.objects.iter().map(|o| o.name.as_str()).collect();
     assert_eq!(names, ["OrcaCube", "OrcaPlug"]);
     assert_eq!(project.objects[0].resource_id, 2);
-    assert_eq!(project.default_target(), varilayer::SlicerTarget::Orca);
+    assert_eq!(
+        project.default_target(),
+        varilayer::threemf::SlicerTarget::Orca
+    );
     let dir = tempdir();
     let out = dir.path().join("plug.3mf");
     let o = run(&[
@@ -667,12 +672,14 @@ fn layers_reads_a_single_object_3mf() {
     let dir = tempdir();
     let path = dir.path().join("cube.3mf");
     cube_project(&path);
-    let mesh = varilayer::load_model(&path).unwrap();
+    let mesh = varilayer::threemf::load_model(&path).unwrap();
     assert!((mesh.height() - 10.0).abs() < 1e-9);
     let Some(chess) = testdata("3mf/prusaslicer_xs_chess.3mf") else {
         return;
     };
-    let e = varilayer::load_model(&chess).unwrap_err().to_string();
+    let e = varilayer::threemf::load_model(&chess)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("16 objects"), "{e}");
 }
 

@@ -18,6 +18,22 @@
 //! [`heatshrink`](self) and `meatpack` and follow libbgcode's behaviour exactly.
 //! Deflate uses `flate2` and CRC32 `crc32fast`, both already in the build
 //! through `zip`.
+//!
+//! ```
+//! use varilayer::bgcode::{
+//!     is_bgcode, map_gcode, read_bgcode, BgCode, Block, ChecksumType, Compression, GcodeEncoding,
+//! };
+//! // A one-block file; map_gcode rewrites its G-code and keeps the format.
+//! let file = BgCode {
+//!     version: 1,
+//!     checksum: ChecksumType::Crc32,
+//!     blocks: vec![Block::gcode(b"G1 Z0.2\n", Compression::None, GcodeEncoding::None)],
+//! };
+//! let bytes = file.to_bytes();
+//! assert!(is_bgcode(&bytes));
+//! let out = map_gcode(&bytes, |g| Ok(g.to_ascii_lowercase())).unwrap();
+//! assert_eq!(read_bgcode(&out).unwrap().gcode_text(), b"g1 z0.2\n");
+//! ```
 
 mod heatshrink;
 mod meatpack;

@@ -7,10 +7,11 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::ValueEnum;
 use varilayer::numbers::fixed;
-use varilayer::{
-    profile_from_stack, read_project, slicer_layers, slicer_warnings, write_new_project_from_mesh,
-    write_project_with, LayerStack, ObjectProfile, SlicerModel, SlicerTarget, WriteOptions,
+use varilayer::threemf::{
+    profile_from_stack, slicer_layers, slicer_warnings, write_new_project_from_mesh,
+    write_project_with, ObjectProfile, SlicerModel, SlicerTarget, WriteOptions,
 };
+use varilayer::{read_project, LayerStack};
 
 use super::batch::{errln, outln, Batch, BatchArgs, Format, Sink};
 use super::stack_args::{stack, warn_about, StackArgs, Stored};
@@ -38,7 +39,7 @@ pub struct Args {
     #[command(flatten)]
     pub batch: BatchArgs,
     /// Output format (json: one object per file).
-    #[arg(long, value_enum, default_value_t = Format::Text)]
+    #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
     /// Output file (one input only). Default: the 3MF is rewritten in place (through a temporary file and a rename); a mesh gives MESH.3mf.
     #[arg(short, long)]
@@ -264,12 +265,12 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
         },
     )?;
     let entries = match target {
-        SlicerTarget::Prusa => varilayer::PRUSA_PROFILE.to_string(),
-        SlicerTarget::Orca => varilayer::ORCA_PROFILE.to_string(),
+        SlicerTarget::Prusa => varilayer::threemf::PRUSA_PROFILE.to_string(),
+        SlicerTarget::Orca => varilayer::threemf::ORCA_PROFILE.to_string(),
         SlicerTarget::Both => format!(
             "{} and {}",
-            varilayer::PRUSA_PROFILE,
-            varilayer::ORCA_PROFILE
+            varilayer::threemf::PRUSA_PROFILE,
+            varilayer::threemf::ORCA_PROFILE
         ),
     };
     outln!(sink, "wrote {} ({entries})", output.display());
@@ -316,7 +317,7 @@ fn from_mesh(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
         sink,
         "wrote {} ({})",
         output.display(),
-        varilayer::PRUSA_PROFILE
+        varilayer::threemf::PRUSA_PROFILE
     );
     Ok(ExitCode::SUCCESS)
 }

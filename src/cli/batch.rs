@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use anyhow::bail;
 use clap::ValueEnum;
 use serde_json::{Map, Value};
-use varilayer::{is_hook_run, HookEnv};
+use varilayer::gcode::{is_hook_run, HookEnv};
 
 /// Options every batch-capable command takes.
 #[derive(Clone, Debug, clap::Args)]
@@ -35,8 +35,9 @@ pub struct BatchArgs {
 /// Output format of `apply` and `regrade`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Format {
-    /// Lines for people.
-    Text,
+    /// Lines for people (`text` is accepted too).
+    #[value(alias = "text")]
+    Table,
     /// One JSON object per file (JSON Lines).
     Json,
 }
@@ -82,6 +83,9 @@ impl Sink {
 
     /// Writes one line for stderr.
     pub fn err_line(&mut self, args: fmt::Arguments) {
+        if super::quiet() {
+            return;
+        }
         if self.direct {
             eprintln!("{args}");
         } else {
@@ -183,7 +187,9 @@ impl Batch<'_> {
             .or_else(|| std::thread::available_parallelism().ok().map(|n| n.get()))
             .unwrap_or(1)
             .min(files.len());
-        let progress = std::io::stderr().is_terminal() && !is_hook_run(&HookEnv::from_process());
+        let progress = std::io::stderr().is_terminal()
+            && !is_hook_run(&HookEnv::from_process())
+            && !super::quiet();
         let sizes: Vec<u64> = files
             .iter()
             .map(|f| std::fs::metadata(f).map_or(0, |m| m.len()))
@@ -229,7 +235,7 @@ impl Batch<'_> {
         });
         let p = lock(&state);
         p.clear();
-        eprintln!(
+        note!(
             "varilayer: {} done, {} failed, {}",
             p.done - p.failed,
             p.failed,
@@ -264,7 +270,7 @@ pub fn discover(
             let before = files.len();
             walk(input, extensions, recursive, &mut files)?;
             if files.len() == before {
-                eprintln!(
+                note!(
                     "varilayer: note: {}: no {} files{}",
                     input.display(),
                     extensions

@@ -3,7 +3,9 @@
 
 use anyhow::{bail, Context};
 use clap::Args;
-use varilayer::{budget_layer_count, uniform_stack, SliceParams};
+use varilayer::budget::budget_layer_count;
+use varilayer::stack::uniform_stack;
+use varilayer::SliceParams;
 
 /// Budget mode: the least mean volumetric error for a layer count, or the
 /// fewest layers that keep the quality bound.
@@ -111,9 +113,10 @@ impl BudgetArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use varilayer::{
-        build_stack_for_mesh, shapes, violations, Budget, ErrorSurface, Metric, Recipe, Surface,
-    };
+    use varilayer::recipe::Budget;
+    use varilayer::report::ErrorSurface;
+    use varilayer::stack::violations;
+    use varilayer::{build_stack_for_mesh, shapes, Metric, Recipe, Surface};
 
     fn recipe(budget: Budget, keep_bound: bool) -> Recipe {
         Recipe {

@@ -28,7 +28,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let token = random_token().context("reading /dev/urandom for the session token")?;
     let editor = Editor::open(&a.input, token)?;
     for n in editor.notes() {
-        eprintln!("varilayer: note: {n}");
+        note!("varilayer: note: {n}");
     }
     let running = editor.bind(a.port)?;
     println!("varilayer edit: {}", running.url);
@@ -44,9 +44,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             .status()
         {
             Ok(s) if s.success() => {}
-            _ => eprintln!(
-                "varilayer: note: could not open a browser (xdg-open); open the URL above"
-            ),
+            _ => note!("varilayer: note: could not open a browser (xdg-open); open the URL above"),
         }
     }
     if stdin_is_pipe() {

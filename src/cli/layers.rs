@@ -63,7 +63,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let recipe = a.stack.recipe(mesh, st)?;
     let stack = match recipe.budget {
         Some(_) => stack(mesh, &recipe),
-        None => varilayer::build_stack(&surface, &recipe).map_err(anyhow::Error::from),
+        None => varilayer::recipe::build_stack(&surface, &recipe).map_err(anyhow::Error::from),
     }
     .with_context(|| format!("{}: computing the stack", a.model.display()))?;
     warn_about_surface(&a.model.display().to_string(), || &surface, &stack, &recipe);

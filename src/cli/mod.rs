@@ -1,5 +1,15 @@
 //! Subcommands, one file each; shared stack options in `stack_args`.
 
+/// `eprintln!` for notes, warnings and summaries: silent under `--quiet`.
+/// Errors are not notes: they reach stderr through `main` either way.
+macro_rules! note {
+    ($($t:tt)*) => {
+        if !$crate::cli::quiet() {
+            eprintln!($($t)*)
+        }
+    };
+}
+
 mod apply;
 mod batch;
 mod budget_args;
@@ -12,6 +22,7 @@ mod show;
 mod stack_args;
 
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Parser, Subcommand};
 
@@ -19,8 +30,18 @@ use clap::{Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "varilayer", version, about, long_about = None, after_help = EXIT_CODES)]
 pub struct Cli {
+    /// Print nothing on stderr but errors: no notes, warnings, summaries or progress.
+    #[arg(short, long, global = true)]
+    quiet: bool,
     #[command(subcommand)]
     cmd: Cmd,
+}
+
+static QUIET: AtomicBool = AtomicBool::new(false);
+
+/// True under `-q/--quiet`: notes, warnings, summaries and progress are not printed.
+pub(crate) fn quiet() -> bool {
+    QUIET.load(Ordering::Relaxed)
 }
 
 #[derive(Debug, Subcommand)]
@@ -53,6 +74,7 @@ const EXIT_CODES: &str = "Exit codes: 0 done; 2 an error (one line on stderr nam
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    QUIET.store(cli.quiet, Ordering::Relaxed);
     match cli.cmd {
         Cmd::Layers(a) => layers::run(a),
         Cmd::Apply(a) => apply::run(a),
@@ -82,7 +104,7 @@ fn reference() -> String {
     use clap::CommandFactory;
     let mut cmd = Cli::command();
     let mut out = String::from(
-        "# CLI reference\n\nEvery command's `--help`, generated from the clap definitions (a test fails when this file drifts from them; `UPDATE_CLI_REFERENCE=1 cargo test --bin varilayer` rewrites it). Back to the [README](../README.md).\n\n## varilayer\n\n```\n",
+        "# CLI reference\n\nEvery command's `--help`, generated from the clap definitions (a test fails when this file drifts from them; `UPDATE_CLI_REFERENCE=1 cargo test --bin varilayer` rewrites it). Back to the [README](../README.md).\n\n## varilayer\n\n```text\n",
     );
     out.push_str(cmd.render_long_help().to_string().trim_end());
     out.push_str("\n```\n");
@@ -93,7 +115,7 @@ fn reference() -> String {
         .collect();
     for name in names {
         let sub = cmd.find_subcommand_mut(&name).expect("listed");
-        out.push_str(&format!("\n## varilayer {name}\n\n```\n"));
+        out.push_str(&format!("\n## varilayer {name}\n\n```text\n"));
         out.push_str(sub.render_long_help().to_string().trim_end());
         out.push_str("\n```\n");
     }

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use varilayer::{build, build_stack_for_mesh, plot_svg, silhouette, PlotInput, Surface};
+use varilayer::plot::{plot_svg, silhouette, PlotInput};
+use varilayer::recipe::build;
+use varilayer::{build_stack_for_mesh, Surface};
 
 use super::stack_args::{load_model, stored, warn_about, StackArgs};
 
@@ -38,7 +40,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     // its layers, and the curve through them.
     if recipe.budget.is_some() {
         b.stack = build_stack_for_mesh(mesh, &recipe).with_context(context)?;
-        b.curve = varilayer::HeightCurve::from_stack(&b.stack).with_context(context)?;
+        b.curve = varilayer::curve::HeightCurve::from_stack(&b.stack).with_context(context)?;
     }
     warn_about(&a.model.display().to_string(), mesh, &b.stack, &recipe);
     let sil = silhouette(mesh, a.silhouette_samples);

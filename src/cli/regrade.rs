@@ -13,7 +13,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{bail, Context};
-use varilayer::{is_hook_run, options_from_env, regrade_bytes, regrade_file, HookEnv};
+use varilayer::gcode::{is_hook_run, options_from_env, regrade_bytes, HookEnv};
+use varilayer::regrade_file;
 
 use super::batch::{errln, Batch, BatchArgs, Format, Sink};
 
@@ -31,7 +32,7 @@ pub struct Args {
     #[command(flatten)]
     pub batch: BatchArgs,
     /// Output format (json: one object per file).
-    #[arg(long, value_enum, default_value_t = Format::Text)]
+    #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
     /// Write the result here instead of changing INPUT (one input only).
     #[arg(short, long, conflicts_with = "in_place")]
@@ -50,9 +51,6 @@ pub struct Args {
     /// SLIC3R_Z_OFFSET, then the file's `; z_offset =`, then 0.
     #[arg(long, allow_hyphen_values = true)]
     pub z_offset: Option<f64>,
-    /// No summary on success.
-    #[arg(short, long)]
-    pub quiet: bool,
 }
 
 /// Runs `regrade` on every input.
@@ -81,7 +79,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
 }
 
 /// The fields of a regrade's `--format json` line.
-fn summary_json(s: &varilayer::RegradeSummary) -> serde_json::Value {
+fn summary_json(s: &varilayer::gcode::RegradeSummary) -> serde_json::Value {
     serde_json::json!({
         "z_step": s.z_step,
         "z_origin": s.z_origin,
@@ -116,7 +114,7 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
         (None, None) => None,
     };
     let env = HookEnv::from_process();
-    let quiet = a.quiet || is_hook_run(&env);
+    let quiet = super::quiet() || is_hook_run(&env);
     let opts = options_from_env(&env, step, a.z_offset)
         .with_context(|| format!("regrade {}", a.input.display()))?;
     let summary = if a.input.as_os_str() == "-" {
@@ -127,9 +125,9 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
             .context("reading stdin")?;
         let (out, summary) = regrade_bytes(&input, &opts).context("regrade <stdin>")?;
         match &a.output {
-            Some(p) => varilayer::write_atomically(p, p, |w| {
+            Some(p) => varilayer::gcode::write_atomically(p, p, |w| {
                 w.write_all(&out)
-                    .map_err(|source| varilayer::GcodeError::Io {
+                    .map_err(|source| varilayer::gcode::GcodeError::Io {
                         path: p.clone(),
                         source,
                     })
@@ -160,7 +158,7 @@ fn starts_with_bgcode_magic(path: &std::path::Path) -> bool {
     std::fs::File::open(path)
         .and_then(|mut f| f.read_exact(&mut magic))
         .is_ok()
-        && varilayer::is_bgcode(&magic)
+        && varilayer::bgcode::is_bgcode(&magic)
 }
 
 /// Regrades binary G-code: its G-code blocks are decoded, regraded as text and
@@ -170,21 +168,21 @@ fn starts_with_bgcode_magic(path: &std::path::Path) -> bool {
 fn regrade_binary(
     input: &std::path::Path,
     output: Option<&std::path::Path>,
-    opts: &varilayer::RegradeOptions,
-) -> anyhow::Result<varilayer::RegradeSummary> {
+    opts: &varilayer::gcode::RegradeOptions,
+) -> anyhow::Result<varilayer::gcode::RegradeSummary> {
     let bytes =
         std::fs::read(input).with_context(|| format!("{}: cannot read", input.display()))?;
     let mut summary = None;
-    let out = varilayer::map_gcode(&bytes, |text| {
+    let out = varilayer::bgcode::map_gcode(&bytes, |text| {
         let (new, s) = regrade_bytes(text, opts).map_err(|e| e.to_string())?;
         summary = Some(s);
         Ok(new)
     })
     .with_context(|| format!("regrade {} (binary G-code)", input.display()))?;
     let target = output.unwrap_or(input);
-    varilayer::write_atomically(target, input, |w| {
+    varilayer::gcode::write_atomically(target, input, |w| {
         w.write_all(&out)
-            .map_err(|source| varilayer::GcodeError::Io {
+            .map_err(|source| varilayer::gcode::GcodeError::Io {
                 path: target.to_path_buf(),
                 source,
             })

@@ -10,7 +10,8 @@ use anyhow::Context;
 use clap::ValueEnum;
 use serde_json::{json, Value};
 use varilayer::numbers::fixed;
-use varilayer::{stack_report, ErrorSurface, LayerStack, StackFigures, StackReport, Surface};
+use varilayer::report::{ErrorSurface, StackFigures, StackReport};
+use varilayer::{stack_report, LayerStack, Surface};
 
 use super::batch::{Batch, BatchArgs, Sink};
 use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
@@ -145,14 +146,15 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
 /// The layers of a G-code file, from the Z of its moves.
 fn gcode_stack(path: &std::path::Path) -> anyhow::Result<LayerStack> {
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let text = if varilayer::is_bgcode(&bytes) {
-        varilayer::read_bgcode(&bytes)
+    let text = if varilayer::bgcode::is_bgcode(&bytes) {
+        varilayer::bgcode::read_bgcode(&bytes)
             .with_context(|| format!("{}: binary G-code", path.display()))?
             .gcode_text()
     } else {
         bytes
     };
-    let layers = varilayer::gcode_layers(&text).with_context(|| format!("{}", path.display()))?;
+    let layers =
+        varilayer::gcode::gcode_layers(&text).with_context(|| format!("{}", path.display()))?;
     let mut tops: Vec<f64> = layers.iter().map(|l| l.top).filter(|t| *t > 0.0).collect();
     tops.dedup_by(|b, a| *b <= *a);
     if tops.is_empty() {
@@ -178,12 +180,12 @@ fn profile_stack(
             obj.index
         )
     })?;
-    let model = varilayer::SlicerModel {
+    let model = varilayer::threemf::SlicerModel {
         first_layer: Some(params.first_layer),
         min_layer_height: params.limits.min,
         object_height: obj.height,
     };
-    Ok(LayerStack::from_tops(varilayer::slicer_layers(
+    Ok(LayerStack::from_tops(varilayer::threemf::slicer_layers(
         profile, &model,
     )))
 }
@@ -304,31 +306,32 @@ struct TimeFigures {
 
 fn time_figures(
     a: &Args,
-    model: &varilayer::ModelFile,
+    model: &varilayer::threemf::ModelFile,
     recipe: &varilayer::Recipe,
     errors: &ErrorSurface,
     stack: &LayerStack,
     report: &StackReport,
 ) -> anyhow::Result<TimeFigures> {
     let (print, settings) = match (recipe.budget, &a.stack.print_settings, &model.settings) {
-        (Some(varilayer::Budget::Time { model, .. }), _, _) => {
+        (Some(varilayer::recipe::Budget::Time { model, .. }), _, _) => {
             (model, "the recipe's time budget".to_string())
         }
         (_, Some(p), _) => (a.stack.print_model(None)?, p.display().to_string()),
         (_, None, Some(s)) if s.source.is_some() => (
-            varilayer::PrintModel::from_settings(s),
+            varilayer::print_time::PrintModel::from_settings(s),
             "the project's settings".to_string(),
         ),
         _ => (
-            varilayer::PrintModel::default(),
+            varilayer::print_time::PrintModel::default(),
             "PrusaSlicer's defaults".to_string(),
         ),
     };
     let params = recipe.params;
-    let profile = varilayer::TimeProfile::new(&model.mesh, print, params.first_layer);
-    let uniform = varilayer::uniform_with_count(errors.height, stack.len(), params.first_layer);
+    let profile = varilayer::print_time::TimeProfile::new(&model.mesh, print, params.first_layer);
+    let uniform =
+        varilayer::report::uniform_with_count(errors.height, stack.len(), params.first_layer);
     let target = report.stack.mean_error;
-    let uniform_at = |h: f64| varilayer::uniform_stack(errors.height, h, &params);
+    let uniform_at = |h: f64| varilayer::stack::uniform_stack(errors.height, h, &params);
     let error_at = |h: f64| errors.mean_error(&uniform_at(h)).unwrap_or(f64::NAN);
     // The error of uniform layers grows with their height: bisect for the
     // height with the stack's error, within the printer's range.
@@ -369,8 +372,8 @@ fn write_time(out: &mut impl Write, t: &TimeFigures) -> std::io::Result<()> {
         Some((h, s, _)) => format!(
             "same surface error as uniform {} mm: {} instead of {}",
             fixed(h, 3),
-            varilayer::format_duration(t.stack),
-            varilayer::format_duration(s)
+            varilayer::print_time::format_duration(t.stack),
+            varilayer::print_time::format_duration(s)
         ),
         None => "no uniform height in the printer's range has the same surface error".to_string(),
     };

@@ -14,6 +14,8 @@ use varilayer::read_project;
 pub enum Format {
     /// Text, one section per object.
     Table,
+    /// One row per object: `index,name,resource_id,height,facets,instances,profile_points,recipe`.
+    Csv,
     /// One JSON object.
     Json,
 }
@@ -31,7 +33,7 @@ pub struct Args {
     pub json: bool,
 }
 
-fn json(p: &varilayer::Project) -> serde_json::Value {
+fn json(p: &varilayer::threemf::Project) -> serde_json::Value {
     let r = |x: f64| (x * 1e6).round() / 1e6;
     serde_json::json!({
         "project": p.path,
@@ -59,6 +61,15 @@ fn json(p: &varilayer::Project) -> serde_json::Value {
     })
 }
 
+/// A CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
 fn profile_summary(p: &[(f64, f64)]) -> String {
     let (lo, hi) = p.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &(_, h)| {
         (lo.min(h), hi.max(h))
@@ -78,6 +89,28 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     if a.json || a.format == Format::Json {
         writeln!(out, "{}", json(&p))?;
+        out.flush()?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    if a.format == Format::Csv {
+        writeln!(
+            out,
+            "index,name,resource_id,height,facets,instances,profile_points,recipe"
+        )?;
+        for o in &p.objects {
+            writeln!(
+                out,
+                "{},{},{},{},{},{},{},{}",
+                o.index,
+                csv_field(&o.name),
+                o.resource_id,
+                fixed(o.height, 6),
+                o.mesh.len(),
+                o.instances,
+                o.profile.as_ref().map_or(0, Vec::len),
+                o.recipe.is_some()
+            )?;
+        }
         out.flush()?;
         return Ok(ExitCode::SUCCESS);
     }

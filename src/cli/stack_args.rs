@@ -4,11 +4,14 @@ use std::path::Path;
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use varilayer::curve::edit::read_edits_file;
+use varilayer::curve::Edit;
 use varilayer::numbers::fixed;
-use varilayer::{
-    build_stack_for_mesh, read_edits_file, read_print_settings, Budget, Edit, HeightLimits,
-    LayerStack, Mesh, Metric, ModelFile, PrintModel, Recipe, Settings, SliceParams, TimeProfile,
-};
+use varilayer::print_time::{read_print_settings, PrintModel, TimeProfile};
+use varilayer::recipe::Budget;
+use varilayer::stack::HeightLimits;
+use varilayer::threemf::{ModelFile, Settings};
+use varilayer::{build_stack_for_mesh, LayerStack, Mesh, Metric, Recipe, SliceParams};
 
 use super::budget_args::BudgetArgs;
 
@@ -32,7 +35,7 @@ pub struct StackArgs {
     #[arg(long, value_enum)]
     pub metric: Option<MetricName>,
     /// Quality Q for the volumetric metric: 0 = finest, 1 = coarsest (every layer at --max-height where the object's height allows). At Q = 0 every layer is --min-height and the bound holds on vertical walls only: a sloped facet asks for less than any printable layer, and a warning says so. Slic3r 1.3's "quality 75 %" is Q = 0.25. [default: 0.5]
-    #[arg(long, short = 'q')]
+    #[arg(long, short = 'Q')]
     pub quality: Option<f64>,
     /// Largest cusp height C_max in mm (implies --metric cusp).
     #[arg(long)]
@@ -84,7 +87,7 @@ pub struct StackArgs {
 }
 
 fn parse_edit_arg(s: &str) -> Result<Edit, String> {
-    varilayer::parse_edit(s).map_err(|e| e.to_string())
+    varilayer::curve::parse_edit(s).map_err(|e| e.to_string())
 }
 
 /// Defaults when neither the command line nor a project sets a value.
@@ -337,9 +340,9 @@ pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
     recipe: &Recipe,
 ) {
     let limits = recipe.params.limits;
-    let b = varilayer::limit_breaks(stack, &limits);
+    let b = varilayer::stack::limit_breaks(stack, &limits);
     if b.below + b.above > 0 {
-        eprintln!(
+        note!(
             "varilayer: warning: {label}: {} layer(s) outside {}..{} mm ({} thinner, {} thicker, by up to {} mm): no stack of printable layers ends at the object's height {} mm",
             b.below + b.above,
             fixed(limits.min, 4),
@@ -363,7 +366,7 @@ pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
         return;
     }
     let surface = surface();
-    let v = varilayer::violations(surface.borrow(), stack, &metric, &limits);
+    let v = varilayer::stack::violations(surface.borrow(), stack, &metric, &limits);
     if v.pairs > 0 {
         let why = match metric {
             Metric::Volumetric { quality: 0.0 } => {
@@ -371,7 +374,7 @@ pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
             }
             _ => "",
         };
-        eprintln!(
+        note!(
             "varilayer: warning: {label}: {} facet-layer pairs exceed the metric's bound (worst {}×): no layer of at least {} mm meets it there{why}",
             v.pairs,
             fixed(v.worst_ratio, 4),

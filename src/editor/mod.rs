@@ -5,7 +5,7 @@
 //!
 //! The server does all of the paper's math: the page sends a [`Recipe`], the
 //! server answers with the layers, the height curve and the report's figures
-//! ([`stack_report`]). Saving writes exactly what `varilayer apply` writes
+//! ([`crate::report::stack_report`]). Saving writes exactly what `varilayer apply` writes
 //! for the same recipes ([`write_project_with`] into the opened project with
 //! its slicer's profile, or [`write_new_project_from_mesh`] for a mesh), and
 //! always atomically.
@@ -17,6 +17,19 @@
 //! foreign `Origin` (against cross-site requests); otherwise 403. Bodies are
 //! capped at [`http::MAX_BODY`] (413, unread). The page never names a path:
 //! Save writes the opened file, Save as a bare file name in its folder.
+//!
+//! ```
+//! use varilayer::editor::Editor;
+//! use varilayer::mesh::write_binary_stl;
+//! let dir = std::env::temp_dir().join(format!("varilayer-editor-doc-{}", std::process::id()));
+//! std::fs::create_dir_all(&dir).unwrap();
+//! let stl = dir.join("cube.stl");
+//! std::fs::write(&stl, write_binary_stl(&varilayer::shapes::cuboid(10.0, 10.0, 10.0), "")).unwrap();
+//! // An STL is saved as a new project beside it.
+//! let editor = Editor::open(&stl, "secret-token".into()).unwrap();
+//! assert_eq!(editor.save_target(), dir.join("cube.3mf"));
+//! std::fs::remove_dir_all(&dir).unwrap();
+//! ```
 
 pub mod http;
 
@@ -27,11 +40,14 @@ use std::time::Instant;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-use crate::{
-    build, build_stack_for_mesh, profile_from_stack, read_mesh, read_project, silhouette,
-    slicer_warnings, stack_figures, uniform_with_count, write_new_project_from_mesh,
-    write_project_with, ErrorSurface, HeightLimits, LayerStack, Mesh, Metric, ObjectProfile,
-    Project, Recipe, SliceParams, SlicerTarget, StackFigures, StackReport, Surface, WriteOptions,
+use crate::mesh::{read_mesh, Mesh};
+use crate::plot::silhouette;
+use crate::recipe::{build, build_stack_for_mesh, Recipe};
+use crate::report::{stack_figures, uniform_with_count, ErrorSurface, StackFigures, StackReport};
+use crate::stack::{HeightLimits, LayerStack, Metric, SliceParams, Surface};
+use crate::threemf::{
+    profile_from_stack, read_project, slicer_warnings, write_new_project_from_mesh,
+    write_project_with, ObjectProfile, Project, SlicerTarget, WriteOptions,
 };
 use http::{HeadCheck, Request, Response, Stopper};
 
@@ -54,10 +70,10 @@ const CURVE_SAMPLES: usize = 600;
 pub enum EditorError {
     /// The 3MF project cannot be read.
     #[error(transparent)]
-    Project(#[from] crate::ThreeMfError),
+    Project(#[from] crate::threemf::ThreeMfError),
     /// The mesh cannot be read.
     #[error(transparent)]
-    Mesh(#[from] crate::MeshError),
+    Mesh(#[from] crate::mesh::MeshError),
     /// Nothing to edit.
     #[error("{}: the project has no object with a mesh", .0.display())]
     NoObjects(PathBuf),
@@ -78,7 +94,7 @@ struct EditObject {
     mesh: Mesh,
     surface: Surface,
     errors: ErrorSurface,
-    silhouette: crate::Silhouette,
+    silhouette: crate::plot::Silhouette,
     /// The recipe the page opens on: the stored one, else apply's defaults.
     initial: Recipe,
     /// True when the recipe came from the project's varilayer metadata.
@@ -176,7 +192,7 @@ impl EditObject {
         stack: &LayerStack,
         metric: &Metric,
         params: &SliceParams,
-    ) -> Result<StackReport, crate::ReportError> {
+    ) -> Result<StackReport, crate::report::ReportError> {
         let first = stack.tops.first().copied().unwrap_or(0.0);
         let key: UniformKey = (
             stack.len(),
@@ -395,7 +411,7 @@ impl Editor {
         if r.edits.len() > MAX_EDITS {
             return Err(format!("{} edits; at most {MAX_EDITS}", r.edits.len()));
         }
-        if let Some(crate::Budget::Layers(n)) = r.budget {
+        if let Some(crate::recipe::Budget::Layers(n)) = r.budget {
             if n as f64 > MAX_LAYERS {
                 return Err(format!("a budget of {n} layers; at most {MAX_LAYERS}"));
             }
@@ -404,7 +420,10 @@ impl Editor {
     }
 
     /// The stack a recipe gives, as `apply` computes it.
-    fn stack_of(obj: &EditObject, r: &Recipe) -> Result<(crate::Build, crate::LayerStack), String> {
+    fn stack_of(
+        obj: &EditObject,
+        r: &Recipe,
+    ) -> Result<(crate::recipe::Build, crate::stack::LayerStack), String> {
         Self::check_recipe(obj, r)?;
         let staged = build(
             &obj.surface,
@@ -422,7 +441,7 @@ impl Editor {
         Ok((staged, stack))
     }
 
-    fn warnings(&self, obj: &EditObject, stack: &crate::LayerStack) -> Vec<String> {
+    fn warnings(&self, obj: &EditObject, stack: &crate::stack::LayerStack) -> Vec<String> {
         match &self.source {
             Source::Project(p) => p
                 .objects
@@ -703,9 +722,13 @@ impl Editor {
 
 fn target_label(t: SlicerTarget) -> String {
     match t {
-        SlicerTarget::Prusa => crate::PRUSA_PROFILE.to_string(),
-        SlicerTarget::Orca => crate::ORCA_PROFILE.to_string(),
-        SlicerTarget::Both => format!("{} and {}", crate::PRUSA_PROFILE, crate::ORCA_PROFILE),
+        SlicerTarget::Prusa => crate::threemf::PRUSA_PROFILE.to_string(),
+        SlicerTarget::Orca => crate::threemf::ORCA_PROFILE.to_string(),
+        SlicerTarget::Both => format!(
+            "{} and {}",
+            crate::threemf::PRUSA_PROFILE,
+            crate::threemf::ORCA_PROFILE
+        ),
     }
 }
 
@@ -843,8 +866,9 @@ mod tests {
         let p = SliceParams::default();
         for q in [0.4, 0.7, 0.4] {
             let metric = Metric::Volumetric { quality: q };
-            let stack = crate::adaptive_stack(&obj.surface, &metric, &p);
-            let want = crate::stack_report(&obj.errors, &obj.surface, &stack, &m, &p).unwrap();
+            let stack = crate::stack::adaptive_stack(&obj.surface, &metric, &p);
+            let want =
+                crate::report::stack_report(&obj.errors, &obj.surface, &stack, &m, &p).unwrap();
             // Twice: computed, then from the cache.
             for _ in 0..2 {
                 assert_eq!(obj.report(&stack, &m, &p).unwrap(), want);

@@ -2,10 +2,21 @@
 //! (`origin + k·step`), each layer's extrusion scaled by new height / old
 //! height, every other byte copied as it was.
 //!
-//! Two passes over the lines: [`layers`] finds the layers and their tops from
-//! the moves; [`regrade`] plans the new tops and rewrites only the numeric
+//! Two passes over the lines: `layers` finds the layers and their tops from
+//! the moves; `regrade` plans the new tops and rewrites only the numeric
 //! Z/E words and the `;Z:`/`;HEIGHT:`/`; Z_HEIGHT:`/`; LAYER_HEIGHT:`
 //! comments. Memory is bounded by the number of layers, not the file size.
+//!
+//! ```
+//! use varilayer::gcode::{regrade_bytes, RegradeOptions};
+//! let gcode = b"M83\nG1 Z0.2\nG1 X10 E1\nG1 Z0.45\nG1 X20 E1\n";
+//! let opts = RegradeOptions { z_step: 0.04, ..Default::default() };
+//! let (out, summary) = regrade_bytes(gcode, &opts).unwrap();
+//! // 0.45 is not on the 0.04 mm lattice: the layer's top moves to 0.44 and
+//! // its extrusion scales by 0.24 / 0.25.
+//! assert_eq!(String::from_utf8(out).unwrap(), "M83\nG1 Z0.2\nG1 X10 E1\nG1 Z0.44\nG1 X20 E0.96\n");
+//! assert_eq!(summary.layers_changed, 1);
+//! ```
 
 mod hook;
 mod layers;

@@ -2,7 +2,6 @@
 
 use std::path::{Path, PathBuf};
 
-
 use super::model::ModelParseError;
 use super::orca_rules::OrcaRuleError;
 
@@ -92,7 +91,7 @@ pub enum ThreeMfError {
     },
     /// A mesh file (STL/OBJ) given where a model was expected could not be read.
     #[error(transparent)]
-    Mesh(#[from] crate::MeshError),
+    Mesh(#[from] crate::mesh::MeshError),
     /// The project holds no object, or more than one where one was needed.
     #[error("{path}: {message}")]
     Objects {
@@ -123,7 +122,6 @@ pub enum ThreeMfError {
         detail: String,
     },
 }
-
 
 pub(super) fn xml_err(path: &Path, entry: &str, e: ModelParseError) -> ThreeMfError {
     ThreeMfError::Xml {

@@ -23,6 +23,25 @@
 //! distinct build-item object, in build order, whose parts are the meshes its
 //! components reach. Heights are taken after the first instance's transform,
 //! over printed parts only (modifiers and negative volumes excluded).
+//!
+//! ```
+//! use varilayer::recipe::build_stack_for_mesh;
+//! use varilayer::threemf::{profile_from_stack, read_project, write_new_project_from_mesh};
+//! use varilayer::{shapes, Metric, Recipe, SliceParams};
+//! let dir = std::env::temp_dir().join(format!("varilayer-doc-{}", std::process::id()));
+//! std::fs::create_dir_all(&dir).unwrap();
+//! let path = dir.join("cone.3mf");
+//! let mesh = shapes::cone(45.0, 10.0, 64);
+//! let recipe = Recipe::adaptive(Metric::Volumetric { quality: 0.5 }, SliceParams::default());
+//! let stack = build_stack_for_mesh(&mesh, &recipe).unwrap();
+//! write_new_project_from_mesh(&mesh, "cone", &path, &profile_from_stack(&stack), &recipe.params, Some(&recipe)).unwrap();
+//! // PrusaSlicer's view of the project: one object with the profile and the recipe.
+//! let project = read_project(&path).unwrap();
+//! assert_eq!(project.objects.len(), 1);
+//! assert_eq!(project.objects[0].recipe.as_ref(), Some(&recipe));
+//! assert!(project.objects[0].profile.is_some());
+//! std::fs::remove_dir_all(&dir).unwrap();
+//! ```
 
 mod error;
 mod model;
@@ -64,4 +83,3 @@ const ROOT_MODEL: &str = "3D/3dmodel.model";
 const MODEL_REL: &str = "http://schemas.microsoft.com/3dmanufacturing/2013/01/3dmodel";
 /// Deepest component nesting followed (PrusaSlicer stops at 10).
 const MAX_DEPTH: usize = 32;
-

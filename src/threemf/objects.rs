@@ -6,13 +6,13 @@ use std::path::Path;
 
 use glam::DAffine3;
 
-use crate::numbers::fixed;
-use crate::Mesh;
 use super::model::Content;
 use super::parts::{referenced_part, transformed, Parts};
 use super::project::{ProjectObject, SlicerKind};
 use super::settings::{ObjectConfig, VolumeConfig};
 use super::ThreeMfError;
+use crate::mesh::Mesh;
+use crate::numbers::fixed;
 
 #[allow(clippy::too_many_arguments)]
 fn finish_object(
@@ -230,4 +230,3 @@ pub(super) fn bambu_objects(
     }
     Ok(out)
 }
-

@@ -7,11 +7,11 @@ use std::path::Path;
 
 use glam::{DAffine3, DVec3};
 
-use crate::Mesh;
 use super::error::xml_err;
 use super::model::{self, parse_model, Content, ModelPart};
 use super::package::Package;
 use super::{ThreeMfError, MAX_DEPTH, MODEL_REL, ROOT_MODEL};
+use crate::mesh::Mesh;
 
 /// Finds the root model part: the 3D-model relationship of `_rels/.rels`,
 /// else PrusaSlicer's fixed name.
@@ -238,4 +238,3 @@ pub(super) fn transformed(
         }
     }
 }
-

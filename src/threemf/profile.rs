@@ -17,7 +17,7 @@
 //! reproduces the rounded tops.
 
 use crate::numbers::fixed;
-use crate::LayerStack;
+use crate::stack::LayerStack;
 
 /// One line of a profile file.
 #[derive(Clone, Debug, PartialEq)]
@@ -276,7 +276,8 @@ mod tests {
 
     #[test]
     fn slicer_reproduces_an_adaptive_stack() {
-        use crate::{adaptive_stack, shapes, Metric, SliceParams, Surface};
+        use crate::shapes;
+        use crate::stack::{adaptive_stack, Metric, SliceParams, Surface};
         let mesh = shapes::sphere(15.0, 48, 48);
         let mut m = mesh.clone();
         m.drop_to_bed();

@@ -7,15 +7,18 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Mesh, Recipe};
 use super::model::{Content, ModelPart};
 use super::objects::{bambu_objects, prusa_objects};
 use super::orca_rules::OrcaObject;
 use super::package::{EntryInfo, Limits, Package};
 use super::parts::load_parts;
 use super::profile::{parse_profile_text, ProfileLine, ProfileParseError};
-use super::settings::{parse_json_config, parse_model_config, parse_prusa_config, Settings, SlicerLimits};
+use super::settings::{
+    parse_json_config, parse_model_config, parse_prusa_config, Settings, SlicerLimits,
+};
 use super::{ThreeMfError, ORCA_PROFILE, PRUSA_PROFILE, VARILAYER_META};
+use crate::mesh::Mesh;
+use crate::recipe::Recipe;
 
 /// The slicer that wrote a project.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize)]
@@ -165,13 +168,13 @@ impl Project {
 pub struct ObjectProfile {
     /// The object's 1-based slicer index.
     pub index: usize,
-    /// The profile points ([`profile_from_stack`]).
+    /// The profile points ([`super::profile_from_stack`]).
     pub points: Vec<(f64, f64)>,
     /// The recipe to store in varilayer's metadata entry.
     pub recipe: Option<Recipe>,
 }
 
-/// Options of [`write_project_with`].
+/// Options of [`super::write_project_with`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct WriteOptions {
     /// Replace an existing profile entry even if it is malformed (otherwise
@@ -354,7 +357,7 @@ pub struct ModelFile {
     pub settings: Option<Settings>,
 }
 
-/// Reads a model for `layers`: STL and OBJ through [`crate::read_mesh`], a 3MF
+/// Reads a model for `layers`: STL and OBJ through [`crate::mesh::read_mesh`], a 3MF
 /// with exactly one object as that object (in its first instance's frame).
 pub fn load_model(path: &Path) -> Result<Mesh, ThreeMfError> {
     load_model_file(path).map(|m| m.mesh)
@@ -370,7 +373,7 @@ pub fn load_model_file(path: &Path) -> Result<ModelFile, ThreeMfError> {
         && &magic == b"PK";
     if !is_zip {
         return Ok(ModelFile {
-            mesh: crate::read_mesh(path)?,
+            mesh: crate::mesh::read_mesh(path)?,
             recipe: None,
             settings: None,
         });
@@ -401,4 +404,3 @@ pub fn load_model_file(path: &Path) -> Result<ModelFile, ThreeMfError> {
         message,
     })
 }
-

@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use quick_xml::events::Event;
 use quick_xml::Reader;
 
-use crate::{HeightLimits, SliceParams};
+use crate::stack::{HeightLimits, SliceParams};
 
 /// Key/value settings read from one config entry.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]

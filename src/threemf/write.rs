@@ -9,8 +9,6 @@ use std::path::Path;
 
 use glam::DVec3;
 
-use crate::numbers::{fixed, trimmed};
-use crate::{LayerStack, Mesh, Recipe, SliceParams};
 use super::orca_rules::check_orca_profile;
 use super::package::{self, Package};
 use super::profile::{format_profile_text, parse_profile_text, ProfileLine};
@@ -19,6 +17,10 @@ use super::project::{
     WriteOptions,
 };
 use super::{ThreeMfError, ORCA_PROFILE, PRUSA_PROFILE, ROOT_MODEL, VARILAYER_META};
+use crate::mesh::Mesh;
+use crate::numbers::{fixed, trimmed};
+use crate::recipe::Recipe;
+use crate::stack::{LayerStack, SliceParams};
 
 /// Writes `output` as a copy of the project `input` with the given profiles;
 /// see [`write_project_with`].

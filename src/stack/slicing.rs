@@ -17,13 +17,13 @@
 //! height and is exempt. The stack ends exactly at the object's top: when the
 //! greedy step would leave a remainder thinner than `h_min`, the layer is
 //! shortened so the remainder is printable, and where even that fails the last
-//! layers are re-spread (see [`finish_at_top`]).
+//! layers are re-spread (see `finish_at_top`).
 
 use serde::{Deserialize, Serialize};
 
-use crate::metric::{HeightLimits, Metric};
+use crate::stack::metric::{HeightLimits, Metric};
+use crate::stack::surface::{Facet, Surface};
 use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
-use crate::surface::{Facet, Surface};
 
 /// The printer-side parameters of a stack.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

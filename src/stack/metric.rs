@@ -14,6 +14,18 @@
 //! Slic3r's `adaptive_slicing_quality = 75%` is `Q = 0.25` here.
 //! PrusaSlicer's "Quality / Speed" slider runs in the paper's direction
 //! (0 = quality) but uses a different formula.
+//!
+//! ```
+//! use varilayer::stack::metric::{volumetric_error, HeightLimits, Metric};
+//! let limits = HeightLimits { min: 0.1, max: 0.3 };
+//! let q = Metric::Volumetric { quality: 0.5 };
+//! // A vertical wall (|n_z| = 0) may take the thickest layer, a flat-ish
+//! // slope only what its error bound allows (eq. 3-8).
+//! assert_eq!(limits.clamp(q.limit(0.0, &limits)), 0.3);
+//! let h = limits.clamp(q.limit(0.9, &limits));
+//! assert!(h < 0.3 && h >= 0.1);
+//! assert!(volumetric_error(0.9, h) <= volumetric_error(0.9, 0.3));
+//! ```
 
 use serde::{Deserialize, Serialize};
 

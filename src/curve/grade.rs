@@ -16,8 +16,19 @@
 //! when that is off the grid (the object's height is not a whole number of
 //! steps) it is the one top off it, and the last layer is held within the
 //! true limits instead.
+//!
+//! ```
+//! use varilayer::curve::grade;
+//! use varilayer::stack::{HeightLimits, LayerStack};
+//! let stack = LayerStack::from_heights(&[0.2, 0.13, 0.17, 0.21, 0.29]);
+//! let graded = grade(&stack, 0.04, &HeightLimits { min: 0.04, max: 0.32 }).unwrap();
+//! // Every top is a multiple of the 0.04 mm step.
+//! for z in &graded.tops {
+//!     assert!((z / 0.04 - (z / 0.04).round()).abs() < 1e-9);
+//! }
+//! ```
 
-use crate::metric::HeightLimits;
+use crate::stack::metric::HeightLimits;
 use crate::stack::LayerStack;
 
 /// Why a stack cannot be graded.
@@ -67,7 +78,7 @@ pub fn grade(
 /// [`grade`] that rounds a top down, by whole steps as far as the limits
 /// allow, wherever the nearest grid top would give a layer `[b, t]` that
 /// `fits(b, t)` rejects (keep-the-bound mode passes the volumetric bound,
-/// [`crate::BoundCap::checker`]). The last layers, fitted to the object's
+/// [`crate::curve::BoundCap::checker`]). The last layers, fitted to the object's
 /// top, take the split nearest the original layer count that fits.
 pub fn grade_with(
     stack: &LayerStack,

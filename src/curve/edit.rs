@@ -24,7 +24,42 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use crate::numbers::trimmed;
-use crate::recipe::Edit;
+use serde::{Deserialize, Serialize};
+
+/// A user edit of the height curve (paper section VI, Fig. 9).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Edit {
+    /// Quadratic modifier (left-drag): `h_i += (t − h_i)·max(0, 1 − ((z_i − z)/r)²)`.
+    Quadratic {
+        /// Centre z, mm.
+        z: f64,
+        /// Radius r, mm.
+        r: f64,
+        /// Target height t, mm.
+        h: f64,
+    },
+    /// Linear modifier (right-drag): every point in `[from, to)` set to `h`.
+    Linear {
+        /// Range start z, mm.
+        from: f64,
+        /// Range end z (exclusive), mm.
+        to: f64,
+        /// Target height, mm.
+        h: f64,
+    },
+    /// Gaussian modifier (the paper's future work): `h_i += (t − h_i)·w`, with
+    /// `w = (e^(−u²/2) − e^(−9/2)) / (1 − e^(−9/2))`, `u = (z_i − z)/σ`, for
+    /// `|u| < 3` (cut at 3σ, rescaled to reach 0 there), else 0.
+    Gaussian {
+        /// Centre z, mm.
+        z: f64,
+        /// Standard deviation σ, mm.
+        sigma: f64,
+        /// Target height t, mm.
+        h: f64,
+    },
+}
 
 /// A bad edit, on the command line or in a file.
 #[derive(Debug, thiserror::Error)]
