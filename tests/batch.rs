@@ -439,8 +439,89 @@ fn progress_line_only_on_a_terminal_and_never_under_a_slicer_hook() {
         !hook.contains('\x1b') && hook.contains("3 done, 0 failed"),
         "{hook:?}"
     );
-    // On a pipe: the summary and nothing else.
+    // On a pipe: each file's line and the summary, no progress; with
+    // --quiet nothing at all.
+    let o = run(&["regrade", "--z-step", "0.04"], &[dir.path()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.lines().count(), 4, "{err}");
+    assert!(!err.contains('\x1b') && err.contains("3 done, 0 failed"), "{err}");
     let o = run(&["regrade", "--z-step", "0.04", "-q"], &[dir.path()]);
-    assert_eq!(String::from_utf8_lossy(&o.stderr).lines().count(), 1);
-    assert!(o.stdout.is_empty());
+    assert!(o.stderr.is_empty() && o.stdout.is_empty());
+}
+
+/// `--format csv` carries the JSON lines' figures: one row per file for
+/// `regrade`, one per object for `apply`, failures as rows with their error.
+#[test]
+fn csv_rows_carry_the_json_figures() {
+    let (Some(gcode), Some(chess)) = (
+        testdata("gcode/duet_PrusaSlicer.gcode"),
+        testdata("3mf/prusaslicer_xs_chess.3mf"),
+    ) else {
+        return;
+    };
+    let dir = tempdir();
+    let (json_dir, csv_dir) = (dir.path().join("json"), dir.path().join("csv"));
+    for d in [&json_dir, &csv_dir] {
+        std::fs::create_dir(d).unwrap();
+        copy_writable(&gcode, &d.join("a.gcode"));
+        std::fs::write(d.join("inch.gcode"), INCH_GCODE).unwrap();
+    }
+    let o = run(
+        &["regrade", "--z-step", "0.04", "--format", "json"],
+        &[&json_dir],
+    );
+    let mut json: BTreeMap<String, serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let name = Path::new(v["file"].as_str().unwrap()).file_name().unwrap();
+            (name.to_string_lossy().into_owned(), v)
+        })
+        .collect();
+    let o = run(
+        &["regrade", "--z-step", "0.04", "--format", "csv"],
+        &[&csv_dir],
+    );
+    assert_eq!(o.status.code(), Some(2), "the inch file fails");
+    let text = String::from_utf8(o.stdout).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[..4], ["file", "ok", "error", "layers"]);
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 2, "{text}");
+    for row in rows {
+        let cells: Vec<&str> = row.split(',').collect();
+        let name = Path::new(cells[0]).file_name().unwrap().to_string_lossy();
+        let j = json.remove(name.as_ref()).unwrap();
+        assert_eq!(cells[col("ok")], j["ok"].to_string(), "{row}");
+        if j["ok"] == true {
+            for k in ["layers", "layers_changed", "lines_changed"] {
+                assert_eq!(cells[col(k)], j["regrade"][k].to_string(), "{k}: {row}");
+            }
+        } else {
+            assert!(row.contains("inches"), "{row}");
+        }
+    }
+    // apply: a row per object of the 16-object chess set, and one for a mesh.
+    copy_writable(&chess, &dir.path().join("chess.3mf"));
+    std::fs::write(
+        dir.path().join("cone.stl"),
+        varilayer::mesh::write_binary_stl(&varilayer::shapes::cone(45.0, 10.0, 48), "cone"),
+    )
+    .unwrap();
+    let o = run(&["apply", "--format", "csv"], &[dir.path()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8(o.stdout).unwrap();
+    let rows: Vec<&str> = text.lines().skip(1).collect();
+    assert_eq!(
+        rows.iter().filter(|r| r.contains("chess.3mf")).count(),
+        16,
+        "{text}"
+    );
+    assert_eq!(
+        rows.iter().filter(|r| r.contains("cone.stl")).count(),
+        1,
+        "{text}"
+    );
 }

@@ -13,7 +13,7 @@ use varilayer::threemf::{
 };
 use varilayer::{read_project, LayerStack};
 
-use super::batch::{errln, outln, Batch, BatchArgs, Format, Sink};
+use super::batch::{errln, outln, Batch, BatchArgs, CsvLayout, Format, Sink};
 use super::stack_args::{stack, warn_about, StackArgs, Stored};
 
 /// Which slicer's profile file to write.
@@ -103,6 +103,22 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         args: &a.batch,
         extensions: &["3mf", "stl", "obj"],
         json: a.format == Format::Json,
+        csv: (a.format == Format::Csv).then_some(CsvLayout {
+            rows: Some("objects"),
+            columns: &[
+                "file",
+                "ok",
+                "error",
+                "written",
+                "*/index",
+                "*/name",
+                "*/height",
+                "*/layers",
+                "*/min_height",
+                "*/max_height",
+                "messages",
+            ],
+        }),
         own_json: false,
     };
     batch.run(|path, all, sink| {

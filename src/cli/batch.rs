@@ -38,8 +38,76 @@ pub enum Format {
     /// Lines for people (`text` is accepted too).
     #[value(alias = "text")]
     Table,
+    /// A header, then one row per file (per object for `apply`): the JSON line's figures.
+    Csv,
     /// One JSON object per file (JSON Lines).
     Json,
+}
+
+/// The columns of `--format csv`: paths into a file's JSON record (`a/b`),
+/// or, with `rows`, into each element of that array (`*/x`), one row each.
+pub struct CsvLayout {
+    /// An array field whose elements each make a row (a file without it
+    /// still gets one row).
+    pub rows: Option<&'static str>,
+    /// Column paths; the header is each path's last part.
+    pub columns: &'static [&'static str],
+}
+
+impl CsvLayout {
+    fn header(&self) -> String {
+        self.columns
+            .iter()
+            .map(|c| c.rsplit('/').next().unwrap_or(c))
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+
+    /// The rows of one file's record.
+    fn rows(&self, record: &Value) -> String {
+        let elements: Vec<&Value> = self
+            .rows
+            .and_then(|k| record[k].as_array())
+            .map(|a| a.iter().collect())
+            .filter(|a: &Vec<&Value>| !a.is_empty())
+            .unwrap_or_else(|| vec![&Value::Null]);
+        let mut out = String::new();
+        for e in elements {
+            let cells: Vec<String> = self
+                .columns
+                .iter()
+                .map(|c| {
+                    let v = match c.strip_prefix("*/") {
+                        Some(rest) => e.pointer(&format!("/{rest}")),
+                        None => record.pointer(&format!("/{c}")),
+                    };
+                    csv_cell(v)
+                })
+                .collect();
+            out.push_str(&cells.join(","));
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// A JSON value as a CSV field (RFC 4180 quoting; arrays joined by `; `).
+fn csv_cell(v: Option<&Value>) -> String {
+    let text = match v {
+        None | Some(Value::Null) => return String::new(),
+        Some(Value::String(s)) => s.clone(),
+        Some(Value::Array(a)) => a
+            .iter()
+            .map(|x| x.as_str().map_or_else(|| x.to_string(), str::to_string))
+            .collect::<Vec<_>>()
+            .join("; "),
+        Some(other) => other.to_string(),
+    };
+    if text.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", text.replace('"', "\"\""))
+    } else {
+        text
+    }
 }
 
 /// Where a per-file command writes. Straight through for a single file;
@@ -146,6 +214,8 @@ pub struct Batch<'a> {
     pub extensions: &'a [&'a str],
     /// `--format json`: one JSON object per file on stdout.
     pub json: bool,
+    /// `--format csv`: one row per file (or per object) on stdout.
+    pub csv: Option<CsvLayout>,
     /// The JSON document is the command's own (`report`): a single file
     /// prints it as it is instead of as a file record.
     pub own_json: bool,
@@ -165,9 +235,10 @@ impl Batch<'_> {
     where
         F: Fn(&Path, &[PathBuf], &mut Sink) -> anyhow::Result<()> + Sync,
     {
+        let records = self.json || self.csv.is_some();
         if !is_batch(self.inputs) {
             let path = &self.inputs[0];
-            if !self.json || self.own_json {
+            if !records || self.own_json {
                 let mut sink = Sink::new(true);
                 one(path, self.inputs, &mut sink)?;
                 return Ok(ExitCode::SUCCESS);
@@ -175,7 +246,11 @@ impl Batch<'_> {
             let mut sink = Sink::new(false);
             let result = one(path, self.inputs, &mut sink);
             std::io::stderr().write_all(&sink.err)?;
-            println!("{}", record(path, &sink, result.as_ref().err()));
+            let r = record(path, &sink, result.as_ref().err());
+            match &self.csv {
+                Some(layout) => print!("{}\n{}", layout.header(), layout.rows(&r)),
+                None => println!("{r}"),
+            }
             result?;
             return Ok(ExitCode::SUCCESS);
         }
@@ -199,9 +274,13 @@ impl Batch<'_> {
         let mut order: Vec<usize> = (0..files.len()).collect();
         order.sort_by(|&a, &b| sizes[b].cmp(&sizes[a]).then(a.cmp(&b)));
         let start = Instant::now();
+        if let Some(layout) = &self.csv {
+            println!("{}", layout.header());
+        }
         let state = Mutex::new(Printer {
             progress,
-            json: self.json,
+            json: records,
+            csv: self.csv.as_ref(),
             total: files.len(),
             total_bytes: sizes.iter().sum(),
             done: 0,
@@ -249,7 +328,7 @@ impl Batch<'_> {
     }
 }
 
-fn lock(m: &Mutex<Printer>) -> std::sync::MutexGuard<'_, Printer> {
+fn lock<'a, 'b>(m: &'a Mutex<Printer<'b>>) -> std::sync::MutexGuard<'a, Printer<'b>> {
     // A worker that panicked leaves the counters usable.
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -362,9 +441,11 @@ fn record(path: &Path, sink: &Sink, err: Option<&anyhow::Error>) -> Value {
 
 /// The shared end of the workers: counters, the progress line, and whole
 /// per-file output.
-struct Printer {
+struct Printer<'a> {
     progress: bool,
+    /// Records on stdout (JSON lines, or CSV rows with `csv`); messages in them.
     json: bool,
+    csv: Option<&'a CsvLayout>,
     total: usize,
     total_bytes: u64,
     done: usize,
@@ -376,7 +457,7 @@ struct Printer {
     shown: bool,
 }
 
-impl Printer {
+impl Printer<'_> {
     fn started(&mut self, path: &Path) {
         self.running.push(path.to_path_buf());
         self.draw();
@@ -410,7 +491,11 @@ impl Printer {
         let mut stdout = std::io::stdout().lock();
         // A closed pipe only loses the output; the files are still done.
         if self.json {
-            let _ = writeln!(stdout, "{}", record(path, sink, err.as_ref()));
+            let r = record(path, sink, err.as_ref());
+            let _ = match self.csv {
+                Some(layout) => write!(stdout, "{}", layout.rows(&r)),
+                None => writeln!(stdout, "{r}"),
+            };
         } else if !sink.out.is_empty() {
             let _ = writeln!(stdout, "{name}:");
             let _ = stdout.write_all(&sink.out);

@@ -16,7 +16,7 @@ use anyhow::{bail, Context};
 use varilayer::gcode::{is_hook_run, options_from_env, regrade_bytes, HookEnv};
 use varilayer::regrade_file;
 
-use super::batch::{errln, Batch, BatchArgs, Format, Sink};
+use super::batch::{errln, Batch, BatchArgs, CsvLayout, Format, Sink};
 
 /// Arguments of `regrade`.
 #[derive(Clone, Debug, clap::Args)]
@@ -61,14 +61,35 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             a.inputs.len()
         );
     }
-    if a.format == Format::Json && a.inputs.iter().any(|p| p.as_os_str() == "-") {
-        bail!("--format json needs files: `-` writes the G-code itself to stdout");
+    if a.format != Format::Table && a.inputs.iter().any(|p| p.as_os_str() == "-") {
+        bail!("--format json and csv need files: `-` writes the G-code itself to stdout");
     }
     let batch = Batch {
         inputs: &a.inputs,
         args: &a.batch,
         extensions: &["gcode", "bgcode"],
         json: a.format == Format::Json,
+        csv: (a.format == Format::Csv).then_some(CsvLayout {
+            rows: None,
+            columns: &[
+                "file",
+                "ok",
+                "error",
+                "regrade/layers",
+                "regrade/layers_changed",
+                "regrade/max_abs_dz",
+                "regrade/z_step",
+                "regrade/z_origin",
+                "regrade/e_before",
+                "regrade/e_after",
+                "regrade/moves_scaled",
+                "regrade/lines",
+                "regrade/lines_changed",
+                "regrade/marker",
+                "regrade/generator",
+                "messages",
+            ],
+        }),
         own_json: false,
     };
     batch.run(|path, _, sink| {

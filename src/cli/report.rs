@@ -64,6 +64,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         args: &a.batch,
         extensions: &["stl", "obj", "3mf"],
         json: a.format == Format::Json,
+        csv: None,
         own_json: true,
     };
     batch.run(|path, _, sink| {
