@@ -444,7 +444,10 @@ fn progress_line_only_on_a_terminal_and_never_under_a_slicer_hook() {
     let o = run(&["regrade", "--z-step", "0.04"], &[dir.path()]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(err.lines().count(), 4, "{err}");
-    assert!(!err.contains('\x1b') && err.contains("3 done, 0 failed"), "{err}");
+    assert!(
+        !err.contains('\x1b') && err.contains("3 done, 0 failed"),
+        "{err}"
+    );
     let o = run(&["regrade", "--z-step", "0.04", "-q"], &[dir.path()]);
     assert!(o.stderr.is_empty() && o.stdout.is_empty());
 }
