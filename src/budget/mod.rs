@@ -11,7 +11,7 @@
 //! a layer `[a, b]` is `(b − a) · W(a, b)`, where `W` is the weighted surface area
 //! `Σ (|n_z|/2 + C_r)·A` between the planes ([`crate::report`]); the stack's
 //! cost over the total area is its exact mean volumetric error. With the
-//! weighted area tabulated at the lattice points ([`AreaProfile`]) every layer
+//! weighted area tabulated at the lattice points ([`crate::report::AreaProfile`]) every layer
 //! cost is O(1), and a shortest path over lattice points (a DAG whose edges are
 //! the allowed layers) finds the best stack in O(points × window).
 //!
