@@ -3,7 +3,7 @@
 //! moving in XY — taken from the moves, never from comments, which carry more
 //! decimals than the moves (PrusaSlicer writes `;Z:2.8455`, then `G1 Z2.846`).
 
-use super::lexer::{comment_text, lex_with, tag_value, Lexed, Word};
+use super::lexer::{comment_text, lex_with, split_ending, tag_value, Lexed, Word};
 use super::machine::{EModeRule, Machine, Step};
 use super::GcodeError;
 
@@ -168,6 +168,140 @@ pub(crate) struct Analyzer {
     last_extrusion: Option<u64>,
     /// See [`Analyzer::fast_line`].
     settled: bool,
+    /// The last `;HEIGHT:`-style comment: (0-based line, value).
+    last_height: Option<(u64, f64)>,
+}
+
+/// The state both passes share at the start of a line, as pass one saw it:
+/// what pass two needs to start a chunk in the middle of a file. (The E
+/// position is not here: pass one does not accumulate it on its fast path.)
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Checkpoint {
+    /// 0-based index of the line.
+    pub line: u64,
+    /// G91 in force.
+    pub g91: bool,
+    /// M83 in force.
+    pub m83: bool,
+    /// Inside `;WIPE_START`..`;WIPE_END`.
+    pub in_wipe: bool,
+    /// Logical X, Y, Z (E is a placeholder).
+    pub pos: [f64; 4],
+    /// The last stated-height comment before the line.
+    pub last_height: Option<(u64, f64)>,
+}
+
+/// A piece of a chunk as [`scan`] classified it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Piece {
+    /// A line pass one must read: its content's byte range in the chunk.
+    Line(usize, usize),
+    /// Whole lines that a settled analyser passes over without reading:
+    /// plain `G1` moves and comments that carry no tag. `last_extrusion` is
+    /// the index (within the run) of the last move that extrudes on the
+    /// fast path.
+    Run {
+        start: usize,
+        end: usize,
+        lines: u64,
+        last_extrusion: Option<u64>,
+    },
+}
+
+/// What [`scan`] found in one chunk.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Scan {
+    pub pieces: Vec<Piece>,
+    /// Chunk-local index of a line longer than [`super::MAX_LINE`]; the
+    /// pieces stop before it.
+    pub too_long: Option<u64>,
+}
+
+/// Whether the E number at `b[e + 1..]` of a plain `G1` is positive, without
+/// parsing it: not negative and some digit is non-zero. Under relative E
+/// only the sign matters to pass one.
+fn positive_e(b: &[u8], e: usize) -> bool {
+    let rest = &b[e + 1..];
+    let end = rest
+        .iter()
+        .position(|c| !matches!(c, b'0'..=b'9' | b'.' | b'-' | b'+'))
+        .unwrap_or(rest.len());
+    let num = &rest[..end];
+    num.first() != Some(&b'-') && num.iter().any(|c| matches!(c, b'1'..=b'9'))
+}
+
+/// A line without a command that pass one ignores in every state: blank,
+/// free text, or a comment that is no marker, tag or `key = value`. Lines
+/// near the top (where the generator comment is looked for) never qualify;
+/// `index` is a lower bound of the line's index in the file.
+fn inert(b: &[u8], index: u64, words: &mut Vec<Word>) -> bool {
+    if index < 40 {
+        return false;
+    }
+    let lexed = lex_with(b, words, false);
+    if lexed.code.is_some() {
+        return false;
+    }
+    let Some(text) = comment_text(b, &lexed) else {
+        return true;
+    };
+    marker_of(b, &lexed).is_none()
+        && height_tag(b, &lexed).is_none()
+        && z_tag(b, &lexed).is_none()
+        && wipe_tag(b, &lexed).is_none()
+        && memchr::memchr(b'=', text).is_none()
+}
+
+/// The part of pass one that needs no state, for one chunk of whole lines
+/// (run on several threads): it finds the lines that only a settled
+/// analyser's fast path would see, so that the ordered merge
+/// ([`Analyzer::feed`], [`Analyzer::skip`]) reads only the rest.
+pub(crate) fn scan(chunk: &[u8]) -> Scan {
+    let mut out = Scan::default();
+    let mut words = Vec::new();
+    // (start byte, lines, last extruding index)
+    let mut run: Option<(usize, u64, Option<u64>)> = None;
+    let flush = |run: &mut Option<(usize, u64, Option<u64>)>, end: usize, out: &mut Scan| {
+        if let Some((start, lines, last_extrusion)) = run.take() {
+            out.pieces.push(Piece::Run {
+                start,
+                end,
+                lines,
+                last_extrusion,
+            });
+        }
+    };
+    let mut start = 0;
+    let mut index = 0u64;
+    while start < chunk.len() {
+        let end = memchr::memchr(b'\n', &chunk[start..]).map_or(chunk.len(), |i| start + i + 1);
+        if end - start > super::MAX_LINE {
+            out.too_long = Some(index);
+            break;
+        }
+        let (c, _) = split_ending(&chunk[start..end]);
+        let skippable = match super::regrade::plain_g1(c) {
+            Some((e, xy)) => Some(xy && e.is_some_and(|e| positive_e(c, e))),
+            None => inert(c, index, &mut words).then_some(false),
+        };
+        match skippable {
+            Some(extrudes) => {
+                let r = run.get_or_insert((start, 0, None));
+                if extrudes {
+                    r.2 = Some(r.1);
+                }
+                r.1 += 1;
+            }
+            None => {
+                flush(&mut run, start, &mut out);
+                out.pieces.push(Piece::Line(start, start + c.len()));
+            }
+        }
+        index += 1;
+        start = end;
+    }
+    flush(&mut run, start, &mut out);
+    out
 }
 
 impl Analyzer {
@@ -184,7 +318,51 @@ impl Analyzer {
             generator: None,
             last_extrusion: None,
             settled: false,
+            last_height: None,
         }
+    }
+
+    /// Lines fed so far.
+    pub fn lines(&self) -> u64 {
+        self.line
+    }
+
+    /// The state at the start of the next line.
+    pub fn checkpoint(&self) -> Checkpoint {
+        let (g91, m83) = self.machine.modes();
+        Checkpoint {
+            line: self.line,
+            g91,
+            m83,
+            in_wipe: self.in_wipe,
+            pos: self.machine.pos,
+            last_height: self.last_height,
+        }
+    }
+
+    /// Passes over a [`Piece::Run`] (`run` is its bytes) exactly as feeding
+    /// its lines would: they are read only until the analyser settles, after
+    /// which they can change nothing but the last extruding line.
+    pub fn skip(
+        &mut self,
+        run: &[u8],
+        lines: u64,
+        last_extrusion: Option<u64>,
+    ) -> Result<(), GcodeError> {
+        let first = self.line;
+        let mut start = 0;
+        while !self.settled && self.line - first < lines {
+            let end = memchr::memchr(b'\n', &run[start..]).map_or(run.len(), |i| start + i + 1);
+            self.feed(split_ending(&run[start..end]).0)?;
+            start = end;
+        }
+        if let Some(i) = last_extrusion {
+            if first + i >= self.line && !self.in_wipe {
+                self.last_extrusion = Some(first + i);
+            }
+        }
+        self.line = first + lines;
+        Ok(())
     }
 
     /// Feeds one line (without its ending).
@@ -273,20 +451,10 @@ impl Analyzer {
         let Some((e, xy)) = super::regrade::plain_g1(b) else {
             return false;
         };
-        // Under relative E only the sign matters here, so the number is not
-        // parsed: positive when not negative and some digit is non-zero. (The
-        // E position is not accumulated; pass one uses it only under absolute
-        // E, after an M82 that is followed by G92 E in slicer output.)
+        // (The E position is not accumulated; pass one uses it only under
+        // absolute E, after an M82 that is followed by G92 E in slicer output.)
         if let Some(i) = e {
-            let rest = &b[i + 1..];
-            let end = rest
-                .iter()
-                .position(|c| !matches!(c, b'0'..=b'9' | b'.' | b'-' | b'+'))
-                .unwrap_or(rest.len());
-            let num = &rest[..end];
-            let positive =
-                num.first() != Some(&b'-') && num.iter().any(|c| matches!(c, b'1'..=b'9'));
-            if positive && xy && !self.in_wipe {
+            if xy && !self.in_wipe && positive_e(b, i) {
                 self.last_extrusion = Some(self.line);
             }
         }
@@ -295,6 +463,7 @@ impl Analyzer {
 
     fn comment(&mut self, b: &[u8], lexed: &Lexed, line: u64) {
         if let Some((h, ..)) = height_tag(b, lexed) {
+            self.last_height = Some((line, h));
             for r in self.tracks.iter_mut().filter_map(|t| t.last_mut()) {
                 r.stated.get_or_insert(h);
             }

@@ -59,6 +59,22 @@ impl Machine {
         }
     }
 
+    /// A machine in the given modes (G91, M83) at `pos`: the state pass one
+    /// recorded where a chunk starts.
+    pub fn resume(rule: EModeRule, g91: bool, m83: bool, pos: [f64; 4]) -> Self {
+        Machine {
+            rule,
+            g91,
+            m83,
+            pos,
+        }
+    }
+
+    /// The positioning and extrusion modes: (G91 in force, M83 in force).
+    pub fn modes(&self) -> (bool, bool) {
+        (self.g91, self.m83)
+    }
+
     /// Whether E words are relative now.
     pub fn e_relative(&self) -> bool {
         self.m83 || self.g91

@@ -6,11 +6,14 @@
 //! the moves; [`regrade`] plans the new tops and rewrites only the numeric
 //! Z/E words and the `;Z:`/`;HEIGHT:`/`; Z_HEIGHT:`/`; LAYER_HEIGHT:`
 //! comments. Memory is bounded by the number of layers, not the file size.
+//! Both passes run on every core ([`Parallelism`]) with the output of the
+//! sequential passes, byte for byte.
 
 mod hook;
 mod layers;
 mod lexer;
 mod machine;
+mod parallel;
 mod regrade;
 
 use std::fs::File;
@@ -20,9 +23,11 @@ use std::path::{Path, PathBuf};
 pub use hook::{is_hook_run, options_from_env, write_atomically, HookEnv};
 pub use layers::LayerMarker;
 pub use machine::EModeRule;
+pub use parallel::Parallelism;
 
 use layers::{Analysis, Analyzer};
-use regrade::{Plan, Rewriter};
+use parallel::Source;
+use regrade::{ERunning, Plan, RegradeCounts, Rewriter};
 
 /// Lines longer than this are refused: no slicer writes them, and a reader
 /// that accepted them would need unbounded memory.
@@ -232,6 +237,7 @@ fn each_line(
 
 /// Pass two over a block of whole lines: unchanged lines are handed to
 /// `sink` in runs, as slices of the input, so most bytes are copied once.
+/// A speculating rewriter stops where it turns dirty.
 fn rewrite_block(
     rw: &mut Rewriter,
     block: &[u8],
@@ -252,6 +258,8 @@ fn rewrite_block(
             sink(new)?;
             // The line ending goes out with the next run.
             run = start + c.len();
+        } else if rw.dirty() {
+            return Ok(());
         }
         start = end;
     }
@@ -323,6 +331,37 @@ fn plan(a: &Analysis, opts: &RegradeOptions) -> Result<Plan, GcodeError> {
     Plan::new(a, step, origin)
 }
 
+/// Pass one on several threads, and the plan.
+fn analyse_parallel(
+    src: &Source,
+    opts: &RegradeOptions,
+    par: Parallelism,
+) -> Result<(Analysis, Plan, parallel::Checkpoints), GcodeError> {
+    let (rule, rel) = start_mode(opts);
+    let mut an = Analyzer::new(rule, rel);
+    let checkpoints = parallel::analyse(src, par, &mut an)?;
+    let a = an.finish()?;
+    let p = plan(&a, opts)?;
+    Ok((a, p, checkpoints))
+}
+
+/// The summary of a parallel pass two: the plan's part as the sequential
+/// rewriter starts it, the chunks' counts and the replayed E totals.
+fn parallel_summary(
+    a: &Analysis,
+    p: &Plan,
+    opts: &RegradeOptions,
+    counts: RegradeCounts,
+    e: ERunning,
+) -> RegradeSummary {
+    let (rule, rel) = start_mode(opts);
+    let mut rw = Rewriter::new(p, rule, rel);
+    counts.write_to(&mut rw.summary);
+    rw.summary.e_before = e.e_before;
+    rw.summary.e_after = e.e_after;
+    summary(a, rw)
+}
+
 fn summary(a: &Analysis, rw: Rewriter) -> RegradeSummary {
     let mut s = rw.finish();
     s.marker = a.marker.name().to_string();
@@ -333,11 +372,32 @@ fn summary(a: &Analysis, rw: Rewriter) -> RegradeSummary {
 
 /// Regrades G-code held in memory: returns the new G-code and a summary.
 /// Fails without output on binary G-code, empty input, no layers, a bad step.
+/// Runs on every core ([`Parallelism::available`]).
 pub fn regrade_bytes(
     input: &[u8],
     opts: &RegradeOptions,
 ) -> Result<(Vec<u8>, RegradeSummary), GcodeError> {
+    regrade_bytes_with(input, opts, Parallelism::available())
+}
+
+/// [`regrade_bytes`] with the work spread as `par` says; one thread runs the
+/// sequential passes, which every other setting matches byte for byte.
+pub fn regrade_bytes_with(
+    input: &[u8],
+    opts: &RegradeOptions,
+    par: Parallelism,
+) -> Result<(Vec<u8>, RegradeSummary), GcodeError> {
     check_start(input)?;
+    if par.threads > 1 {
+        let src = Source::Bytes(input);
+        let (a, p, cps) = analyse_parallel(&src, opts, par)?;
+        let mut out = Vec::with_capacity(input.len() + input.len() / 64);
+        let (counts, e) = parallel::rewrite(&src, par, &p, opts.e_mode_rule, &cps, |b| {
+            out.extend_from_slice(b);
+            Ok(())
+        })?;
+        return Ok((out, parallel_summary(&a, &p, opts, counts, e)));
+    }
     let (rule, rel) = start_mode(opts);
     let mut an = Analyzer::new(rule, rel);
     each_line(input, &mut 0, |c, _| an.feed(c))?;
@@ -368,13 +428,49 @@ fn sniff(path: &Path) -> Result<(), GcodeError> {
 /// Regrades a file in two streaming passes. `output` may equal `input` (in
 /// place): the result goes to a temporary file in the output's directory
 /// that is renamed over it only after everything succeeded, so the original
-/// is intact on any failure.
+/// is intact on any failure. Runs on every core
+/// ([`Parallelism::available`]); memory is the plan (O(layers)) plus
+/// [`Parallelism::buffer_bound`].
 pub fn regrade_file(
     input: &Path,
     output: &Path,
     opts: &RegradeOptions,
 ) -> Result<RegradeSummary, GcodeError> {
+    regrade_file_with(input, output, opts, Parallelism::available())
+}
+
+/// [`regrade_file`] with the work spread as `par` says; one thread runs the
+/// sequential passes, which every other setting matches byte for byte.
+pub fn regrade_file_with(
+    input: &Path,
+    output: &Path,
+    opts: &RegradeOptions,
+    par: Parallelism,
+) -> Result<RegradeSummary, GcodeError> {
     sniff(input)?;
+    if par.threads > 1 {
+        let src = Source::File(input);
+        let (a, p, cps) = analyse_parallel(&src, opts, par)?;
+        let mut result = None;
+        write_atomically(output, input, |w| {
+            result = Some(parallel::rewrite(
+                &src,
+                par,
+                &p,
+                opts.e_mode_rule,
+                &cps,
+                |bytes| {
+                    w.write_all(bytes).map_err(|source| GcodeError::Io {
+                        path: output.to_path_buf(),
+                        source,
+                    })
+                },
+            )?);
+            Ok(())
+        })?;
+        let (counts, e) = result.unwrap_or_default();
+        return Ok(parallel_summary(&a, &p, opts, counts, e));
+    }
     let (rule, rel) = start_mode(opts);
     let mut an = Analyzer::new(rule, rel);
     let mut line = 0;

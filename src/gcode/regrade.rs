@@ -1,7 +1,7 @@
 //! The plan (old tops → new tops, each layer's E ratio) and pass two, which
 //! rewrites only the numeric Z/E words and the layer comments.
 
-use super::layers::{height_tag, wipe_tag, z_tag, Analysis, Region};
+use super::layers::{height_tag, wipe_tag, z_tag, Analysis, Checkpoint, Region};
 use super::lexer::{checksum, lex_with, Spelling, Word, POW10};
 use super::machine::{EModeRule, Machine};
 use super::{GcodeError, RegradeSummary};
@@ -305,6 +305,129 @@ pub(crate) fn plain_g1(b: &[u8]) -> Option<(Option<usize>, bool)> {
 /// E keeps at least PrusaSlicer's 5 decimals once it is rescaled.
 const E_DECIMALS: usize = 5;
 
+/// One change to the E position, in file order: what a chunk rewritten
+/// without knowing the E position it starts at leaves for the ordered merge,
+/// which replays them with the same float operations as the sequential pass.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum EEvent {
+    /// A move's E word: its change of the E position (`raw`), whether it went
+    /// through the lexer (position after − before) or the fast path (the
+    /// word itself), its scale and whether it extrudes.
+    Move {
+        raw: f64,
+        slow: bool,
+        scale: f64,
+        extrudes: bool,
+    },
+    /// `G92 E`: the position is set.
+    Reset(f64),
+}
+
+/// The float state that runs through the whole file: the E position before
+/// and after the rewrite and the summary's E totals.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct ERunning {
+    pub pos: f64,
+    pub new_e: f64,
+    pub e_before: f64,
+    pub e_after: f64,
+}
+
+impl ERunning {
+    /// Applies a chunk's events, exactly as the sequential rewriter would.
+    pub fn replay(&mut self, events: &[EEvent]) {
+        for ev in events {
+            match *ev {
+                EEvent::Move {
+                    raw,
+                    slow,
+                    scale,
+                    extrudes,
+                } => {
+                    let delta = if slow {
+                        let before = self.pos;
+                        self.pos += raw;
+                        self.pos - before
+                    } else {
+                        self.pos += raw;
+                        raw
+                    };
+                    if extrudes {
+                        self.e_before += delta;
+                        self.e_after += delta * scale;
+                    }
+                    self.new_e += delta * scale;
+                }
+                EEvent::Reset(v) => {
+                    self.pos = v;
+                    self.new_e = v;
+                }
+            }
+        }
+    }
+}
+
+/// The integer parts of a [`RegradeSummary`] that chunks add up.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct RegradeCounts {
+    pub moves_scaled: u64,
+    pub moves_kept: u64,
+    pub firmware_retractions: u64,
+    pub lines_changed: u64,
+}
+
+impl RegradeCounts {
+    /// The counts of `s`.
+    pub fn of(s: &RegradeSummary) -> Self {
+        RegradeCounts {
+            moves_scaled: s.moves_scaled,
+            moves_kept: s.moves_kept,
+            firmware_retractions: s.firmware_retractions,
+            lines_changed: s.lines_changed,
+        }
+    }
+
+    /// Adds `o`.
+    pub fn add(&mut self, o: &Self) {
+        self.moves_scaled += o.moves_scaled;
+        self.moves_kept += o.moves_kept;
+        self.firmware_retractions += o.firmware_retractions;
+        self.lines_changed += o.lines_changed;
+    }
+
+    /// Writes the counts into `s`.
+    pub fn write_to(&self, s: &mut RegradeSummary) {
+        s.moves_scaled = self.moves_scaled;
+        s.moves_kept = self.moves_kept;
+        s.firmware_retractions = self.firmware_retractions;
+        s.lines_changed = self.lines_changed;
+    }
+}
+
+/// A rewriter that starts in the middle of the file without the E position
+/// (see [`Rewriter::resume`]).
+#[derive(Debug, Default)]
+pub(crate) struct Speculation {
+    /// The E position is known (from the start of the file or a `G92 E`).
+    known: bool,
+    /// Output needed the unknown E position (absolute E before any `G92 E`):
+    /// the chunk must be redone once the position is known.
+    pub dirty: bool,
+    pub events: Vec<EEvent>,
+}
+
+/// One E word of a move as the rewriter sees it.
+#[derive(Clone, Copy)]
+struct EMove {
+    /// Change of the logical E position.
+    delta: f64,
+    /// The machine's own E delta (see [`EEvent::Move`]).
+    raw: f64,
+    slow: bool,
+    extrudes: bool,
+    relative: bool,
+}
+
 /// Pass two: rewrites line by line.
 pub(crate) struct Rewriter<'p> {
     plan: &'p Plan,
@@ -323,6 +446,7 @@ pub(crate) struct Rewriter<'p> {
     in_wipe: bool,
     new_e: f64,
     pub summary: RegradeSummary,
+    spec: Option<Speculation>,
 }
 
 impl<'p> Rewriter<'p> {
@@ -361,7 +485,87 @@ impl<'p> Rewriter<'p> {
             in_wipe: false,
             new_e: 0.0,
             summary,
+            spec: None,
         }
+    }
+
+    /// A rewriter that starts at the line `cp` describes, for one chunk of a
+    /// file rewritten in parallel. `prefix_max[i]` is the largest start of
+    /// regions `0..=i`. With `e` (the exact running E state) it continues
+    /// exactly; without, it speculates: the E position is unknown until a
+    /// `G92 E`, its changes are recorded as [`EEvent`]s for the merge, and
+    /// output that needs it marks the chunk dirty. The summary counts only
+    /// this chunk (its E totals only when `e` is given).
+    pub fn resume(
+        plan: &'p Plan,
+        rule: EModeRule,
+        cp: &Checkpoint,
+        prefix_max: &[u64],
+        e: Option<ERunning>,
+    ) -> Self {
+        let (next_region, region_since) = match cp.line.checked_sub(1) {
+            // The region loop of `feed` has seen thresholds 0..=line-1; with
+            // those increasing, it stopped at the first region whose start is
+            // beyond the last one, and it entered its current region on the
+            // line that is the largest start so far.
+            Some(last) => {
+                let n = prefix_max.partition_point(|&m| m <= last);
+                (n, n.checked_sub(1).map(|i| prefix_max[i]))
+            }
+            None => (0, None),
+        };
+        let path_height = cp
+            .last_height
+            .and_then(|(line, h)| region_since.is_none_or(|since| line >= since).then_some(h));
+        let mut pos = cp.pos;
+        pos[3] = e.map_or(0.0, |e| e.pos);
+        let summary = RegradeSummary {
+            e_before: e.map_or(0.0, |e| e.e_before),
+            e_after: e.map_or(0.0, |e| e.e_after),
+            ..RegradeSummary::default()
+        };
+        Rewriter {
+            plan,
+            machine: Machine::resume(rule, cp.g91, cp.m83, pos),
+            words: Vec::new(),
+            edits: Vec::new(),
+            arena: Vec::new(),
+            line_out: Vec::new(),
+            // Every line so far went through the lexer at least once (the
+            // first always does), and modes change only there.
+            fast: cp.line > 0 && cp.m83 && !cp.g91,
+            line: cp.line,
+            next_region,
+            region: next_region.checked_sub(1),
+            path_height,
+            in_wipe: cp.in_wipe,
+            new_e: e.map_or(0.0, |e| e.new_e),
+            summary,
+            spec: e.is_none().then(|| Speculation {
+                known: cp.line == 0,
+                ..Speculation::default()
+            }),
+        }
+    }
+
+    /// Whether this speculating rewriter hit output that needs the E position.
+    pub fn dirty(&self) -> bool {
+        self.spec.as_ref().is_some_and(|s| s.dirty)
+    }
+
+    /// The running E state after the lines fed (exact unless speculating).
+    pub fn running(&self) -> ERunning {
+        ERunning {
+            pos: self.machine.pos[3],
+            new_e: self.new_e,
+            e_before: self.summary.e_before,
+            e_after: self.summary.e_after,
+        }
+    }
+
+    /// The speculation's record, taken out.
+    pub fn take_speculation(&mut self) -> Option<Speculation> {
+        self.spec.take()
     }
 
     /// Rewrites one line (content without its ending): `None` when the line
@@ -404,6 +608,22 @@ impl<'p> Rewriter<'p> {
         if step.e_reset {
             self.new_e = self.machine.pos[3];
         }
+        if let Some(sp) = &mut self.spec {
+            if step.e_reset {
+                sp.known = true;
+                sp.events.push(EEvent::Reset(self.machine.pos[3]));
+            }
+            // Absolute E reads the position; two E words on one move change
+            // it twice, which one event cannot replay.
+            if step.e_word.is_some()
+                && step.is_move
+                && ((!step.e_relative && !sp.known)
+                    || self.words.iter().filter(|w| w.letter == b'E').count() > 1)
+            {
+                sp.dirty = true;
+                return None;
+            }
+        }
         if step.is_move {
             if let (Some(i), true) = (step.z_word, in_print) {
                 let w = self.words[i];
@@ -418,10 +638,14 @@ impl<'p> Rewriter<'p> {
             }
             if let Some(i) = step.e_word {
                 let w = self.words[i];
-                let delta = self.machine.pos[3] - e_before;
-                if let Some(new) =
-                    self.e_word(w, step.extrudes, delta, step.e_relative, region, in_print)
-                {
+                let m = EMove {
+                    delta: self.machine.pos[3] - e_before,
+                    raw: step.e_delta,
+                    slow: true,
+                    extrudes: step.extrudes,
+                    relative: step.e_relative,
+                };
+                if let Some(new) = self.e_word(w, m, region, in_print) {
                     self.edit(w.start, w.end, w.value, new, w.spelling, E_DECIMALS);
                 }
             }
@@ -450,7 +674,14 @@ impl<'p> Rewriter<'p> {
             end,
             spelling,
         };
-        let new = self.e_word(w, extrudes, value, true, region, in_print)?;
+        let m = EMove {
+            delta: value,
+            raw: value,
+            slow: false,
+            extrudes,
+            relative: true,
+        };
+        let new = self.e_word(w, m, region, in_print)?;
         if !differs(w.value, new, w.spelling, E_DECIMALS) {
             return None;
         }
@@ -466,12 +697,16 @@ impl<'p> Rewriter<'p> {
     fn e_word(
         &mut self,
         w: Word,
-        extrudes: bool,
-        delta: f64,
-        relative: bool,
+        m: EMove,
         region: Option<&RegionPlan>,
         in_print: bool,
     ) -> Option<f64> {
+        let EMove {
+            delta,
+            extrudes,
+            relative,
+            ..
+        } = m;
         let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
             (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
             _ => false,
@@ -485,6 +720,14 @@ impl<'p> Rewriter<'p> {
             }
             _ => 1.0,
         };
+        if let Some(sp) = &mut self.spec {
+            sp.events.push(EEvent::Move {
+                raw: m.raw,
+                slow: m.slow,
+                scale,
+                extrudes,
+            });
+        }
         if extrudes {
             self.summary.e_before += delta;
             self.summary.e_after += delta * scale;

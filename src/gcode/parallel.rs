@@ -1,0 +1,687 @@
+//! Both passes on several cores, with output byte for byte that of the
+//! sequential passes (which stay the reference: one thread runs them).
+//!
+//! The file is cut into chunks of whole lines, the same way in both passes.
+//!
+//! - Pass one: each chunk is scanned on its own ([`scan`]) for the lines only
+//!   a settled analyser's fast path would see; an ordered merge feeds the
+//!   analyser the rest and records a [`Checkpoint`] at every chunk start.
+//! - Pass two: each chunk is rewritten from its checkpoint. The one thing a
+//!   checkpoint lacks is the E position (a float accumulated over the whole
+//!   file), so a chunk records its E changes for the merge to replay and is
+//!   redone there, after its predecessor, only if its output needed the
+//!   position (absolute E before the chunk's first `G92 E`).
+//!
+//! Results go to the merge through a bounded queue in chunk order, so memory
+//! is a fixed number of chunks, whatever the file size.
+
+use std::fs::File;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::sync::Mutex;
+
+use super::layers::{scan, Analyzer, Checkpoint, Piece};
+use super::machine::EModeRule;
+use super::regrade::{ERunning, Plan, RegradeCounts, Rewriter, Speculation};
+use super::{rewrite_block, GcodeError, MAX_LINE};
+
+/// How a regrade spreads its work. The output never depends on it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Parallelism {
+    /// Worker threads; 1 runs the sequential passes.
+    pub threads: usize,
+    /// Target chunk size in bytes (chunks end at a line end).
+    pub chunk_bytes: usize,
+}
+
+/// Chunks in flight per worker: enough to keep the workers busy while the
+/// merge catches up, few enough to keep memory flat.
+const IN_FLIGHT: usize = 2;
+
+impl Parallelism {
+    /// The default chunk: large enough that the per-chunk costs (a queue
+    /// hop, a checkpoint) vanish, small enough that a few in flight are
+    /// cheap.
+    pub const CHUNK: usize = 1 << 20;
+
+    /// One thread per available core (`std::thread::available_parallelism`),
+    /// or `VARILAYER_THREADS` when it is set to a positive number.
+    pub fn available() -> Self {
+        let threads = std::env::var("VARILAYER_THREADS")
+            .ok()
+            .and_then(|v| v.trim().parse::<usize>().ok())
+            .filter(|&n| n > 0)
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        Parallelism {
+            threads,
+            chunk_bytes: Self::CHUNK,
+        }
+    }
+
+    /// The sequential passes.
+    // Public API, unused inside the crate until the root re-exports it.
+    #[allow(dead_code)]
+    pub fn sequential() -> Self {
+        Parallelism {
+            threads: 1,
+            chunk_bytes: Self::CHUNK,
+        }
+    }
+
+    /// Bytes held by chunks in flight (inputs and outputs), at most: the
+    /// bound on memory beyond the O(layers) plan.
+    #[allow(dead_code)]
+    pub fn buffer_bound(&self) -> usize {
+        // Each in-flight chunk may hold its input (up to a chunk plus one
+        // line) and its rewritten output (a little larger).
+        let per = 2 * (self.chunk_bytes + MAX_LINE) + self.chunk_bytes / 8;
+        per * (self.threads * (IN_FLIGHT + 1) + 2)
+    }
+}
+
+/// Runs `work` on the items `next` produces, on `threads` threads, and hands
+/// the results to `take` in the items' order. At most a fixed number of
+/// items are in flight (see [`Parallelism::buffer_bound`]). The first error
+/// of `take`, else of `next`, is returned; `take`'s come first because it
+/// sees earlier items.
+fn ordered<T, R, E>(
+    threads: usize,
+    mut next: impl FnMut() -> Result<Option<T>, E> + Send,
+    work: impl Fn(T) -> R + Sync,
+    mut take: impl FnMut(R) -> Result<(), E>,
+) -> Result<(), E>
+where
+    T: Send,
+    R: Send,
+    E: Send,
+{
+    type Job<T, R> = (T, SyncSender<R>);
+    let (job_tx, job_rx) = sync_channel::<Job<T, R>>(threads);
+    let (order_tx, order_rx) = sync_channel::<Receiver<R>>(IN_FLIGHT * threads);
+    let job_rx = Mutex::new(job_rx);
+    let (job_rx, work) = (&job_rx, &work);
+    std::thread::scope(move |s| {
+        for _ in 0..threads {
+            s.spawn(move || loop {
+                let job = job_rx.lock().unwrap_or_else(|p| p.into_inner()).recv();
+                let Ok((item, done)) = job else { break };
+                // The merge may have stopped at an error: nobody listens.
+                let _ = done.send(work(item));
+            });
+        }
+        let producer = s.spawn(move || -> Result<(), E> {
+            while let Some(item) = next()? {
+                let (done, result) = sync_channel(1);
+                if job_tx.send((item, done)).is_err() || order_tx.send(result).is_err() {
+                    break;
+                }
+            }
+            Ok(())
+        });
+        let mut taken = Ok(());
+        for result in order_rx.iter() {
+            let Ok(r) = result.recv() else { break };
+            if let Err(e) = take(r) {
+                taken = Err(e);
+                break;
+            }
+        }
+        // Unblocks the producer, which then closes the job queue.
+        drop(order_rx);
+        let produced = producer
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p));
+        taken.and(produced)
+    })
+}
+
+/// Where the chunk of `input` that starts at `pos` ends: at the last line
+/// end within `chunk` bytes, else at the first one after.
+fn cut(input: &[u8], pos: usize, chunk: usize) -> usize {
+    let lim = pos.saturating_add(chunk).min(input.len());
+    if lim == input.len() {
+        return lim;
+    }
+    match memchr::memrchr(b'\n', &input[pos..lim]) {
+        Some(i) => pos + i + 1,
+        None => memchr::memchr(b'\n', &input[lim..]).map_or(input.len(), |i| lim + i + 1),
+    }
+}
+
+/// Chunks of an in-memory input: (byte offset, chunk).
+fn slice_chunks<'a>(
+    input: &'a [u8],
+    chunk: usize,
+) -> impl FnMut() -> Result<Option<(u64, &'a [u8])>, GcodeError> + Send {
+    let mut pos = 0;
+    move || {
+        if pos >= input.len() {
+            return Ok(None);
+        }
+        let end = cut(input, pos, chunk);
+        let item = (pos as u64, &input[pos..end]);
+        pos = end;
+        Ok(Some(item))
+    }
+}
+
+/// Chunks of a file, read as they are needed. Every read fills the buffer to
+/// a set size (or the end of the file), so the cuts depend only on the
+/// content and both passes cut the same file the same way.
+struct FileChunks {
+    file: File,
+    path: PathBuf,
+    chunk: usize,
+    carry: Vec<u8>,
+    offset: u64,
+    eof: bool,
+}
+
+impl FileChunks {
+    fn open(path: &Path, chunk: usize) -> Result<Self, GcodeError> {
+        let file = File::open(path).map_err(|source| GcodeError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(FileChunks {
+            file,
+            path: path.to_path_buf(),
+            chunk: chunk.max(1),
+            carry: Vec::new(),
+            offset: 0,
+            eof: false,
+        })
+    }
+
+    fn next(&mut self) -> Result<Option<(u64, Vec<u8>)>, GcodeError> {
+        let mut buf = Vec::with_capacity(self.chunk.max(self.carry.len()));
+        buf.append(&mut self.carry);
+        let mut target = self.chunk;
+        loop {
+            while !self.eof && buf.len() < target {
+                let want = target - buf.len();
+                buf.reserve_exact(want);
+                let n = (&mut self.file)
+                    .take(want as u64)
+                    .read_to_end(&mut buf)
+                    .map_err(|source| GcodeError::Io {
+                        path: self.path.clone(),
+                        source,
+                    })?;
+                self.eof = n < want;
+            }
+            if buf.is_empty() {
+                return Ok(None);
+            }
+            if self.eof {
+                break;
+            }
+            match memchr::memrchr(b'\n', &buf) {
+                Some(i) => {
+                    self.carry.extend_from_slice(&buf[i + 1..]);
+                    buf.truncate(i + 1);
+                    break;
+                }
+                // The scan reports the line as too long.
+                None if buf.len() > MAX_LINE => break,
+                None => target += self.chunk,
+            }
+        }
+        let offset = self.offset;
+        self.offset += buf.len() as u64;
+        Ok(Some((offset, buf)))
+    }
+}
+
+/// Where the input comes from.
+pub(crate) enum Source<'a> {
+    Bytes(&'a [u8]),
+    File(&'a Path),
+}
+
+/// Runs `f` with the chunk producer of `src`; items are (index, offset,
+/// chunk).
+fn with_chunks<'a, T>(
+    src: &Source<'a>,
+    chunk: usize,
+    f: impl FnOnce(&mut Producer<'a, '_>) -> T,
+) -> Result<T, GcodeError> {
+    let mut k = 0;
+    match *src {
+        Source::Bytes(input) => {
+            let mut next = slice_chunks(input, chunk);
+            Ok(f(&mut || {
+                let item = next()?.map(|(o, c)| (k, o, Chunk::Slice(c)));
+                k += 1;
+                Ok(item)
+            }))
+        }
+        Source::File(path) => {
+            let mut chunks = FileChunks::open(path, chunk)?;
+            Ok(f(&mut || {
+                let item = chunks.next()?.map(|(o, c)| (k, o, Chunk::Owned(c)));
+                k += 1;
+                Ok(item)
+            }))
+        }
+    }
+}
+
+/// The chunk producer [`with_chunks`] lends.
+type Producer<'a, 'f> =
+    dyn FnMut() -> Result<Option<(usize, u64, Chunk<'a>)>, GcodeError> + Send + 'f;
+
+/// A chunk borrowed from memory or read from a file.
+enum Chunk<'a> {
+    Slice(&'a [u8]),
+    Owned(Vec<u8>),
+}
+
+impl Chunk<'_> {
+    fn bytes(&self) -> &[u8] {
+        match self {
+            Chunk::Slice(s) => s,
+            Chunk::Owned(v) => v,
+        }
+    }
+}
+
+/// Each chunk's byte offset and the state at its first line.
+pub(crate) type Checkpoints = Vec<(u64, Checkpoint)>;
+
+/// Pass one on `threads` threads: feeds `an` exactly the lines the
+/// sequential pass would read and returns a checkpoint per chunk.
+pub(crate) fn analyse(
+    src: &Source,
+    par: Parallelism,
+    an: &mut Analyzer,
+) -> Result<Checkpoints, GcodeError> {
+    let mut checkpoints = Vec::new();
+    with_chunks(src, par.chunk_bytes, |next| {
+        ordered(
+            par.threads,
+            next,
+            |(_, off, c)| {
+                let s = scan(c.bytes());
+                (off, c, s)
+            },
+            |(off, c, s)| {
+                checkpoints.push((off, an.checkpoint()));
+                let b = c.bytes();
+                for p in &s.pieces {
+                    match *p {
+                        Piece::Line(start, end) => an.feed(&b[start..end])?,
+                        Piece::Run {
+                            start,
+                            end,
+                            lines,
+                            last_extrusion,
+                        } => an.skip(&b[start..end], lines, last_extrusion)?,
+                    }
+                }
+                match s.too_long {
+                    Some(_) => Err(GcodeError::LineTooLong {
+                        line: an.lines() + 1,
+                    }),
+                    None => Ok(()),
+                }
+            },
+        )
+    })??;
+    Ok(checkpoints)
+}
+
+/// One chunk rewritten by a worker.
+struct Rewritten<'a> {
+    k: usize,
+    chunk: Chunk<'a>,
+    out: Vec<u8>,
+    spec: Speculation,
+    counts: RegradeCounts,
+    error: Option<GcodeError>,
+}
+
+/// Pass two on `threads` threads: hands the rewritten bytes to `sink` in
+/// order and returns the counts and the running E state at the end.
+pub(crate) fn rewrite(
+    src: &Source,
+    par: Parallelism,
+    plan: &Plan,
+    rule: EModeRule,
+    checkpoints: &[(u64, Checkpoint)],
+    mut sink: impl FnMut(&[u8]) -> Result<(), GcodeError>,
+) -> Result<(RegradeCounts, ERunning), GcodeError> {
+    let mut prefix_max = Vec::with_capacity(plan.regions.len());
+    let mut m = 0;
+    for r in &plan.regions {
+        m = m.max(r.start);
+        prefix_max.push(m);
+    }
+    let prefix_max = &prefix_max;
+    let changed = |path: PathBuf| GcodeError::Io {
+        path,
+        source: std::io::Error::other("the file changed between the two passes"),
+    };
+    let path = match *src {
+        Source::File(p) => p.to_path_buf(),
+        Source::Bytes(_) => PathBuf::from("<input>"),
+    };
+    let mut counts = RegradeCounts::default();
+    let mut running = ERunning::default();
+    with_chunks(src, par.chunk_bytes, |next| {
+        ordered(
+            par.threads,
+            next,
+            |(k, off, chunk)| {
+                let mut r = Rewritten {
+                    k,
+                    chunk,
+                    out: Vec::new(),
+                    spec: Speculation::default(),
+                    counts: RegradeCounts::default(),
+                    error: None,
+                };
+                let Some((at, cp)) = checkpoints.get(k) else {
+                    r.error = Some(changed(path.clone()));
+                    return r;
+                };
+                if *at != off {
+                    r.error = Some(changed(path.clone()));
+                    return r;
+                }
+                let b = r.chunk.bytes();
+                let mut out = Vec::with_capacity(b.len() + b.len() / 16 + 64);
+                let mut rw = Rewriter::resume(plan, rule, cp, prefix_max, None);
+                let mut line = cp.line;
+                r.error = rewrite_block(&mut rw, b, &mut line, |bytes| {
+                    out.extend_from_slice(bytes);
+                    Ok(())
+                })
+                .err();
+                r.counts = RegradeCounts::of(&rw.summary);
+                r.spec = rw.take_speculation().unwrap_or_default();
+                r.out = out;
+                r
+            },
+            |mut r| {
+                if r.spec.dirty {
+                    // Redone here, after its predecessor, with the exact E state.
+                    let cp = &checkpoints[r.k].1;
+                    let mut rw = Rewriter::resume(plan, rule, cp, prefix_max, Some(running));
+                    let mut line = cp.line;
+                    r.out.clear();
+                    let out = &mut r.out;
+                    rewrite_block(&mut rw, r.chunk.bytes(), &mut line, |bytes| {
+                        out.extend_from_slice(bytes);
+                        Ok(())
+                    })?;
+                    running = rw.running();
+                    counts.add(&RegradeCounts::of(&rw.summary));
+                } else if let Some(e) = r.error {
+                    return Err(e);
+                } else {
+                    running.replay(&r.spec.events);
+                    counts.add(&r.counts);
+                }
+                sink(&r.out)
+            },
+        )
+    })??;
+    Ok((counts, running))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{regrade_bytes_with, regrade_file_with, RegradeOptions};
+    use super::Parallelism;
+
+    fn opts(step: f64) -> RegradeOptions {
+        RegradeOptions {
+            z_step: step,
+            ..RegradeOptions::default()
+        }
+    }
+
+    /// A small linear congruential generator: varied but reproducible input.
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> u64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            self.0 >> 33
+        }
+        fn below(&mut self, n: u64) -> u64 {
+            self.next() % n
+        }
+        fn unit(&mut self) -> f64 {
+            self.below(1_000_000) as f64 / 1e6
+        }
+    }
+
+    /// G-code with everything the passes carry from line to line: absolute
+    /// and relative E with M82/M83 switches (and stretches of absolute E
+    /// without a `G92 E`), resets, numbered lines with checksums, arcs,
+    /// wipes, bridges with their own stated height, Z hops, G91 moves,
+    /// firmware retraction and (optionally) CRLF endings.
+    fn varied(seed: u64, crlf: bool) -> Vec<u8> {
+        let mut r = Lcg(seed);
+        let mut lines: Vec<String> = vec![
+            "; generated by a test".into(),
+            "G21".into(),
+            "G90".into(),
+            if seed.is_multiple_of(2) { "M83" } else { "M82" }.into(),
+            "G92 E0".into(),
+        ];
+        let mut relative = seed.is_multiple_of(2);
+        let mut e = 0.0f64;
+        let mut z = 0.0f64;
+        let mut n = 1u32;
+        for layer in 0..(30 + r.below(30)) {
+            let h = 0.05 + 0.01 * r.below(25) as f64;
+            z += h;
+            lines.push(";LAYER_CHANGE".into());
+            lines.push(format!(";Z:{z:.4}"));
+            lines.push(format!(";HEIGHT:{h:.4}"));
+            lines.push(format!("G1 Z{z:.3} F7800"));
+            if r.below(4) == 0 {
+                relative = !relative;
+                lines.push(if relative { "M83" } else { "M82" }.into());
+                if r.below(2) == 0 {
+                    e = 0.0;
+                    lines.push("G92 E0".into());
+                }
+            }
+            for i in 0..(20 + r.below(200)) {
+                let (x, y) = (100.0 + 30.0 * r.unit(), 100.0 + 30.0 * r.unit());
+                let d = 0.01 + 0.2 * r.unit();
+                let word = |e: &mut f64, d: f64| {
+                    if relative {
+                        format!("E{d:.5}")
+                    } else {
+                        *e += d;
+                        format!("E{:.5}", *e)
+                    }
+                };
+                let line = match r.below(40) {
+                    0 => {
+                        let w = word(&mut e, -0.8);
+                        format!("G1 {w} F2100")
+                    }
+                    1 => format!("G1 Z{:.3} F9000\nG1 X{x:.3} Y{y:.3}\nG1 Z{z:.3}", z + 0.4),
+                    2 => format!("G1 X{x:.3} Y{y:.3} F9000"),
+                    3 => {
+                        let w = word(&mut e, d);
+                        format!("G2 X{x:.3} Y{y:.3} I1.5 J-2 {w}")
+                    }
+                    4 => {
+                        let w = word(&mut e, d);
+                        format!("G3 X{x:.3} Y{y:.3} R4 {w} F1200")
+                    }
+                    5 => ";TYPE:External perimeter".into(),
+                    6 => ";WIDTH:0.45".into(),
+                    7 => {
+                        lines.push(";WIPE_START".into());
+                        let w = word(&mut e, -0.3);
+                        lines.push(format!("G1 X{x:.3} Y{y:.3} {w}"));
+                        ";WIPE_END".into()
+                    }
+                    8 => format!(";HEIGHT:{:.4}", h * 2.0),
+                    9 => format!(";HEIGHT:{h:.4}"),
+                    10 => {
+                        let w = word(&mut e, d);
+                        let body = format!("N{n} G1 X{x:.3} Y{y:.3} {w}");
+                        n += 1;
+                        let sum = body.bytes().fold(0u8, |a, b| a ^ b);
+                        format!("{body}*{sum}")
+                    }
+                    11 => "G91\nG1 Z1 E-1\nG1 X2 Y-1\nG1 E1\nG1 Z-1\nG90".into(),
+                    12 => "G10\nG11".into(),
+                    13 if r.below(8) == 0 => {
+                        e = 0.0;
+                        "G92 E0".into()
+                    }
+                    14 => format!("M106 S{}", r.below(256)),
+                    15 => format!("G1 X{x:.3} Y{y:.3} E{d:.5} ; comment {i}"),
+                    16 => String::new(),
+                    17 => format!("G1 X{x:.2} Y{y:.2} E0"),
+                    _ => {
+                        let w = word(&mut e, d);
+                        format!("G1 X{x:.3} Y{y:.3} {w}")
+                    }
+                };
+                lines.push(line);
+            }
+            if layer % 7 == 3 {
+                lines.push("; z_offset = 0".into());
+            }
+        }
+        lines.push("G1 Z40 F600".into());
+        lines.push("M84".into());
+        let end = if crlf { "\r\n" } else { "\n" };
+        let mut s = lines.join("\n").replace('\n', end);
+        if !seed.is_multiple_of(3) {
+            s.push_str(end);
+        }
+        s.into_bytes()
+    }
+
+    fn par(threads: usize, chunk_bytes: usize) -> Parallelism {
+        Parallelism {
+            threads,
+            chunk_bytes,
+        }
+    }
+
+    /// The sequential passes' output and summary (or error), and every split
+    /// of the same input, must agree exactly.
+    fn agree(g: &[u8], o: &RegradeOptions, chunks: &[usize]) {
+        let want = regrade_bytes_with(g, o, Parallelism::sequential()).map_err(|e| e.to_string());
+        for &c in chunks {
+            for t in [2, 3] {
+                let got = regrade_bytes_with(g, o, par(t, c)).map_err(|e| e.to_string());
+                if got != want {
+                    let (Ok((a, _)), Ok((b, _))) = (&got, &want) else {
+                        panic!(
+                            "threads {t}, chunk {c}: {:?} vs {:?}",
+                            got.err(),
+                            want.err()
+                        );
+                    };
+                    let line = a
+                        .split(|&b| b == b'\n')
+                        .zip(b.split(|&b| b == b'\n'))
+                        .position(|(x, y)| x != y);
+                    panic!("threads {t}, chunk {c}: output differs at line {line:?} (or in the summary)");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn splits_match_the_sequential_passes() {
+        for seed in 0..12 {
+            let g = varied(seed, seed % 4 == 1);
+            let o = RegradeOptions {
+                relative_e: (seed % 5 == 0).then_some(true),
+                ..opts(0.04)
+            };
+            let (_, s) = regrade_bytes_with(&g, &o, Parallelism::sequential()).unwrap();
+            assert!(s.layers_changed > 5 && s.moves_scaled > 100, "{s:?}");
+            agree(&g, &o, &[1, 50, 777, 4096, 65536, 1 << 20]);
+        }
+    }
+
+    #[test]
+    fn layer_start_on_a_chunk_boundary() {
+        let g = varied(7, false);
+        let text = String::from_utf8(g.clone()).unwrap();
+        let starts: Vec<usize> = text
+            .match_indices(";LAYER_CHANGE")
+            .map(|(i, _)| i)
+            .collect();
+        // A chunk of exactly the bytes before a layer's marker ends there.
+        let chunks: Vec<usize> = starts[1..6].to_vec();
+        for &c in &chunks {
+            assert_eq!(
+                super::cut(&g, 0, c),
+                c,
+                "the first chunk ends at the marker"
+            );
+        }
+        agree(&g, &opts(0.04), &chunks);
+    }
+
+    #[test]
+    fn errors_match_the_sequential_passes() {
+        let mut g = varied(3, false);
+        g.extend_from_slice(b"G20\nG1 X1 E1\n");
+        agree(&g, &opts(0.04), &[100, 5000]);
+        let mut g = varied(4, false);
+        g.extend_from_slice(&vec![b'x'; super::MAX_LINE + 5]);
+        g.extend_from_slice(b"\nG20\n");
+        agree(&g, &opts(0.04), &[100, 5000]);
+        agree(b"G28\nG1 Z5\n", &opts(0.04), &[3]);
+        agree(&varied(5, false), &opts(0.2), &[1000]);
+    }
+
+    #[test]
+    fn files_match_the_sequential_passes() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = varied(9, true);
+        let input = dir.path().join("in.gcode");
+        std::fs::write(&input, &g).unwrap();
+        let (want, ws) = regrade_bytes_with(&g, &opts(0.04), Parallelism::sequential()).unwrap();
+        for c in [1, 999, 1 << 20] {
+            let out = dir.path().join(format!("out-{c}.gcode"));
+            let s = regrade_file_with(&input, &out, &opts(0.04), par(2, c)).unwrap();
+            assert_eq!(std::fs::read(&out).unwrap(), want, "chunk {c}");
+            assert_eq!(s, ws);
+        }
+        // In place.
+        let s = regrade_file_with(&input, &input, &opts(0.04), par(2, 4096)).unwrap();
+        assert_eq!(std::fs::read(&input).unwrap(), want);
+        assert_eq!(s, ws);
+    }
+
+    #[test]
+    fn slicer_files_match_the_sequential_passes() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/testdata/gcode");
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            eprintln!("skipping: {} is absent", dir.display());
+            return;
+        };
+        let mut n = 0;
+        for p in entries.map(|e| e.unwrap().path()) {
+            if p.extension().is_some_and(|e| e == "gcode") {
+                let g = std::fs::read(&p).unwrap();
+                agree(&g, &opts(0.04), &[3000, 200_000]);
+                agree(&g, &opts(0.01), &[50_000]);
+                n += 1;
+            }
+        }
+        assert!(n > 0, "no G-code in {}", dir.display());
+    }
+}
