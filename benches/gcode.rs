@@ -1,7 +1,9 @@
 //! Benchmarks (divan): `cargo bench --bench gcode`.
 //!
-//! The regrader's speed target: regrading a 50+ MB file takes no longer than
-//! `sed -E 's/Z([0-9.]+)/Z\1/'` over the same file, measured in the same run.
+//! The regrader's speed target: regrading a 50+ MB file on both cores takes at
+//! most half as long as `sed -E 's/Z([0-9.]+)/Z\1/'` over the same file, to a
+//! file and in place, measured in the same run (`*_one_thread` runs the
+//! sequential passes, through `VARILAYER_THREADS=1`).
 //! The file is the shared Benchy G-code concatenated 26 times (about 53 MB),
 //! or, when the shared test data is absent, generated layered G-code of the
 //! same size.
@@ -140,35 +142,82 @@ fn regrade_bytes_50mb() {
     divan::black_box(regrade_bytes(bytes, &opts()).unwrap());
 }
 
-/// The varilayer binary as a slicer would run it (in place on a copy).
-#[divan::bench(sample_count = 5, sample_size = 1)]
-fn regrade_cli_in_place_50mb(b: divan::Bencher) {
-    let (p, _) = big();
-    let copy = p.with_file_name("copy.gcode");
+/// The release binary, if built.
+fn exe() -> Option<PathBuf> {
     let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/varilayer");
     let exe = std::env::var_os("CARGO_TARGET_DIR")
         .map_or(exe, |d| PathBuf::from(d).join("release/varilayer"));
-    if !exe.is_file() {
+    if exe.is_file() {
+        Some(exe)
+    } else {
         eprintln!(
             "skipping CLI bench: {} not built (cargo build --release)",
             exe.display()
         );
-        return;
+        None
     }
+}
+
+/// The varilayer binary as a slicer would run it, in place on a copy, with
+/// `threads` worker threads (`None`: every core).
+fn cli_in_place(b: divan::Bencher, threads: Option<&str>) {
+    let (p, _) = big();
+    let copy = p.with_file_name("copy.gcode");
+    let Some(exe) = exe() else { return };
     b.with_inputs(|| std::fs::copy(p, &copy).unwrap())
         .bench_values(|_| {
-            let st = Command::new(&exe)
-                .args(["regrade", "--z-step", "0.04", "-q"])
-                .arg(&copy)
-                .status()
-                .unwrap();
-            assert!(st.success());
+            let mut cmd = Command::new(&exe);
+            cmd.args(["regrade", "--z-step", "0.04", "-q"]).arg(&copy);
+            if let Some(t) = threads {
+                cmd.env("VARILAYER_THREADS", t);
+            }
+            assert!(cmd.status().unwrap().success());
         });
 }
 
-/// Linearity: `regrade_file` on the big input repeated to about 64 MB,
-/// 256 MB and 1 GB (counter: bytes, so the MB/s should stay flat; memory
-/// stays at the two 1 MB blocks, see docs/speed.md for `/usr/bin/time -v`).
+/// The varilayer binary writing to another file, as `sed_to_file` does.
+fn cli_to_file(threads: Option<&str>) {
+    let (p, _) = big();
+    let Some(exe) = exe() else { return };
+    let mut cmd = Command::new(&exe);
+    cmd.args(["regrade", "--z-step", "0.04", "-q"])
+        .arg(p)
+        .arg("-o")
+        .arg(p.with_file_name("cli-out.gcode"));
+    if let Some(t) = threads {
+        cmd.env("VARILAYER_THREADS", t);
+    }
+    assert!(cmd.status().unwrap().success());
+}
+
+/// In place, every core.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_cli_in_place_50mb(b: divan::Bencher) {
+    cli_in_place(b, None);
+}
+
+/// In place, the sequential passes.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_cli_in_place_50mb_one_thread(b: divan::Bencher) {
+    cli_in_place(b, Some("1"));
+}
+
+/// To a file, every core.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_cli_to_file_50mb() {
+    cli_to_file(None);
+}
+
+/// To a file, the sequential passes.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_cli_to_file_50mb_one_thread() {
+    cli_to_file(Some("1"));
+}
+
+/// Linearity: `regrade_file` (every core) on the big input repeated to about
+/// 64 MB, 256 MB and 1 GB (counter: bytes, so the MB/s should stay flat;
+/// memory stays at the chunks in flight, see docs/speed.md for
+/// `/usr/bin/time -v`).
 /// Each file is written next to the big input and deleted afterwards.
 #[divan::bench(args = [64, 256, 1024], sample_count = 2, sample_size = 1)]
 fn regrade_file_scaling(b: divan::Bencher, mb: usize) {

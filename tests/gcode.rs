@@ -1083,3 +1083,80 @@ fn binary_gcode_with_a_bad_crc_is_refused_untouched() {
         "no temp file left"
     );
 }
+
+/// The CLI on every core (and on more threads than cores) writes byte for
+/// byte what the sequential passes (`VARILAYER_THREADS=1`) write, with the
+/// same summary, to a file and in place; for every slicer's file and for a
+/// file of many chunks with absolute E.
+#[test]
+fn every_core_matches_the_sequential_passes() {
+    let Some(files) = crate::util::testdata_files("gcode", &["gcode"]) else {
+        return;
+    };
+    let dir = tempdir();
+    // Several copies of an absolute-E file: about 6 MB, two dozen chunks.
+    let abs_e = files
+        .iter()
+        .find(|p| p.to_string_lossy().contains("absE"))
+        .expect("an absolute-E file in the test data");
+    let one = std::fs::read(abs_e).unwrap();
+    let big = write(dir.path(), "big-abs-e.gcode", &one.repeat(3));
+    let run = |input: &Path, threads: &str, out: Option<&Path>| {
+        let mut cmd = bin();
+        cmd.args(["regrade", "--z-step", "0.04"])
+            .arg(input)
+            .env("VARILAYER_THREADS", threads)
+            .env_remove("SLIC3R_PP_HOST")
+            .env_remove("SLIC3R_PP_OUTPUT_NAME");
+        if let Some(o) = out {
+            cmd.arg("-o").arg(o);
+        }
+        cmd.output().unwrap()
+    };
+    let mut compared = 0;
+    for (i, f) in files.iter().chain([&big]).enumerate() {
+        // The outputs take the inputs' (read-only) permissions: new names.
+        let want_path = dir.path().join(format!("want-{i}.gcode"));
+        let want = run(f, "1", Some(&want_path));
+        for threads in ["2", "5"] {
+            let got_path = dir.path().join(format!("got-{i}-{threads}.gcode"));
+            let got = run(f, threads, Some(&got_path));
+            assert_eq!(
+                got.status.code(),
+                want.status.code(),
+                "{}: {}",
+                f.display(),
+                String::from_utf8_lossy(&got.stderr)
+            );
+            assert_eq!(
+                String::from_utf8_lossy(&got.stderr),
+                String::from_utf8_lossy(&want.stderr),
+                "{} on {threads} threads",
+                f.display()
+            );
+            if want.status.success() {
+                let (g, w) = (
+                    std::fs::read(&got_path).unwrap(),
+                    std::fs::read(&want_path).unwrap(),
+                );
+                assert!(
+                    g == w,
+                    "{} on {threads} threads: output differs",
+                    f.display()
+                );
+                compared += 1;
+            }
+        }
+        if want.status.success() {
+            let copy = write(
+                dir.path(),
+                &format!("copy-{i}.gcode"),
+                &std::fs::read(f).unwrap(),
+            );
+            let got = run(&copy, "2", None);
+            assert!(got.status.success());
+            assert!(std::fs::read(&copy).unwrap() == std::fs::read(&want_path).unwrap());
+        }
+    }
+    assert!(compared >= 10, "only {compared} files regraded");
+}

@@ -256,8 +256,12 @@ fn inert(b: &[u8], index: u64, words: &mut Vec<Word>) -> bool {
 /// (run on several threads): it finds the lines that only a settled
 /// analyser's fast path would see, so that the ordered merge
 /// ([`Analyzer::feed`], [`Analyzer::skip`]) reads only the rest.
-pub(crate) fn scan(chunk: &[u8]) -> Scan {
-    let mut out = Scan::default();
+/// `pieces` is a buffer to reuse.
+pub(crate) fn scan(chunk: &[u8], pieces: Vec<Piece>) -> Scan {
+    let mut out = Scan {
+        pieces,
+        too_long: None,
+    };
     let mut words = Vec::new();
     // (start byte, lines, last extruding index)
     let mut run: Option<(usize, u64, Option<u64>)> = None;

@@ -336,10 +336,11 @@ fn analyse_parallel(
     src: &Source,
     opts: &RegradeOptions,
     par: Parallelism,
+    pools: &parallel::Pools,
 ) -> Result<(Analysis, Plan, parallel::Checkpoints), GcodeError> {
     let (rule, rel) = start_mode(opts);
     let mut an = Analyzer::new(rule, rel);
-    let checkpoints = parallel::analyse(src, par, &mut an)?;
+    let checkpoints = parallel::analyse(src, par, pools, &mut an)?;
     let a = an.finish()?;
     let p = plan(&a, opts)?;
     Ok((a, p, checkpoints))
@@ -390,9 +391,10 @@ pub fn regrade_bytes_with(
     check_start(input)?;
     if par.threads > 1 {
         let src = Source::Bytes(input);
-        let (a, p, cps) = analyse_parallel(&src, opts, par)?;
+        let pools = parallel::Pools::new();
+        let (a, p, cps) = analyse_parallel(&src, opts, par, &pools)?;
         let mut out = Vec::with_capacity(input.len() + input.len() / 64);
-        let (counts, e) = parallel::rewrite(&src, par, &p, opts.e_mode_rule, &cps, |b| {
+        let (counts, e) = parallel::rewrite(&src, par, &pools, &p, opts.e_mode_rule, &cps, |b| {
             out.extend_from_slice(b);
             Ok(())
         })?;
@@ -450,12 +452,14 @@ pub fn regrade_file_with(
     sniff(input)?;
     if par.threads > 1 {
         let src = Source::File(input);
-        let (a, p, cps) = analyse_parallel(&src, opts, par)?;
+        let pools = parallel::Pools::new();
+        let (a, p, cps) = analyse_parallel(&src, opts, par, &pools)?;
         let mut result = None;
         write_atomically(output, input, |w| {
             result = Some(parallel::rewrite(
                 &src,
                 par,
+                &pools,
                 &p,
                 opts.e_mode_rule,
                 &cps,

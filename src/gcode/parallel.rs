@@ -23,7 +23,7 @@ use std::sync::Mutex;
 
 use super::layers::{scan, Analyzer, Checkpoint, Piece};
 use super::machine::EModeRule;
-use super::regrade::{ERunning, Plan, RegradeCounts, Rewriter, Speculation};
+use super::regrade::{EEvent, ERunning, Plan, RegradeCounts, Rewriter, Speculation};
 use super::{rewrite_block, GcodeError, MAX_LINE};
 
 /// How a regrade spreads its work. The output never depends on it.
@@ -41,9 +41,10 @@ const IN_FLIGHT: usize = 2;
 
 impl Parallelism {
     /// The default chunk: large enough that the per-chunk costs (a queue
-    /// hop, a checkpoint) vanish, small enough that a few in flight are
-    /// cheap.
-    pub const CHUNK: usize = 1 << 20;
+    /// hop, a checkpoint) vanish, small enough that the buffers in flight
+    /// stay in cache and cost few page faults (measured on a 52 MB file:
+    /// 2.0 k faults at 256 kB, 5.3 k at 1 MB, 19.5 k at 4 MB).
+    pub const CHUNK: usize = 256 << 10;
 
     /// One thread per available core (`std::thread::available_parallelism`),
     /// or `VARILAYER_THREADS` when it is set to a positive number.
@@ -77,6 +78,56 @@ impl Parallelism {
         // line) and its rewritten output (a little larger).
         let per = 2 * (self.chunk_bytes + MAX_LINE) + self.chunk_bytes / 8;
         per * (self.threads * (IN_FLIGHT + 1) + 2)
+    }
+}
+
+/// Buffers handed back by the merge for the next chunks: fresh megabyte
+/// buffers cost a page fault per 4 kB, which was a fifth of the CPU time.
+struct Pool<T>(Mutex<Vec<Vec<T>>>);
+
+impl<T> Pool<T> {
+    fn new() -> Self {
+        Pool(Mutex::new(Vec::new()))
+    }
+
+    /// An empty buffer with room for `cap` items.
+    fn take(&self, cap: usize) -> Vec<T> {
+        let mut v = self
+            .0
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .pop()
+            .unwrap_or_default();
+        v.reserve(cap);
+        v
+    }
+
+    fn give(&self, mut v: Vec<T>) {
+        v.clear();
+        let mut pool = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        // More than the chunks in flight are never needed at once.
+        if pool.len() < 64 {
+            pool.push(v);
+        }
+    }
+}
+
+/// The buffers both passes reuse.
+pub(crate) struct Pools {
+    bytes: Pool<u8>,
+    outs: Pool<u8>,
+    pieces: Pool<Piece>,
+    events: Pool<EEvent>,
+}
+
+impl Pools {
+    pub fn new() -> Self {
+        Pools {
+            bytes: Pool::new(),
+            outs: Pool::new(),
+            pieces: Pool::new(),
+            events: Pool::new(),
+        }
     }
 }
 
@@ -194,8 +245,8 @@ impl FileChunks {
         })
     }
 
-    fn next(&mut self) -> Result<Option<(u64, Vec<u8>)>, GcodeError> {
-        let mut buf = Vec::with_capacity(self.chunk.max(self.carry.len()));
+    fn next(&mut self, pool: &Pool<u8>) -> Result<Option<(u64, Vec<u8>)>, GcodeError> {
+        let mut buf = pool.take(self.chunk.max(self.carry.len()));
         buf.append(&mut self.carry);
         let mut target = self.chunk;
         loop {
@@ -245,6 +296,7 @@ pub(crate) enum Source<'a> {
 fn with_chunks<'a, T>(
     src: &Source<'a>,
     chunk: usize,
+    pool: &Pool<u8>,
     f: impl FnOnce(&mut Producer<'a, '_>) -> T,
 ) -> Result<T, GcodeError> {
     let mut k = 0;
@@ -260,7 +312,7 @@ fn with_chunks<'a, T>(
         Source::File(path) => {
             let mut chunks = FileChunks::open(path, chunk)?;
             Ok(f(&mut || {
-                let item = chunks.next()?.map(|(o, c)| (k, o, Chunk::Owned(c)));
+                let item = chunks.next(pool)?.map(|(o, c)| (k, o, Chunk::Owned(c)));
                 k += 1;
                 Ok(item)
             }))
@@ -285,6 +337,12 @@ impl Chunk<'_> {
             Chunk::Owned(v) => v,
         }
     }
+
+    fn recycle(self, pool: &Pool<u8>) {
+        if let Chunk::Owned(v) = self {
+            pool.give(v);
+        }
+    }
 }
 
 /// Each chunk's byte offset and the state at its first line.
@@ -295,15 +353,17 @@ pub(crate) type Checkpoints = Vec<(u64, Checkpoint)>;
 pub(crate) fn analyse(
     src: &Source,
     par: Parallelism,
+    pools: &Pools,
     an: &mut Analyzer,
 ) -> Result<Checkpoints, GcodeError> {
     let mut checkpoints = Vec::new();
-    with_chunks(src, par.chunk_bytes, |next| {
+    let (bytes, pieces) = (&pools.bytes, &pools.pieces);
+    with_chunks(src, par.chunk_bytes, bytes, |next| {
         ordered(
             par.threads,
             next,
             |(_, off, c)| {
-                let s = scan(c.bytes());
+                let s = scan(c.bytes(), pieces.take(0));
                 (off, c, s)
             },
             |(off, c, s)| {
@@ -320,7 +380,10 @@ pub(crate) fn analyse(
                         } => an.skip(&b[start..end], lines, last_extrusion)?,
                     }
                 }
-                match s.too_long {
+                let too_long = s.too_long;
+                pieces.give(s.pieces);
+                c.recycle(bytes);
+                match too_long {
                     Some(_) => Err(GcodeError::LineTooLong {
                         line: an.lines() + 1,
                     }),
@@ -347,6 +410,7 @@ struct Rewritten<'a> {
 pub(crate) fn rewrite(
     src: &Source,
     par: Parallelism,
+    pools: &Pools,
     plan: &Plan,
     rule: EModeRule,
     checkpoints: &[(u64, Checkpoint)],
@@ -369,7 +433,8 @@ pub(crate) fn rewrite(
     };
     let mut counts = RegradeCounts::default();
     let mut running = ERunning::default();
-    with_chunks(src, par.chunk_bytes, |next| {
+    let (bytes, outs, events) = (&pools.bytes, &pools.outs, &pools.events);
+    with_chunks(src, par.chunk_bytes, bytes, |next| {
         ordered(
             par.threads,
             next,
@@ -391,8 +456,9 @@ pub(crate) fn rewrite(
                     return r;
                 }
                 let b = r.chunk.bytes();
-                let mut out = Vec::with_capacity(b.len() + b.len() / 16 + 64);
+                let mut out = outs.take(b.len() + b.len() / 16 + 64);
                 let mut rw = Rewriter::resume(plan, rule, cp, prefix_max, None);
+                rw.recycle_events(events.take(0));
                 let mut line = cp.line;
                 r.error = rewrite_block(&mut rw, b, &mut line, |bytes| {
                     out.extend_from_slice(bytes);
@@ -424,7 +490,11 @@ pub(crate) fn rewrite(
                     running.replay(&r.spec.events);
                     counts.add(&r.counts);
                 }
-                sink(&r.out)
+                sink(&r.out)?;
+                events.give(r.spec.events);
+                outs.give(r.out);
+                r.chunk.recycle(bytes);
+                Ok(())
             },
         )
     })??;

@@ -563,6 +563,13 @@ impl<'p> Rewriter<'p> {
         }
     }
 
+    /// Gives a speculating rewriter an empty buffer to record its events in.
+    pub fn recycle_events(&mut self, events: Vec<EEvent>) {
+        if let Some(sp) = &mut self.spec {
+            sp.events = events;
+        }
+    }
+
     /// The speculation's record, taken out.
     pub fn take_speculation(&mut self) -> Option<Speculation> {
         self.spec.take()
