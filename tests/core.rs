@@ -692,3 +692,64 @@ fn quiet_silences_notes_and_warnings_only() {
         assert_eq!(cells[4], o["facets"].to_string());
     }
 }
+
+/// `-o FILE` on the commands that print data writes exactly what they print,
+/// and refuses several inputs for one file.
+#[test]
+fn o_writes_what_stdout_would_show() {
+    let dir = util::tempdir();
+    let stl = dir.path().join("cone.stl");
+    std::fs::write(
+        &stl,
+        write_binary_stl(&varilayer::shapes::cone(40.0, 12.0, 48), "generated"),
+    )
+    .unwrap();
+    let project = dir.path().join("cone.3mf");
+    let o = bin()
+        .arg("apply")
+        .arg(&stl)
+        .arg("-o")
+        .arg(&project)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    for (cmd, input, format) in [
+        ("layers", &stl, "csv"),
+        ("layers", &stl, "json"),
+        ("report", &stl, "table"),
+        ("report", &stl, "json"),
+        ("show", &project, "csv"),
+        ("show", &project, "table"),
+    ] {
+        let printed = bin()
+            .args([cmd, "--format", format])
+            .arg(input)
+            .output()
+            .unwrap();
+        assert!(printed.status.success(), "{cmd} {format}");
+        let file = dir.path().join(format!("{cmd}.{format}"));
+        let o = bin()
+            .args([cmd, "--format", format])
+            .arg(input)
+            .arg("-o")
+            .arg(&file)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{cmd} {format} -o");
+        assert!(o.stdout.is_empty(), "{cmd} {format} -o prints nothing");
+        assert_eq!(
+            std::fs::read(&file).unwrap(),
+            printed.stdout,
+            "{cmd} {format}"
+        );
+    }
+    let o = bin()
+        .arg("report")
+        .args([&stl, &stl])
+        .arg("-o")
+        .arg(dir.path().join("both.txt"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(!dir.path().join("both.txt").exists());
+}

@@ -120,6 +120,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             ],
         }),
         own_json: false,
+        output: None,
     };
     batch.run(|path, all, sink| {
         let mut one = a.clone();

@@ -114,6 +114,8 @@ fn csv_cell(v: Option<&Value>) -> String {
 /// collected for a batch, so the driver can print each file whole.
 pub struct Sink {
     direct: bool,
+    /// Direct, but stdout kept in `out` for an `-o` file.
+    capture: bool,
     out: Vec<u8>,
     err: Vec<u8>,
     fields: Map<String, Value>,
@@ -133,6 +135,7 @@ impl Sink {
     fn new(direct: bool) -> Self {
         Sink {
             direct,
+            capture: false,
             out: Vec::new(),
             err: Vec::new(),
             fields: Map::new(),
@@ -141,7 +144,7 @@ impl Sink {
 
     /// Writes one line for stdout.
     pub fn out_line(&mut self, args: fmt::Arguments) {
-        if self.direct {
+        if self.direct && !self.capture {
             println!("{args}");
         } else {
             // Writing into a Vec cannot fail.
@@ -163,7 +166,7 @@ impl Sink {
 
     /// The stdout stream, for commands that write bytes or tables.
     pub fn stdout(&mut self) -> Box<dyn Write + '_> {
-        if self.direct {
+        if self.direct && !self.capture {
             Box::new(std::io::stdout().lock())
         } else {
             Box::new(&mut self.out)
@@ -174,7 +177,11 @@ impl Sink {
     /// file; in a batch its fields join the file's JSON line.
     pub fn json(&mut self, v: Value) -> std::io::Result<()> {
         if self.direct {
-            writeln!(std::io::stdout().lock(), "{v}")
+            if self.capture {
+                writeln!(self.out, "{v}")
+            } else {
+                writeln!(std::io::stdout().lock(), "{v}")
+            }
         } else {
             match v {
                 Value::Object(m) => self.fields.extend(m),
@@ -219,6 +226,9 @@ pub struct Batch<'a> {
     /// The JSON document is the command's own (`report`): a single file
     /// prints it as it is instead of as a file record.
     pub own_json: bool,
+    /// `-o FILE` of a command that prints data (`report`): what a single
+    /// file prints goes there, written whole (temporary file, then rename).
+    pub output: Option<&'a Path>,
 }
 
 /// Whether these inputs make a batch (several, or a folder) rather than one
@@ -240,7 +250,11 @@ impl Batch<'_> {
             let path = &self.inputs[0];
             if !records || self.own_json {
                 let mut sink = Sink::new(true);
+                sink.capture = self.output.is_some();
                 one(path, self.inputs, &mut sink)?;
+                if let Some(out) = self.output {
+                    super::output::write_file(out, &sink.out)?;
+                }
                 return Ok(ExitCode::SUCCESS);
             }
             let mut sink = Sink::new(false);

@@ -8,6 +8,7 @@ use anyhow::Context;
 use clap::ValueEnum;
 use varilayer::numbers::fixed;
 
+use super::output::Output;
 use super::stack_args::{load_model, stack, stored, warn_about_surface, StackArgs, Stored};
 
 /// Output format of `layers`.
@@ -31,6 +32,9 @@ pub struct Args {
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
+    /// Write the layers to this file instead of stdout.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
 }
 
 /// True when the file starts like a zip archive (a 3MF project).
@@ -69,7 +73,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     warn_about_surface(&a.model.display().to_string(), || &surface, &stack, &recipe);
     let heights = stack.heights();
     let (lo, hi) = stack.min_max_height();
-    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let mut out = Output::new(a.output.as_deref());
     match a.format {
         Format::Table => {
             writeln!(out, "{:>6} {:>10} {:>8}", "layer", "top_mm", "height")?;
@@ -106,6 +110,6 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             writeln!(out, "{v}")?;
         }
     }
-    out.flush()?;
+    out.finish()?;
     Ok(ExitCode::SUCCESS)
 }

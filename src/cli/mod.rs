@@ -15,6 +15,7 @@ mod batch;
 mod budget_args;
 mod edit;
 mod layers;
+mod output;
 mod plot;
 mod regrade;
 mod report;

@@ -91,6 +91,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             ],
         }),
         own_json: false,
+        output: None,
     };
     batch.run(|path, _, sink| {
         let mut one = a.clone();

@@ -49,6 +49,9 @@ pub struct Args {
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
+    /// Write the report to this file (one INPUT only) instead of stdout.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
 }
 
 /// Runs `report` on every input.
@@ -59,6 +62,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             a.inputs.len()
         );
     }
+    if a.inputs.len() > 1 && a.output.is_some() {
+        anyhow::bail!(
+            "-o names one output file, but {} inputs were given; drop -o to print every report",
+            a.inputs.len()
+        );
+    }
     let batch = Batch {
         inputs: &a.inputs,
         args: &a.batch,
@@ -66,6 +75,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         json: a.format == Format::Json,
         csv: None,
         own_json: true,
+        output: a.output.as_deref(),
     };
     batch.run(|path, _, sink| {
         let mut one = a.clone();

@@ -9,6 +9,8 @@ use std::process::ExitCode;
 use varilayer::numbers::{fixed, trimmed};
 use varilayer::read_project;
 
+use super::output::Output;
+
 /// Output format of `show`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
@@ -28,6 +30,9 @@ pub struct Args {
     /// Output format, as on every command that prints data.
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
+    /// Write to this file instead of stdout.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
     /// The same as `--format json` (kept for scripts written before `--format`).
     #[arg(long, hide = true)]
     pub json: bool,
@@ -86,10 +91,10 @@ fn profile_summary(p: &[(f64, f64)]) -> String {
 /// Runs `show`.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let p = read_project(&a.project)?;
-    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let mut out = Output::new(a.output.as_deref());
     if a.json || a.format == Format::Json {
         writeln!(out, "{}", json(&p))?;
-        out.flush()?;
+        out.finish()?;
         return Ok(ExitCode::SUCCESS);
     }
     if a.format == Format::Csv {
@@ -111,7 +116,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 o.recipe.is_some()
             )?;
         }
-        out.flush()?;
+        out.finish()?;
         return Ok(ExitCode::SUCCESS);
     }
     writeln!(out, "project: {}", a.project.display())?;
@@ -212,6 +217,6 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     for n in &p.notes {
         writeln!(out, "note: {n}")?;
     }
-    out.flush()?;
+    out.finish()?;
     Ok(ExitCode::SUCCESS)
 }
