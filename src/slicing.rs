@@ -22,7 +22,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::metric::{HeightLimits, Metric};
-use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
+use crate::stack::{allowed_height, LayerStack, PARALLEL_FACETS, TOUCH_EPS};
 use crate::surface::{Facet, Surface};
 
 /// The printer-side parameters of a stack.
@@ -59,12 +59,32 @@ pub fn adaptive_stack_through(
     params: &SliceParams,
     targets: &[f64],
 ) -> LayerStack {
-    let allowed: Vec<f64> = surface
-        .facets
-        .iter()
-        .map(|f| allowed_height(metric, &params.limits, f.n_z))
-        .collect();
+    let allowed = allowed_heights(&surface.facets, metric, &params.limits);
     sweep(surface.height, &surface.facets, &allowed, params, targets)
+}
+
+/// Each facet's allowed height, in facet order; on two threads for large
+/// surfaces (each value is its own, so the split changes nothing).
+fn allowed_heights(facets: &[Facet], metric: &Metric, limits: &HeightLimits) -> Vec<f64> {
+    let fill = |fs: &[Facet], out: &mut [f64]| {
+        for (a, f) in out.iter_mut().zip(fs) {
+            *a = allowed_height(metric, limits, f.n_z);
+        }
+    };
+    // Zeroed f64s come from the allocator as untouched pages, so each
+    // thread takes the page faults of its own half.
+    let mut out = vec![0.0; facets.len()];
+    if facets.len() <= PARALLEL_FACETS {
+        fill(facets, &mut out);
+        return out;
+    }
+    let half = facets.len() / 2;
+    let (lo, hi) = out.split_at_mut(half);
+    std::thread::scope(|sc| {
+        sc.spawn(|| fill(&facets[half..], hi));
+        fill(&facets[..half], lo);
+    });
+    out
 }
 
 /// A uniform stack: the first layer, then layers of `layer_height` up to the

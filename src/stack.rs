@@ -107,13 +107,42 @@ pub fn violations(
     metric: &Metric,
     limits: &HeightLimits,
 ) -> Violations {
+    let layers: Vec<(f64, f64)> = stack.layers().collect();
+    let facets = &surface.facets;
+    // Each facet's count is its own, so halves give the same sum and the
+    // same maximum (of ratios > 1, never NaN) as one pass.
+    if facets.len() <= PARALLEL_FACETS {
+        return facet_violations(facets, &layers, metric, limits);
+    }
+    let (lo, hi) = facets.split_at(facets.len() / 2);
+    let (a, b) = std::thread::scope(|sc| {
+        let h = sc.spawn(|| facet_violations(hi, &layers, metric, limits));
+        let a = facet_violations(lo, &layers, metric, limits);
+        (a, h.join().expect("bound check thread"))
+    });
+    Violations {
+        pairs: a.pairs + b.pairs,
+        worst_ratio: a.worst_ratio.max(b.worst_ratio),
+    }
+}
+
+/// Facet count above which per-facet passes over a surface use a second
+/// thread (below it, spawning costs more than it saves).
+pub(crate) const PARALLEL_FACETS: usize = 100_000;
+
+/// [`violations`] for a run of facets sorted by `z_min`.
+fn facet_violations(
+    facets: &[crate::surface::Facet],
+    layers: &[(f64, f64)],
+    metric: &Metric,
+    limits: &HeightLimits,
+) -> Violations {
     let mut v = Violations {
         pairs: 0,
         worst_ratio: 1.0,
     };
-    let layers: Vec<(f64, f64)> = stack.layers().collect();
     let mut first = 0;
-    for f in &surface.facets {
+    for f in facets {
         while first < layers.len() && f.z_min >= layers[first].1 - TOUCH_EPS {
             first += 1;
         }
@@ -195,6 +224,24 @@ mod tests {
             }
         }
         v
+    }
+
+    #[test]
+    fn two_thread_bound_check_equals_one_pass() {
+        let s = Surface::new(&crate::shapes::sphere(10.0, 200, 300));
+        assert!(s.facets.len() > PARALLEL_FACETS);
+        let limits = HeightLimits {
+            min: 0.05,
+            max: 0.3,
+        };
+        let m = Metric::Volumetric { quality: 0.3 };
+        let tops: Vec<f64> = (1..=100).map(|i| s.height * i as f64 / 100.0).collect();
+        let stack = LayerStack { tops };
+        let layers: Vec<(f64, f64)> = stack.layers().collect();
+        let one = facet_violations(&s.facets, &layers, &m, &limits);
+        assert!(one.pairs > 0, "the stack should break the bound");
+        assert_eq!(violations(&s, &stack, &m, &limits), one);
+        assert_eq!(sweep_violations(&s, &stack, &m, &limits), one);
     }
 
     #[test]

@@ -32,22 +32,82 @@ pub struct Surface {
 }
 
 impl Surface {
-    /// Analyses a mesh: one pass over the triangles (on two threads above
-    /// 100k facets), then a bucket sort by `z_min` into one array. The order
-    /// is a total order, so the result does not depend on the split.
+    /// Analyses a mesh, sorted by `z_min` (a total order, so the result does
+    /// not depend on how the work is split). Small meshes take one pass into
+    /// per-facet records and a bucket sort of those ([`Surface::from_parts`]).
+    /// Above [`PARALLEL`] facets the records are never held in mesh order:
+    /// two threads first keep only each triangle's sort key (4 bytes instead
+    /// of a 32-byte [`Facet`]), and after the counting sort two threads
+    /// analyse the triangles again straight into their sorted slots. On 10M
+    /// facets that is 320 MB less fresh memory (page faults were a quarter
+    /// of the time) for a second cross product per facet.
     pub fn new(mesh: &Mesh) -> Surface {
         let tris = &mesh.triangles;
-        let parts: Vec<Analysed> = if tris.len() > 100_000 {
-            let (a, b) = tris.split_at(tris.len() / 2);
-            std::thread::scope(|sc| {
-                let h = sc.spawn(|| analyse(a));
-                let rb = analyse(b);
-                vec![h.join().expect("analysis thread"), rb]
-            })
-        } else {
-            vec![analyse(tris)]
+        if tris.len() <= PARALLEL {
+            return Surface::from_parts(vec![analyse(tris)]);
+        }
+        let (a, b) = tris.split_at(tris.len() / 2);
+        let (mut ka, mut kb) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| sort_keys(b));
+            (sort_keys(a), h.join().expect("analysis thread"))
+        });
+        let (bottom, top) = (ka.bottom.min(kb.bottom), ka.top.max(kb.top));
+        let degenerate = ka.degenerate + kb.degenerate;
+        if !bottom.is_finite() {
+            return Surface::default();
+        }
+        let span = top - bottom;
+        let n = tris.len() - degenerate;
+        if span.is_nan() || span <= 0.0 {
+            // A flat mesh: every key is the same bucket.
+            return Surface::from_parts(vec![analyse(tris)]);
+        }
+        let bits = bucket_bits(n);
+        let scale = (u32::MAX as f64) / span;
+        // f32 rounding is monotone, so the buckets of the f32 keys are in
+        // z_min order up to neighbouring buckets, which the insertion pass
+        // of `finish_sort` puts in exact order like any other tie.
+        let digit = |k: &mut u32| {
+            if *k != DEGENERATE {
+                *k = (((f32::from_bits(*k) as f64 - bottom) * scale) as u32) >> (32 - bits);
+            }
         };
-        Surface::from_parts(parts)
+        std::thread::scope(|sc| {
+            sc.spawn(|| kb.keys.iter_mut().for_each(digit));
+            ka.keys.iter_mut().for_each(digit);
+        });
+        let perm = counting_perm(ka.keys.iter().chain(&kb.keys).copied(), bits, n, |d| {
+            d != DEGENERATE
+        });
+        drop((ka, kb));
+        let gather = |idx: &[u32], out: &mut Vec<Facet>| {
+            out.extend(idx.iter().map(|&i| {
+                let mut f = facet_of(tris[i as usize]).0;
+                f.z_min -= bottom;
+                f.z_max -= bottom;
+                f
+            }));
+        };
+        let (plo, phi) = perm.split_at(n / 2);
+        let mut facets = Vec::with_capacity(n);
+        let upper = std::thread::scope(|sc| {
+            let h = sc.spawn(|| {
+                let mut v = Vec::with_capacity(phi.len());
+                gather(phi, &mut v);
+                v
+            });
+            gather(plo, &mut facets);
+            h.join().expect("analysis thread")
+        });
+        facets.extend_from_slice(&upper);
+        drop(upper);
+        drop(perm);
+        finish_sort(&mut facets);
+        Surface {
+            facets,
+            height: span,
+            degenerate,
+        }
     }
 
     /// Joins runs of analysed facets, given in mesh order, into one sorted surface.
@@ -94,36 +154,97 @@ impl Analysed {
         }
     }
 
-    /// Adds one triangle: its z-span, `|n_z|` and area from its vertices;
-    /// the z range covers degenerate facets too (they still bound the
-    /// object). Coordinates are finite (the readers reject the rest), so
-    /// plain comparisons stand in for the NaN-aware `f64::min`/`max`.
+    /// Adds one triangle (see [`facet_of`]); the z range covers degenerate
+    /// facets too (they still bound the object).
     #[inline(always)]
-    pub(crate) fn push(&mut self, [a, b, c]: [DVec3; 3]) {
-        let lo = |x: f64, y: f64| if y < x { y } else { x };
-        let hi = |x: f64, y: f64| if y > x { y } else { x };
-        let z_min = lo(lo(a.z, b.z), c.z);
-        let z_max = hi(hi(a.z, b.z), c.z);
-        self.bottom = lo(self.bottom, z_min);
-        self.top = hi(self.top, z_max);
-        let (u, v) = (b - a, c - a);
-        let n = u.cross(v);
-        let len2 = n.length_squared();
-        let len = len2.sqrt();
-        // Relative threshold: a sliver far from the origin still has a
-        // meaningful normal as long as its cross product is not rounding noise.
-        let scale = hi(u.length_squared(), v.length_squared());
-        if len.is_nan() || len <= 1e-12 * scale || len == 0.0 {
+    pub(crate) fn push(&mut self, t: [DVec3; 3]) {
+        let (f, degenerate) = facet_of(t);
+        self.bottom = lo(self.bottom, f.z_min);
+        self.top = hi(self.top, f.z_max);
+        if degenerate {
             self.degenerate += 1;
-            return;
+        } else {
+            self.facets.push(f);
         }
-        self.facets.push(Facet {
-            z_min,
-            z_max,
-            n_z: (n.z / len).abs(),
-            area: 0.5 * len,
-        });
     }
+}
+
+/// Coordinates are finite (the readers reject the rest), so plain
+/// comparisons stand in for the NaN-aware `f64::min`/`max`.
+#[inline(always)]
+fn lo(x: f64, y: f64) -> f64 {
+    if y < x {
+        y
+    } else {
+        x
+    }
+}
+
+/// See [`lo`].
+#[inline(always)]
+fn hi(x: f64, y: f64) -> f64 {
+    if y > x {
+        y
+    } else {
+        x
+    }
+}
+
+/// One triangle's facet, in the file's z: its z-span, `|n_z|` and area from
+/// its vertices, and whether it has zero area (then its normal and area are
+/// meaningless and it is left out).
+#[inline(always)]
+fn facet_of([a, b, c]: [DVec3; 3]) -> (Facet, bool) {
+    let z_min = lo(lo(a.z, b.z), c.z);
+    let z_max = hi(hi(a.z, b.z), c.z);
+    let (u, v) = (b - a, c - a);
+    let n = u.cross(v);
+    let len2 = n.length_squared();
+    let len = len2.sqrt();
+    // Relative threshold: a sliver far from the origin still has a
+    // meaningful normal as long as its cross product is not rounding noise.
+    let scale = hi(u.length_squared(), v.length_squared());
+    let degenerate = len.is_nan() || len <= 1e-12 * scale || len == 0.0;
+    let f = Facet {
+        z_min,
+        z_max,
+        n_z: (n.z / len).abs(),
+        area: 0.5 * len,
+    };
+    (f, degenerate)
+}
+
+/// The sort key of each triangle (its `z_min` as f32 bits, [`DEGENERATE`]
+/// for a zero-area one) and the z range of a run of triangles.
+struct SortKeys {
+    keys: Vec<u32>,
+    bottom: f64,
+    top: f64,
+    degenerate: usize,
+}
+
+/// The key of a zero-area triangle (a NaN's bits: no finite z has them).
+const DEGENERATE: u32 = u32::MAX;
+
+fn sort_keys(tris: &[[DVec3; 3]]) -> SortKeys {
+    let mut out = SortKeys {
+        keys: Vec::with_capacity(tris.len()),
+        bottom: f64::INFINITY,
+        top: f64::NEG_INFINITY,
+        degenerate: 0,
+    };
+    out.keys.extend(tris.iter().map(|&t| {
+        let (f, degenerate) = facet_of(t);
+        out.bottom = lo(out.bottom, f.z_min);
+        out.top = hi(out.top, f.z_max);
+        if degenerate {
+            out.degenerate += 1;
+            DEGENERATE
+        } else {
+            (f.z_min as f32).to_bits()
+        }
+    }));
+    out
 }
 
 /// One pass over a run of triangles (see [`Analysed::push`]).
@@ -160,7 +281,7 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     // One counting pass on the key's top bits, about one bucket per facet;
     // inside a bucket (a sub-micron band of z) facets stay in mesh order and
     // the insertion pass below orders the rare distinct ones.
-    let bits = (usize::BITS - n.leading_zeros()).clamp(8, 24);
+    let bits = bucket_bits(n);
     let digit = |f: &Facet| (((f.z_min - bottom) * scale) as u32) >> (32 - bits);
     let digits: Vec<u32> = if n > PARALLEL {
         std::thread::scope(|sc| {
@@ -174,24 +295,8 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     } else {
         lists.iter().flat_map(|l| l.iter()).map(digit).collect()
     };
-    let mut count = vec![0u32; 1 << bits];
-    for &d in &digits {
-        count[d as usize] += 1;
-    }
-    let mut sum = 0;
-    for c in count.iter_mut() {
-        let here = *c;
-        *c = sum;
-        sum += here;
-    }
-    let mut perm = vec![0u32; n];
-    for (i, &d) in digits.iter().enumerate() {
-        let slot = &mut count[d as usize];
-        perm[*slot as usize] = i as u32;
-        *slot += 1;
-    }
+    let perm = counting_perm(digits.iter().copied(), bits, n, |_| true);
     drop(digits);
-    drop(count);
     // Indices run over the lists back to back.
     let mut offsets = Vec::with_capacity(lists.len());
     let mut o = 0;
@@ -230,6 +335,48 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     }
     drop(perm);
     drop(parts);
+    finish_sort(&mut out);
+    out
+}
+
+/// Bits of the bucket index: about one bucket per facet.
+fn bucket_bits(n: usize) -> u32 {
+    (usize::BITS - n.leading_zeros()).clamp(8, 24)
+}
+
+/// The stable counting sort of `n` kept items by their bucket `digits`
+/// (items that `keep` refuses take no slot): `perm[k]` is the index, among
+/// all digits, of the item at sorted position `k`.
+fn counting_perm(
+    digits: impl Iterator<Item = u32> + Clone,
+    bits: u32,
+    n: usize,
+    keep: impl Fn(u32) -> bool,
+) -> Vec<u32> {
+    let mut count = vec![0u32; 1 << bits];
+    for d in digits.clone().filter(|&d| keep(d)) {
+        count[d as usize] += 1;
+    }
+    let mut sum = 0;
+    for c in count.iter_mut() {
+        let here = *c;
+        *c = sum;
+        sum += here;
+    }
+    let mut perm = vec![0u32; n];
+    for (i, d) in digits.enumerate() {
+        if keep(d) {
+            let slot = &mut count[d as usize];
+            perm[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+    }
+    perm
+}
+
+/// Puts the facets that share a bucket with a different `z_min` in exact,
+/// stable order (an insertion pass: the buckets leave few of them).
+fn finish_sort(out: &mut [Facet]) {
     for i in 1..out.len() {
         let mut j = i;
         while j > 0 && out[j - 1].z_min > out[j].z_min {
@@ -237,7 +384,6 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
             j -= 1;
         }
     }
-    out
 }
 
 /// Facet count above which the sort uses a second thread.
