@@ -22,7 +22,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::metric::{HeightLimits, Metric};
-use crate::stack::{allowed_height, LayerStack, PARALLEL_FACETS, TOUCH_EPS};
+use crate::stack::{allowed_height, LayerStack, TOUCH_EPS};
 use crate::surface::{Facet, Surface};
 
 /// The printer-side parameters of a stack.
@@ -59,32 +59,12 @@ pub fn adaptive_stack_through(
     params: &SliceParams,
     targets: &[f64],
 ) -> LayerStack {
-    let allowed = allowed_heights(&surface.facets, metric, &params.limits);
-    sweep(surface.height, &surface.facets, &allowed, params, targets)
-}
-
-/// Each facet's allowed height, in facet order; on two threads for large
-/// surfaces (each value is its own, so the split changes nothing).
-fn allowed_heights(facets: &[Facet], metric: &Metric, limits: &HeightLimits) -> Vec<f64> {
-    let fill = |fs: &[Facet], out: &mut [f64]| {
-        for (a, f) in out.iter_mut().zip(fs) {
-            *a = allowed_height(metric, limits, f.n_z);
-        }
-    };
-    // Zeroed f64s come from the allocator as untouched pages, so each
-    // thread takes the page faults of its own half.
-    let mut out = vec![0.0; facets.len()];
-    if facets.len() <= PARALLEL_FACETS {
-        fill(facets, &mut out);
-        return out;
-    }
-    let half = facets.len() / 2;
-    let (lo, hi) = out.split_at_mut(half);
-    std::thread::scope(|sc| {
-        sc.spawn(|| fill(&facets[half..], hi));
-        fill(&facets[..half], lo);
-    });
-    out
+    // Each facet's allowed height is worked out where the sweep looks at the
+    // facet (its record is in cache then) rather than kept in an array: on
+    // 10M facets that array was 80 MB of fresh memory and a pass of its own.
+    let limits = params.limits;
+    let allowed = |f: &Facet| allowed_height(metric, &limits, f.n_z);
+    sweep(surface.height, &surface.facets, allowed, params, targets)
 }
 
 /// A uniform stack: the first layer, then layers of `layer_height` up to the
@@ -98,13 +78,17 @@ pub fn uniform_stack(object_height: f64, layer_height: f64, params: &SliceParams
         },
         first_layer: params.first_layer,
     };
-    sweep(object_height, &[], &[], &p, &[])
+    sweep(object_height, &[], |_| f64::INFINITY, &p, &[])
 }
+
+/// The allowed height of a facet (the metric's limit, clamped).
+trait Allowed: Fn(&Facet) -> f64 + Copy {}
+impl<F: Fn(&Facet) -> f64 + Copy> Allowed for F {}
 
 fn sweep(
     height: f64,
     facets: &[Facet],
-    allowed: &[f64],
+    allowed: impl Allowed,
     params: &SliceParams,
     targets: &[f64],
 ) -> LayerStack {
@@ -141,12 +125,12 @@ fn sweep(
             active.retain(|&k| facets[k].z_max > z + TOUCH_EPS);
             let mut h = h_max;
             for &k in &active {
-                h = h.min(allowed[k]);
+                h = h.min(allowed(&facets[k]));
             }
             // Pass 2: facets starting inside the candidate layer (Fig. 6).
             let mut j = next;
             while j < facets.len() && facets[j].z_min < z + h - TOUCH_EPS {
-                let c = allowed[j];
+                let c = allowed(&facets[j]);
                 if c < h {
                     h = c.max(facets[j].z_min - z);
                 }
@@ -180,14 +164,7 @@ fn sweep(
             let upto = facets.partition_point(|f| f.z_min < end);
             let run = tops.split_off(anchor);
             let last_run = end >= height;
-            match finish_at_top(
-                run.clone(),
-                end,
-                &facets[..upto],
-                &allowed[..upto],
-                params,
-                last_run,
-            ) {
+            match finish_at_top(run.clone(), end, &facets[..upto], allowed, params, last_run) {
                 Some(fitted) => tops.extend(fitted.tops),
                 None => {
                     // No run of printable layers that keeps the bound ends at
@@ -227,7 +204,7 @@ fn finish_at_top(
     mut tops: Vec<f64>,
     height: f64,
     facets: &[Facet],
-    allowed: &[f64],
+    allowed: impl Allowed,
     params: &SliceParams,
     spread: bool,
 ) -> Option<LayerStack> {
@@ -241,9 +218,8 @@ fn finish_at_top(
     let reach = tops.len().saturating_sub(2);
     let tail: Vec<(f64, f64, f64)> = facets
         .iter()
-        .zip(allowed)
-        .filter(|(f, _)| f.z_max > tops[reach] + TOUCH_EPS)
-        .map(|(f, &c)| (f.z_min, f.z_max, c))
+        .filter(|f| f.z_max > tops[reach] + TOUCH_EPS)
+        .map(|f| (f.z_min, f.z_max, allowed(f)))
         .collect();
     let ok = |a: f64, b: f64| -> bool {
         let h = b - a;
@@ -258,8 +234,7 @@ fn finish_at_top(
             } else {
                 facets
                     .iter()
-                    .zip(allowed)
-                    .map(|(f, &c)| (f.z_min, f.z_max, c))
+                    .map(|f| (f.z_min, f.z_max, allowed(f)))
                     .all(|t| fits(&t))
             }
     };
@@ -326,7 +301,7 @@ fn lattice_tail(
     tops: &[f64],
     height: f64,
     facets: &[Facet],
-    allowed: &[f64],
+    allowed: impl Allowed,
     params: &SliceParams,
 ) -> Option<Vec<f64>> {
     let HeightLimits {
@@ -349,9 +324,8 @@ fn lattice_tail(
     // Only facets reaching above the region's bottom can overlap a new layer.
     let tail: Vec<(f64, f64, f64)> = facets
         .iter()
-        .zip(allowed)
-        .filter(|(f, _)| f.z_max > lowest + TOUCH_EPS)
-        .map(|(f, &c)| (f.z_min, f.z_max, c))
+        .filter(|f| f.z_max > lowest + TOUCH_EPS)
+        .map(|f| (f.z_min, f.z_max, allowed(f)))
         .collect();
     let ok = |a: f64, b: f64| {
         let h = b - a;
@@ -589,11 +563,11 @@ mod tests {
                 area: 1.0,
             })
             .collect();
-        let allowed = vec![0.12; facets.len()];
+        let allowed = |_: &Facet| 0.12;
         let tops = vec![
             0.2, 0.5, 0.8, 1.1, 1.4, 1.7, 2.0, 2.12, 2.24, 2.36, 2.48, 2.6, 2.72, 2.84, 2.96,
         ];
-        let t = lattice_tail(&tops, 3.03, &facets, &allowed, &P).expect("a tail exists");
+        let t = lattice_tail(&tops, 3.03, &facets, allowed, &P).expect("a tail exists");
         assert_eq!(*t.last().unwrap(), 3.03);
         let st = LayerStack::from_tops(t);
         for (i, (b, top)) in st.layers().enumerate().skip(1) {

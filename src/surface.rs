@@ -426,6 +426,32 @@ mod tests {
     }
 
     #[test]
+    fn sorting_by_keys_equals_sorting_the_records() {
+        // Above the split size, lifted off the bed, in a scrambled order and
+        // with zero-area facets: the key path gives what one pass and the
+        // bucket sort of the records give.
+        let mut mesh = crate::shapes::sphere(5.0, 200, 300);
+        let n = mesh.triangles.len();
+        let mut tris: Vec<[DVec3; 3]> = (0..n).map(|i| mesh.triangles[(i * 7919) % n]).collect();
+        for (i, t) in tris.iter_mut().enumerate() {
+            for v in t.iter_mut() {
+                v.z += 3.7;
+            }
+            if i % 1000 == 0 {
+                t[2] = t[1];
+            }
+        }
+        mesh.triangles = tris;
+        assert!(mesh.len() > PARALLEL);
+        let s = Surface::new(&mesh);
+        let records = Surface::from_parts(vec![analyse(&mesh.triangles)]);
+        assert!(s.degenerate >= n / 1000);
+        assert_eq!(s.degenerate, records.degenerate);
+        assert_eq!(s.height, records.height);
+        assert_eq!(s.facets, records.facets);
+    }
+
+    #[test]
     fn two_thread_split_equals_one_pass() {
         let mesh = crate::shapes::sphere(5.0, 200, 300);
         assert!(mesh.len() > 100_000);
