@@ -35,7 +35,8 @@ impl Surface {
     /// Analyses a mesh, sorted by `z_min` (a total order, so the result does
     /// not depend on how the work is split). Small meshes take one pass into
     /// per-facet records and a bucket sort of those ([`Surface::from_parts`]).
-    /// Above [`PARALLEL`] facets the records are never held in mesh order:
+    /// Above [`PARALLEL`] facets two threads analyse the halves. Above
+    /// [`KEYS_FIRST`] facets the records are never held in mesh order:
     /// two threads first keep only each triangle's sort key (4 bytes instead
     /// of a 32-byte [`Facet`]), and after the counting sort two threads
     /// analyse the triangles again straight into their sorted slots. On 10M
@@ -46,6 +47,21 @@ impl Surface {
         if tris.len() <= PARALLEL {
             return Surface::from_parts(vec![analyse(tris)]);
         }
+        if tris.len() <= KEYS_FIRST {
+            let (a, b) = tris.split_at(tris.len() / 2);
+            let parts = std::thread::scope(|sc| {
+                let h = sc.spawn(|| analyse(b));
+                let ra = analyse(a);
+                vec![ra, h.join().expect("analysis thread")]
+            });
+            return Surface::from_parts(parts);
+        }
+        Surface::by_keys(tris)
+    }
+
+    /// [`Surface::new`] for large meshes: sort keys first, then analyse into
+    /// the sorted slots (two threads for each).
+    fn by_keys(tris: &[[DVec3; 3]]) -> Surface {
         let (a, b) = tris.split_at(tris.len() / 2);
         let (mut ka, mut kb) = std::thread::scope(|sc| {
             let h = sc.spawn(|| sort_keys(b));
@@ -386,6 +402,12 @@ fn finish_sort(out: &mut [Facet]) {
     }
 }
 
+/// Facet count above which [`Surface::new`] sorts by keys before analysing
+/// into the sorted slots. Below it the records fit in cache, and the
+/// second cross product costs more than the memory saves (3DBenchy's 225k
+/// facets in `apply`: 120 ms CPU by keys, 117 ms by records).
+const KEYS_FIRST: usize = 1_000_000;
+
 /// Facet count above which the sort uses a second thread.
 const PARALLEL: usize = 100_000;
 
@@ -427,8 +449,8 @@ mod tests {
 
     #[test]
     fn sorting_by_keys_equals_sorting_the_records() {
-        // Above the split size, lifted off the bed, in a scrambled order and
-        // with zero-area facets: the key path gives what one pass and the
+        // Lifted off the bed, in a scrambled order and with zero-area
+        // facets: the key path gives what one pass and the
         // bucket sort of the records give.
         let mut mesh = crate::shapes::sphere(5.0, 200, 300);
         let n = mesh.triangles.len();
@@ -442,8 +464,7 @@ mod tests {
             }
         }
         mesh.triangles = tris;
-        assert!(mesh.len() > PARALLEL);
-        let s = Surface::new(&mesh);
+        let s = Surface::by_keys(&mesh.triangles);
         let records = Surface::from_parts(vec![analyse(&mesh.triangles)]);
         assert!(s.degenerate >= n / 1000);
         assert_eq!(s.degenerate, records.degenerate);
