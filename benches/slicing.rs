@@ -62,6 +62,14 @@ fn sphere_10m(b: Bencher) {
     b.bench(|| stack(divan::black_box(m)));
 }
 
+/// The surface analysis and sort alone of the 10M-facet sphere (the rest of
+/// `sphere_10m` is the sweep).
+#[divan::bench(sample_count = 3, sample_size = 1)]
+fn sphere_10m_surface_only(b: Bencher) {
+    let m = &*M10;
+    b.bench(|| Surface::new(divan::black_box(m)).facets.len());
+}
+
 static GANTRY: LazyLock<Option<Vec<u8>>> = LazyLock::new(|| {
     std::fs::read(
         std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
