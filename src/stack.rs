@@ -155,7 +155,7 @@ pub(crate) const PARALLEL_FACETS: usize = 100_000;
 
 /// [`violations`] for a run of facets sorted by `z_min`.
 fn facet_violations(
-    facets: &[crate::surface::Facet],
+    facets: &[surface::Facet],
     layers: &[(f64, f64)],
     metric: &Metric,
     limits: &HeightLimits,
