@@ -232,14 +232,26 @@ impl Browser {
     /// A panic when the driver reports an error.
     pub fn cmd(&self, method: &str, path: &str, body: Option<Value>) -> Value {
         let body = body.map(|b| b.to_string()).unwrap_or_default();
-        let r = http(
-            self.port,
-            method,
-            &format!("/session/{}{path}", self.session),
-            &[("Content-Type", "application/json")],
-            body.as_bytes(),
-        )
-        .expect("chromedriver answers");
+        let send = || {
+            http(
+                self.port,
+                method,
+                &format!("/session/{}{path}", self.session),
+                &[("Content-Type", "application/json")],
+                body.as_bytes(),
+            )
+        };
+        // A loaded machine can make chromedriver drop a connection without a
+        // reply (seen on screenshots); reading the page again is harmless.
+        let mut r = send();
+        for _ in 0..3 {
+            if r.is_ok() || method != "GET" {
+                break;
+            }
+            std::thread::sleep(Duration::from_secs(1));
+            r = send();
+        }
+        let r = r.unwrap_or_else(|e| panic!("WebDriver {method} {path}: {e}"));
         let v = r.json();
         assert_eq!(r.status, 200, "WebDriver {method} {path}: {v}");
         v["value"].clone()
