@@ -8,11 +8,11 @@
 //! or, when the shared test data is absent, generated layered G-code of the
 //! same size.
 //!
-//! Measured (medians, 52.6 MB, shared 2-core machine, one run): regrade_bytes 305 ms,
-//! regrade_file 357 ms, CLI in place 370 ms; sed to /dev/null 332 ms, sed -i 439 ms.
-//! In memory varilayer beats sed; from disk it reads the file twice, which costs
-//! 5-10 % over sed's single pass to /dev/null (CPU 234 ms vs 214 ms), and it
-//! beats `sed -i` (267 ms CPU), which is what a post-processor is compared with.
+//! Measured (medians, 52.6 MB, 2-core machine at a load of 8-9, one run):
+//! regrade_file 472 ms and the CLI to a file 497 ms (one thread 583 ms) against
+//! sed to a file 758 ms; CLI in place 405 ms (one thread 615 ms) against sed -i
+//! 549 ms. Under that load the wall clock understates the second core: CPU time
+//! on both cores is 277 ms, on one 238 ms, sed's 270 ms (`perf stat -r 7`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

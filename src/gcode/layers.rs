@@ -230,6 +230,24 @@ fn positive_e(b: &[u8], e: usize) -> bool {
     num.first() != Some(&b'-') && num.iter().any(|c| matches!(c, b'1'..=b'9'))
 }
 
+/// A comment line (`;` first) that neither pass reads: no marker, no tag,
+/// no wipe and no `key = value`. A fifth of PrusaSlicer's lines are
+/// `;WIDTH:`, `;TYPE:` and the like; this decides them without the lexer.
+/// (Pass one also reads the generator comment near the top.)
+pub(crate) fn quiet_comment(b: &[u8]) -> bool {
+    if b.first() != Some(&b';') {
+        return false;
+    }
+    let text = b[1..].trim_ascii();
+    let no_setting = || memchr::memchr(b'=', text).is_none();
+    match text.first() {
+        None => true,
+        Some(b'H' | b'L' | b'Z' | b'C' | b'l') => false,
+        Some(b'W') => text != b"WIPE_START" && text != b"WIPE_END" && no_setting(),
+        Some(_) => no_setting(),
+    }
+}
+
 /// A line without a command that pass one ignores in every state: blank,
 /// free text, or a comment that is no marker, tag or `key = value`. Lines
 /// near the top (where the generator comment is looked for) never qualify;
@@ -237,6 +255,9 @@ fn positive_e(b: &[u8], e: usize) -> bool {
 fn inert(b: &[u8], index: u64, words: &mut Vec<Word>) -> bool {
     if index < 40 {
         return false;
+    }
+    if quiet_comment(b) {
+        return true;
     }
     let lexed = lex_with(b, words, false);
     if lexed.code.is_some() {
@@ -371,7 +392,7 @@ impl Analyzer {
 
     /// Feeds one line (without its ending).
     pub fn feed(&mut self, b: &[u8]) -> Result<(), GcodeError> {
-        if self.settled && self.fast_line(b) {
+        if (self.settled && self.fast_line(b)) || (self.line >= 40 && quiet_comment(b)) {
             self.line += 1;
             return Ok(());
         }

@@ -431,8 +431,8 @@ fn sniff(path: &Path) -> Result<(), GcodeError> {
 /// place): the result goes to a temporary file in the output's directory
 /// that is renamed over it only after everything succeeded, so the original
 /// is intact on any failure. Runs on every core
-/// ([`Parallelism::available`]); memory is the plan (O(layers)) plus
-/// [`Parallelism::buffer_bound`].
+/// ([`Parallelism::available`]); memory is the plan (O(layers)) plus a
+/// bounded number of chunks in flight (six of 256 kB on two cores).
 pub fn regrade_file(
     input: &Path,
     output: &Path,

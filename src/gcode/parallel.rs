@@ -35,8 +35,12 @@ pub struct Parallelism {
     pub chunk_bytes: usize,
 }
 
-/// Chunks in flight per worker: enough to keep the workers busy while the
-/// merge catches up, few enough to keep memory flat.
+/// Results queued per worker: enough to keep the workers busy while the
+/// merge catches up, few enough to keep memory flat. At most
+/// `IN_FLIGHT × threads + 2` chunks are alive at once (queued, plus the one
+/// the merge holds and the one the reader holds), each with its input (a
+/// chunk and at most one line more) and its output (a few per cent larger:
+/// rewritten numbers are longer).
 const IN_FLIGHT: usize = 2;
 
 impl Parallelism {
@@ -68,16 +72,6 @@ impl Parallelism {
             threads: 1,
             chunk_bytes: Self::CHUNK,
         }
-    }
-
-    /// Bytes held by chunks in flight (inputs and outputs), at most: the
-    /// bound on memory beyond the O(layers) plan.
-    #[allow(dead_code)]
-    pub fn buffer_bound(&self) -> usize {
-        // Each in-flight chunk may hold its input (up to a chunk plus one
-        // line) and its rewritten output (a little larger).
-        let per = 2 * (self.chunk_bytes + MAX_LINE) + self.chunk_bytes / 8;
-        per * (self.threads * (IN_FLIGHT + 1) + 2)
     }
 }
 
@@ -133,7 +127,7 @@ impl Pools {
 
 /// Runs `work` on the items `next` produces, on `threads` threads, and hands
 /// the results to `take` in the items' order. At most a fixed number of
-/// items are in flight (see [`Parallelism::buffer_bound`]). The first error
+/// items are in flight (see [`IN_FLIGHT`]). The first error
 /// of `take`, else of `next`, is returned; `take`'s come first because it
 /// sees earlier items.
 fn ordered<T, R, E>(

@@ -597,6 +597,11 @@ impl<'p> Rewriter<'p> {
         self.line += 1;
         self.edits.clear();
         self.arena.clear();
+        if super::layers::quiet_comment(b) {
+            // What the lexer's path would do with it: nothing but this.
+            self.fast = self.machine.e_relative() && !self.machine.relative_xyz();
+            return None;
+        }
         if self.fast {
             if let Some((e, xy)) = plain_g1(b) {
                 return self.fast_line(b, e, xy, region, in_print);
