@@ -2,8 +2,13 @@
 //!
 //! Input: the shared 641 kB PrusaSlicer G-code put into the shared .bgcode's
 //! container (heatshrink 12/4 + MeatPack with comments, as PrusaSlicer writes).
+//! The `regrade_cli_*` benches put the Benchy G-code concatenated 26× (52.6 MB
+//! of text) into the same container and regrade it with the release binary on
+//! every core and on one thread (`VARILAYER_THREADS=1`): the text regrade runs
+//! in parallel, decoding and encoding the blocks do not.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::sync::OnceLock;
 
 use varilayer::{read_bgcode, BgCode};
@@ -77,6 +82,67 @@ fn with_gcode_unchanged() -> Option<usize> {
     )
 }
 
+/// The 52.6 MB text in a .bgcode in a temp dir, and the release binary.
+static BIG: OnceLock<Option<(PathBuf, PathBuf)>> = OnceLock::new();
+
+fn big() -> &'static Option<(PathBuf, PathBuf)> {
+    BIG.get_or_init(|| {
+        let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/varilayer");
+        let exe = std::env::var_os("CARGO_TARGET_DIR")
+            .map_or(exe, |d| PathBuf::from(d).join("release/varilayer"));
+        if !exe.is_file() {
+            eprintln!(
+                "skipping: {} not built (cargo build --release)",
+                exe.display()
+            );
+            return None;
+        }
+        let shell = read_bgcode(&testdata("gcode/libbgcode_mini_cube_ps2.8.1.bgcode")?).ok()?;
+        let one = testdata("gcode/gcodepreview_benchy_prusaslicer261.gcode")?;
+        let bytes = shell.with_gcode(&one.repeat(26)).ok()?.to_bytes();
+        let dir = std::env::temp_dir().join(format!("varilayer-bgbench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok()?;
+        let p = dir.join("big.bgcode");
+        std::fs::write(&p, &bytes).ok()?;
+        eprintln!(
+            "bgcode regrade input: {} ({} bytes)",
+            p.display(),
+            bytes.len()
+        );
+        Some((p, exe))
+    })
+}
+
+fn regrade_big(threads: Option<&str>) {
+    let Some((p, exe)) = big() else { return };
+    let mut cmd = Command::new(exe);
+    cmd.args(["regrade", "--z-step", "0.04", "-q"])
+        .arg(p)
+        .arg("-o")
+        .arg(p.with_file_name("out.bgcode"));
+    if let Some(t) = threads {
+        cmd.env("VARILAYER_THREADS", t);
+    }
+    assert!(cmd.status().unwrap().success());
+}
+
+/// The CLI on a 52.6 MB-of-text .bgcode, every core.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_cli_52mb_text() {
+    regrade_big(None);
+}
+
+/// The same on one thread (the sequential passes).
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn regrade_cli_52mb_text_one_thread() {
+    regrade_big(Some("1"));
+}
+
 fn main() {
     divan::main();
+    if let Some(Some((p, _))) = BIG.get() {
+        if let Some(dir) = p.parent() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
 }

@@ -530,7 +530,8 @@ pub fn gcode_layers(input: &[u8]) -> Result<Vec<GcodeLayer>, GcodeError> {
 mod tests {
     use super::*;
 
-    fn opts(step: f64) -> RegradeOptions {
+    /// Options with only the Z step set.
+    pub(super) fn opts(step: f64) -> RegradeOptions {
         RegradeOptions {
             z_step: step,
             ..RegradeOptions::default()

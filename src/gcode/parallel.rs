@@ -497,15 +497,9 @@ pub(crate) fn rewrite(
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::opts;
     use super::super::{regrade_bytes_with, regrade_file_with, RegradeOptions};
     use super::Parallelism;
-
-    fn opts(step: f64) -> RegradeOptions {
-        RegradeOptions {
-            z_step: step,
-            ..RegradeOptions::default()
-        }
-    }
 
     /// A small linear congruential generator: varied but reproducible input.
     struct Lcg(u64);
