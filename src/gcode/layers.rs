@@ -259,6 +259,13 @@ fn inert(b: &[u8], index: u64, words: &mut Vec<Word>) -> bool {
     if quiet_comment(b) {
         return true;
     }
+    // A command (or a line number) is never inert: no need to lex its words.
+    if b.trim_ascii_start()
+        .first()
+        .is_some_and(|c| matches!(c.to_ascii_uppercase(), b'G' | b'M' | b'T' | b'N'))
+    {
+        return false;
+    }
     let lexed = lex_with(b, words, false);
     if lexed.code.is_some() {
         return false;

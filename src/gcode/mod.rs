@@ -237,7 +237,7 @@ fn each_line(
 
 /// Pass two over a block of whole lines: unchanged lines are handed to
 /// `sink` in runs, as slices of the input, so most bytes are copied once.
-/// A speculating rewriter stops where it turns dirty.
+
 fn rewrite_block(
     rw: &mut Rewriter,
     block: &[u8],
@@ -258,8 +258,6 @@ fn rewrite_block(
             sink(new)?;
             // The line ending goes out with the next run.
             run = start + c.len();
-        } else if rw.dirty() {
-            return Ok(());
         }
         start = end;
     }

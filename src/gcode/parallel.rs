@@ -22,8 +22,9 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::Mutex;
 
 use super::layers::{scan, Analyzer, Checkpoint, Piece};
+use super::lexer::split_ending;
 use super::machine::EModeRule;
-use super::regrade::{EEvent, ERunning, Plan, RegradeCounts, Rewriter, Speculation};
+use super::regrade::{EEvent, ERunning, Phase, Plan, RegradeCounts, Rewriter, Speculation};
 use super::{rewrite_block, GcodeError, MAX_LINE};
 
 /// How a regrade spreads its work. The output never depends on it.
@@ -395,8 +396,85 @@ struct Rewritten<'a> {
     chunk: Chunk<'a>,
     out: Vec<u8>,
     spec: Speculation,
+    splice: Option<Splice>,
     counts: RegradeCounts,
     error: Option<GcodeError>,
+}
+
+/// A chunk's blind stretch: bytes `from..to` of the chunk, redone by the
+/// merge, go at `out_at` of the worker's output.
+#[derive(Clone, Copy, Debug)]
+struct Splice {
+    from: usize,
+    to: usize,
+    out_at: usize,
+}
+
+/// Whether `rest` may hold a `G92` (the only way a blind stretch ends): some
+/// `92` right after `G`/`g` and any leading zeros. (Absolute-E files from
+/// Cura or Slic3r reset E only near the start and the end.)
+fn may_reset(rest: &[u8]) -> bool {
+    memchr::memmem::find_iter(rest, b"92").any(|p| {
+        let before = rest[..p].iter().rev().find(|&&c| c != b'0');
+        matches!(before, Some(b'G' | b'g'))
+    })
+}
+
+/// Pass two over a chunk by a speculating rewriter: as [`rewrite_block`],
+/// but the lines of a blind stretch are left out of `out` and located; it
+/// stops early when the rewriter gives up ([`Phase::Dirty`]).
+fn speculate(
+    rw: &mut Rewriter,
+    block: &[u8],
+    mut line: u64,
+    out: &mut Vec<u8>,
+) -> Result<Option<Splice>, GcodeError> {
+    let mut splice = None;
+    let mut run = 0;
+    let mut start = 0;
+    while start < block.len() {
+        let end = memchr::memchr(b'\n', &block[start..]).map_or(block.len(), |i| start + i + 1);
+        line += 1;
+        if end - start > MAX_LINE {
+            return Err(GcodeError::LineTooLong { line });
+        }
+        let (c, _) = split_ending(&block[start..end]);
+        let before = rw.phase();
+        if let Some(new) = rw.feed(c) {
+            out.extend_from_slice(&block[run..start]);
+            out.extend_from_slice(new);
+            // The line ending goes out with the next run.
+            run = start + c.len();
+        }
+        match (before, rw.phase()) {
+            (_, Phase::Dirty) => return Ok(None),
+            (Phase::Open, Phase::Blind) => {
+                out.extend_from_slice(&block[run..start]);
+                splice = Some(Splice {
+                    from: start,
+                    to: block.len(),
+                    out_at: out.len(),
+                });
+                if !may_reset(&block[end..]) {
+                    // The stretch runs to the chunk's end: the merge redoes it
+                    // all, so reading on would be wasted.
+                    return Ok(splice);
+                }
+            }
+            (Phase::Blind, Phase::Resumed) => {
+                if let Some(s) = &mut splice {
+                    s.to = end;
+                }
+                run = end;
+            }
+            _ => {}
+        }
+        start = end;
+    }
+    if rw.phase() != Phase::Blind {
+        out.extend_from_slice(&block[run..]);
+    }
+    Ok(splice)
 }
 
 /// Pass two on `threads` threads: hands the rewritten bytes to `sink` in
@@ -438,6 +516,7 @@ pub(crate) fn rewrite(
                     chunk,
                     out: Vec::new(),
                     spec: Speculation::default(),
+                    splice: None,
                     counts: RegradeCounts::default(),
                     error: None,
                 };
@@ -453,12 +532,10 @@ pub(crate) fn rewrite(
                 let mut out = outs.take(b.len() + b.len() / 16 + 64);
                 let mut rw = Rewriter::resume(plan, rule, cp, prefix_max, None);
                 rw.recycle_events(events.take(0));
-                let mut line = cp.line;
-                r.error = rewrite_block(&mut rw, b, &mut line, |bytes| {
-                    out.extend_from_slice(bytes);
-                    Ok(())
-                })
-                .err();
+                match speculate(&mut rw, b, cp.line, &mut out) {
+                    Ok(splice) => r.splice = splice,
+                    Err(e) => r.error = Some(e),
+                }
                 r.counts = RegradeCounts::of(&rw.summary);
                 r.spec = rw.take_speculation().unwrap_or_default();
                 r.out = out;
@@ -480,6 +557,27 @@ pub(crate) fn rewrite(
                     counts.add(&RegradeCounts::of(&rw.summary));
                 } else if let Some(e) = r.error {
                     return Err(e);
+                } else if let (Some(sp), Some(blind)) = (r.splice, &r.spec.blind) {
+                    // The lines before the stretch, the stretch redone with the
+                    // exact E state, then the lines after it.
+                    running.replay(&r.spec.events[..blind.events]);
+                    counts.add(&blind.counts);
+                    sink(&r.out[..sp.out_at])?;
+                    let mut rw = Rewriter::from_snapshot(plan, &blind.state, running);
+                    let mut line = blind.state.line;
+                    rewrite_block(
+                        &mut rw,
+                        &r.chunk.bytes()[sp.from..sp.to],
+                        &mut line,
+                        &mut sink,
+                    )?;
+                    running = rw.running();
+                    counts.add(&RegradeCounts::of(&rw.summary));
+                    if let Some(at_end) = blind.end {
+                        running.replay(&r.spec.events[blind.events..]);
+                        counts.add(&r.counts.since(&at_end));
+                    }
+                    r.out.drain(..sp.out_at);
                 } else {
                     running.replay(&r.spec.events);
                     counts.add(&r.counts);
@@ -605,6 +703,7 @@ mod tests {
                     15 => format!("G1 X{x:.3} Y{y:.3} E{d:.5} ; comment {i}"),
                     16 => String::new(),
                     17 => format!("G1 X{x:.2} Y{y:.2} E0"),
+                    18 if r.below(4) == 0 => format!("G1 X{x:.3} Y{y:.3} E{d:.5} E{:.5}", d * 2.0),
                     _ => {
                         let w = word(&mut e, d);
                         format!("G1 X{x:.3} Y{y:.3} {w}")

@@ -395,6 +395,16 @@ impl RegradeCounts {
         self.lines_changed += o.lines_changed;
     }
 
+    /// The counts added since `earlier`.
+    pub fn since(&self, earlier: &Self) -> Self {
+        RegradeCounts {
+            moves_scaled: self.moves_scaled - earlier.moves_scaled,
+            moves_kept: self.moves_kept - earlier.moves_kept,
+            firmware_retractions: self.firmware_retractions - earlier.firmware_retractions,
+            lines_changed: self.lines_changed - earlier.lines_changed,
+        }
+    }
+
     /// Writes the counts into `s`.
     pub fn write_to(&self, s: &mut RegradeSummary) {
         s.moves_scaled = self.moves_scaled;
@@ -410,10 +420,53 @@ impl RegradeCounts {
 pub(crate) struct Speculation {
     /// The E position is known (from the start of the file or a `G92 E`).
     known: bool,
-    /// Output needed the unknown E position (absolute E before any `G92 E`):
-    /// the chunk must be redone once the position is known.
+    /// The chunk must be redone whole (a second [`Blind`] stretch).
     pub dirty: bool,
     pub events: Vec<EEvent>,
+    /// The stretch whose output needs the E position, if any.
+    pub blind: Option<Blind>,
+}
+
+/// Lines a speculating rewriter cannot write: from the first move whose
+/// output needs the unknown E position (absolute E before any `G92 E`, or
+/// two E words, which one event cannot replay) to the next `G92 E`. The
+/// rewriter goes on through them to keep its modal state, and the merge
+/// redoes them once the position is known.
+#[derive(Clone, Debug)]
+pub(crate) struct Blind {
+    /// The rewriter at the start of the first such line.
+    pub state: Snapshot,
+    /// Events and counts recorded before it.
+    pub events: usize,
+    pub counts: RegradeCounts,
+    /// The counts when the `G92 E` that ends the stretch was read (the
+    /// events from `events` on start with that reset).
+    pub end: Option<RegradeCounts>,
+}
+
+/// Where a speculating rewriter stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Phase {
+    /// Writing lines.
+    Open,
+    /// Inside a [`Blind`] stretch.
+    Blind,
+    /// Writing again after it.
+    Resumed,
+    /// Given up: the chunk is redone whole.
+    Dirty,
+}
+
+/// A rewriter's state at the start of a line, apart from the E position.
+#[derive(Clone, Debug)]
+pub(crate) struct Snapshot {
+    machine: Machine,
+    fast: bool,
+    pub line: u64,
+    next_region: usize,
+    region: Option<usize>,
+    path_height: Option<f64>,
+    in_wipe: bool,
 }
 
 /// One E word of a move as the rewriter sees it.
@@ -517,20 +570,8 @@ impl<'p> Rewriter<'p> {
         let path_height = cp
             .last_height
             .and_then(|(line, h)| region_since.is_none_or(|since| line >= since).then_some(h));
-        let mut pos = cp.pos;
-        pos[3] = e.map_or(0.0, |e| e.pos);
-        let summary = RegradeSummary {
-            e_before: e.map_or(0.0, |e| e.e_before),
-            e_after: e.map_or(0.0, |e| e.e_after),
-            ..RegradeSummary::default()
-        };
-        Rewriter {
-            plan,
-            machine: Machine::resume(rule, cp.g91, cp.m83, pos),
-            words: Vec::new(),
-            edits: Vec::new(),
-            arena: Vec::new(),
-            line_out: Vec::new(),
+        let snap = Snapshot {
+            machine: Machine::resume(rule, cp.g91, cp.m83, cp.pos),
             // Every line so far went through the lexer at least once (the
             // first always does), and modes change only there.
             fast: cp.line > 0 && cp.m83 && !cp.g91,
@@ -539,18 +580,53 @@ impl<'p> Rewriter<'p> {
             region: next_region.checked_sub(1),
             path_height,
             in_wipe: cp.in_wipe,
-            new_e: e.map_or(0.0, |e| e.new_e),
-            summary,
-            spec: e.is_none().then(|| Speculation {
-                known: cp.line == 0,
-                ..Speculation::default()
-            }),
+        };
+        let mut rw = Rewriter::from_snapshot(plan, &snap, e.unwrap_or_default());
+        rw.spec = e.is_none().then(|| Speculation {
+            known: cp.line == 0,
+            ..Speculation::default()
+        });
+        rw
+    }
+
+    /// An exact rewriter from `snap` with the running E state `e`; its
+    /// summary counts only what it is fed.
+    pub fn from_snapshot(plan: &'p Plan, snap: &Snapshot, e: ERunning) -> Self {
+        let mut machine = snap.machine.clone();
+        machine.pos[3] = e.pos;
+        Rewriter {
+            plan,
+            machine,
+            words: Vec::new(),
+            edits: Vec::new(),
+            arena: Vec::new(),
+            line_out: Vec::new(),
+            fast: snap.fast,
+            line: snap.line,
+            next_region: snap.next_region,
+            region: snap.region,
+            path_height: snap.path_height,
+            in_wipe: snap.in_wipe,
+            new_e: e.new_e,
+            summary: RegradeSummary {
+                e_before: e.e_before,
+                e_after: e.e_after,
+                ..RegradeSummary::default()
+            },
+            spec: None,
         }
     }
 
-    /// Whether this speculating rewriter hit output that needs the E position.
-    pub fn dirty(&self) -> bool {
-        self.spec.as_ref().is_some_and(|s| s.dirty)
+    /// Where a speculating rewriter stands (`Open` for an exact one).
+    pub fn phase(&self) -> Phase {
+        match &self.spec {
+            Some(sp) if sp.dirty => Phase::Dirty,
+            Some(Speculation { blind: Some(b), .. }) => match b.end {
+                None => Phase::Blind,
+                Some(_) => Phase::Resumed,
+            },
+            _ => Phase::Open,
+        }
     }
 
     /// The running E state after the lines fed (exact unless speculating).
@@ -577,8 +653,13 @@ impl<'p> Rewriter<'p> {
 
     /// Rewrites one line (content without its ending): `None` when the line
     /// stays as it is (the caller copies runs of such lines in one go), else
-    /// the new content.
+    /// the new content. Inside a [`Blind`] stretch nothing is written.
     pub fn feed(&mut self, b: &[u8]) -> Option<&[u8]> {
+        let changed = self.feed_line(b).is_some();
+        (changed && self.phase() != Phase::Blind).then_some(&self.line_out[..])
+    }
+
+    fn feed_line(&mut self, b: &[u8]) -> Option<&[u8]> {
         let plan = self.plan;
         while plan
             .regions
@@ -611,6 +692,9 @@ impl<'p> Rewriter<'p> {
         if lexed.code.is_none() && lexed.comment.is_some() {
             self.comment(b, &lexed, region);
         }
+        if self.spec.is_some() {
+            self.watch_e(&lexed);
+        }
         let e_before = self.machine.pos[3];
         let step = self.machine.step(&lexed, &self.words);
         self.fast = self.machine.e_relative() && !self.machine.relative_xyz();
@@ -623,17 +707,11 @@ impl<'p> Rewriter<'p> {
         if let Some(sp) = &mut self.spec {
             if step.e_reset {
                 sp.known = true;
+                if let Some(b) = sp.blind.as_mut().filter(|b| b.end.is_none()) {
+                    sp.events.truncate(b.events);
+                    b.end = Some(RegradeCounts::of(&self.summary));
+                }
                 sp.events.push(EEvent::Reset(self.machine.pos[3]));
-            }
-            // Absolute E reads the position; two E words on one move change
-            // it twice, which one event cannot replay.
-            if step.e_word.is_some()
-                && step.is_move
-                && ((!step.e_relative && !sp.known)
-                    || self.words.iter().filter(|w| w.letter == b'E').count() > 1)
-            {
-                sp.dirty = true;
-                return None;
             }
         }
         if step.is_move {
@@ -663,6 +741,44 @@ impl<'p> Rewriter<'p> {
             }
         }
         self.emit(b, &lexed)
+    }
+
+    /// Before a speculating rewriter steps a line (after the region loop, so
+    /// the snapshot redoes the line exactly): starts a [`Blind`] stretch at a
+    /// move whose output needs the unknown E position.
+    fn watch_e(&mut self, lexed: &super::lexer::Lexed) {
+        let Some(sp) = &mut self.spec else { return };
+        if sp.dirty || sp.blind.as_ref().is_some_and(|b| b.end.is_none()) {
+            return;
+        }
+        let motion = lexed
+            .code
+            .is_some_and(|c| c.letter == b'G' && !c.sub && c.number <= 3);
+        if !motion {
+            return;
+        }
+        let e_words = self.words.iter().filter(|w| w.letter == b'E').count();
+        if !((e_words > 0 && !sp.known && !self.machine.e_relative()) || e_words > 1) {
+            return;
+        }
+        if sp.blind.is_some() {
+            sp.dirty = true;
+            return;
+        }
+        sp.blind = Some(Blind {
+            state: Snapshot {
+                machine: self.machine.clone(),
+                fast: self.fast,
+                line: self.line - 1,
+                next_region: self.next_region,
+                region: self.region,
+                path_height: self.path_height,
+                in_wipe: self.in_wipe,
+            },
+            events: sp.events.len(),
+            counts: RegradeCounts::of(&self.summary),
+            end: None,
+        });
     }
 
     /// The bulk of a print: `G1` with X/Y/E/F only (no Z, comment, checksum
