@@ -237,7 +237,6 @@ fn each_line(
 
 /// Pass two over a block of whole lines: unchanged lines are handed to
 /// `sink` in runs, as slices of the input, so most bytes are copied once.
-
 fn rewrite_block(
     rw: &mut Rewriter,
     block: &[u8],

@@ -758,7 +758,8 @@ impl<'p> Rewriter<'p> {
             return;
         }
         let e_words = self.words.iter().filter(|w| w.letter == b'E').count();
-        if !((e_words > 0 && !sp.known && !self.machine.e_relative()) || e_words > 1) {
+        let reads_position = e_words > 0 && !sp.known && !self.machine.e_relative();
+        if !reads_position && e_words < 2 {
             return;
         }
         if sp.blind.is_some() {
