@@ -8,10 +8,10 @@
 //! or, when the shared test data is absent, generated layered G-code of the
 //! same size.
 //!
-//! Measured (medians, 52.6 MB, 2-core machine at a load of 8-9, one run):
-//! regrade_file 472 ms and the CLI to a file 497 ms (one thread 583 ms) against
-//! sed to a file 758 ms; CLI in place 405 ms (one thread 615 ms) against sed -i
-//! 549 ms. Under that load the wall clock understates the second core: CPU time
+//! Measured (medians, 52.6 MB, 2-core machine at a load of 6, one run):
+//! regrade_file 290 ms and the CLI to a file 324 ms (one thread 352 ms) against
+//! sed to a file 414 ms; CLI in place 350 ms (one thread 371 ms) against sed -i
+//! 584 ms. Under that load the wall clock understates the second core: CPU time
 //! on both cores is 277 ms, on one 238 ms, sed's 270 ms (`perf stat -r 7`).
 
 use std::path::{Path, PathBuf};
