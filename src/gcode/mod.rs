@@ -249,7 +249,6 @@ fn each_line(
 
 /// Pass two over a block of whole lines: unchanged lines are handed to
 /// `sink` in runs, as slices of the input, so most bytes are copied once.
-/// A speculating rewriter stops where it turns dirty.
 fn rewrite_block(
     rw: &mut Rewriter,
     block: &[u8],
@@ -270,8 +269,6 @@ fn rewrite_block(
             sink(new)?;
             // The line ending goes out with the next run.
             run = start + c.len();
-        } else if rw.dirty() {
-            return Ok(());
         }
         start = end;
     }
@@ -443,8 +440,8 @@ fn sniff(path: &Path) -> Result<(), GcodeError> {
 /// place): the result goes to a temporary file in the output's directory
 /// that is renamed over it only after everything succeeded, so the original
 /// is intact on any failure. Runs on every core
-/// ([`Parallelism::available`]); memory is the plan (O(layers)) plus
-/// [`Parallelism::buffer_bound`].
+/// ([`Parallelism::available`]); memory is the plan (O(layers)) plus a
+/// bounded number of chunks in flight (six of 256 kB on two cores).
 pub fn regrade_file(
     input: &Path,
     output: &Path,
@@ -542,7 +539,8 @@ pub fn gcode_layers(input: &[u8]) -> Result<Vec<GcodeLayer>, GcodeError> {
 mod tests {
     use super::*;
 
-    fn opts(step: f64) -> RegradeOptions {
+    /// Options with only the Z step set.
+    pub(super) fn opts(step: f64) -> RegradeOptions {
         RegradeOptions {
             z_step: step,
             ..RegradeOptions::default()
