@@ -118,7 +118,11 @@ pub fn read_reply(stream: &mut TcpStream) -> std::io::Result<Reply> {
         if let Some(r) = Reply::complete(&raw) {
             return Ok(r);
         }
-        let n = stream.read(&mut chunk)?;
+        // A signal for another test's child process may interrupt the read.
+        let n = match stream.read(&mut chunk) {
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            r => r?,
+        };
         if n == 0 {
             return Reply::parse(&raw);
         }
