@@ -38,8 +38,11 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+mod motion;
+mod shells;
+
 use crate::mesh::Mesh;
-use crate::section::sections_at;
+use crate::section::{section_contours, sections_at, Contour};
 use crate::stack::LayerStack;
 use crate::threemf::Settings;
 
@@ -48,6 +51,7 @@ pub const PROFILE_STEP: f64 = 0.02;
 
 /// The print settings the time model uses. Speeds in mm/s, lengths in mm.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct PrintModel {
     /// Number of perimeters (`perimeters`, Orca `wall_loops`).
     pub perimeters: f64,
@@ -63,8 +67,8 @@ pub struct PrintModel {
     pub solid_infill_speed: f64,
     /// Top solid infill (`top_solid_infill_speed`, Orca `top_surface_speed`).
     pub top_solid_infill_speed: f64,
-    /// Travel (`travel_speed`).
-    pub travel_speed: f64,
+    /// Bridges over air (`bridge_speed`, Orca `bridge_speed`).
+    pub bridge_speed: f64,
     /// First-layer speed (`first_layer_speed`, Orca `initial_layer_speed`).
     pub first_layer_speed: f64,
     /// Sparse infill density, 0..1 (`fill_density`, Orca `sparse_infill_density`).
@@ -88,6 +92,13 @@ pub struct PrintModel {
     pub acceleration: f64,
     /// Speed at a sharp corner, mm/s (`machine_max_jerk_x`): moves start and end there.
     pub jerk: f64,
+    /// The extruder's jerk, mm/s (`machine_max_jerk_e`): a move whose
+    /// filament runs faster starts and stops at this speed (PrusaSlicer's
+    /// planner takes the smallest jerk an axis exceeds as the move's safe
+    /// speed, whatever the axis).
+    pub jerk_e: f64,
+    /// Filament diameter, mm (`filament_diameter`).
+    pub filament_diameter: f64,
     /// Length of the anchor joining each sparse infill line to the perimeter, mm
     /// (`infill_anchor`, capped by `infill_anchor_max`).
     pub infill_anchor: f64,
@@ -97,12 +108,25 @@ pub struct PrintModel {
     /// An infill region smaller than this is solid, mm² (`solid_infill_below_area`,
     /// Orca `minimum_sparse_infill_area`).
     pub solid_infill_below_area: f64,
-    /// Seconds per loop of the section for the travel to it and a retraction
-    /// (`2·retract_length/retract_speed + 10 mm/travel_speed`).
+    /// Seconds per retracting travel (to each loop, and about every
+    /// [`SPARSE_PER_TRAVEL`] mm of sparse infill): the retraction and its
+    /// undo, `2·retract_length/retract_speed`, and a [`TRAVEL_LENGTH`] mm
+    /// travel that never reaches full speed, `2·√(d/travel acceleration)`.
     pub loop_overhead: f64,
-    /// Seconds per layer for layer change, retractions and travel.
-    pub layer_overhead: f64,
 }
+
+/// Seconds per layer for the layer change (the Z move and the travel to the
+/// layer's start, past what the loops' travels count).
+pub const LAYER_CHANGE: f64 = 0.1;
+
+/// A typical retracting travel, mm (between islands, holes and infill
+/// groups of the shared meshes' PrusaSlicer G-code).
+pub const TRAVEL_LENGTH: f64 = 15.0;
+
+/// Sparse infill path per retracting travel, mm: PrusaSlicer's stars
+/// pattern breaks into groups that it reaches by travel (measured on the
+/// shared meshes' G-code: about one retraction per 100 mm of sparse infill).
+pub const SPARSE_PER_TRAVEL: f64 = 100.0;
 
 /// PrusaSlicer's small-perimeter length: a loop of radius 6.5 mm, mm.
 pub const SMALL_PERIMETER: f64 = 2.0 * std::f64::consts::PI * 6.5;
@@ -120,7 +144,7 @@ impl Default for PrintModel {
             infill_speed: 80.0,
             solid_infill_speed: 20.0,
             top_solid_infill_speed: 15.0,
-            travel_speed: 130.0,
+            bridge_speed: 60.0,
             first_layer_speed: 30.0,
             infill_density: 0.2,
             top_solid_layers: 3.0,
@@ -132,11 +156,14 @@ impl Default for PrintModel {
             min_print_speed: 10.0,
             acceleration: 1500.0,
             jerk: 10.0,
+            jerk_e: 2.5,
+            filament_diameter: 1.75,
             infill_anchor: 2.7,
             small_perimeter_speed: 15.0,
             solid_infill_below_area: 70.0,
-            loop_overhead: 2.0 * 0.8 / 40.0 + 10.0 / 130.0,
-            layer_overhead: 0.5,
+            // 2·0.8 mm / 40 mm/s + 2·√(15 mm / 1500 mm/s²) = 0.24 s, rounded
+            // to a value JSON stores exactly (recipes keep the model).
+            loop_overhead: 0.25,
         }
     }
 }
@@ -321,6 +348,14 @@ impl PrintModel {
                 None
             })
             .unwrap_or(d.acceleration);
+        // The travel's acceleration only sets the time per retracting travel.
+        let travel_acceleration = if limits_used {
+            num(&["machine_max_acceleration_travel"]).filter(|&a| a > 0.0)
+        } else {
+            None
+        }
+        .or(num(&["travel_acceleration"]).filter(|&a| a > 0.0))
+        .unwrap_or(acceleration);
         PrintModel {
             perimeters: num(&["perimeters", "wall_loops"])
                 .filter(|&p| p >= 0.0)
@@ -341,9 +376,9 @@ impl PrintModel {
             )
             .filter(|&v| v > 0.0)
             .unwrap_or(d.top_solid_infill_speed),
-            travel_speed: num(&["travel_speed"])
+            bridge_speed: num(&["bridge_speed"])
                 .filter(|&v| v > 0.0)
-                .unwrap_or(d.travel_speed),
+                .unwrap_or(d.bridge_speed),
             first_layer_speed: rel(
                 &["first_layer_speed", "initial_layer_speed"],
                 perimeter_speed,
@@ -377,6 +412,15 @@ impl PrintModel {
                 None
             }
             .unwrap_or(d.jerk),
+            jerk_e: if limits_used {
+                num(&["machine_max_jerk_e"]).filter(|&j| j > 0.0)
+            } else {
+                None
+            }
+            .unwrap_or(d.jerk_e),
+            filament_diameter: num(&["filament_diameter"])
+                .filter(|&f| f > 0.0)
+                .unwrap_or(d.filament_diameter),
             infill_anchor: rel(&["infill_anchor", "sparse_infill_anchor"], width)
                 .map(|a| {
                     a.min(
@@ -399,12 +443,9 @@ impl PrintModel {
                 let speed = num(&["retract_speed", "retraction_speed"])
                     .filter(|&v| v > 0.0)
                     .unwrap_or(40.0);
-                let travel = num(&["travel_speed"])
-                    .filter(|&v| v > 0.0)
-                    .unwrap_or(d.travel_speed);
-                2.0 * len / speed + 10.0 / travel
+                let travel = travel_acceleration;
+                2.0 * len / speed + 2.0 * (TRAVEL_LENGTH / travel).sqrt()
             },
-            layer_overhead: d.layer_overhead,
         }
     }
 
@@ -433,6 +474,83 @@ impl PrintModel {
     }
 }
 
+/// One layer's estimated time by feature, s (and the path lengths, mm).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LayerParts {
+    /// Outer perimeters (not small ones).
+    pub external_perimeter: f64,
+    /// Inner perimeters (not small ones).
+    pub perimeter: f64,
+    /// Perimeters of loops shorter than [`SMALL_PERIMETER`].
+    pub small_perimeter: f64,
+    /// Solid infill under top and over bottom surfaces and in small regions.
+    pub solid_infill: f64,
+    /// Top solid infill.
+    pub top_solid_infill: f64,
+    /// Bridge infill (bottom surfaces over air).
+    pub bridge_infill: f64,
+    /// Sparse infill.
+    pub sparse_infill: f64,
+    /// Travel, retractions and the layer change.
+    pub travel: f64,
+    /// Time added by the minimum-layer-time slowdown.
+    pub slowdown: f64,
+    /// Perimeter path, mm.
+    pub perimeter_length: f64,
+    /// Solid infill path (top included), mm.
+    pub solid_length: f64,
+    /// Sparse infill path, mm.
+    pub sparse_length: f64,
+    /// Contour loops of the layer's section (outlines and holes).
+    pub loops: f64,
+    /// Islands (outlines) of the layer's section.
+    pub islands: f64,
+}
+
+impl LayerParts {
+    /// The layer's time, s.
+    pub fn total(&self) -> f64 {
+        self.external_perimeter
+            + self.perimeter
+            + self.small_perimeter
+            + self.solid_infill
+            + self.top_solid_infill
+            + self.bridge_infill
+            + self.sparse_infill
+            + self.travel
+            + self.slowdown
+    }
+}
+
+/// A layer's infill areas, mm².
+#[derive(Clone, Copy, Debug, Default)]
+struct ShellAt {
+    fill: f64,
+    top: f64,
+    bottom: f64,
+    solid: f64,
+}
+
+/// What the contours of one section add to its length and area.
+#[derive(Clone, Copy, Debug, Default)]
+struct ContourSample {
+    /// Loops (outlines and holes).
+    loops: f64,
+    /// Outlines: each is an island with its own infill region.
+    islands: f64,
+    /// Share of the contour length in loops shorter than [`SMALL_PERIMETER`].
+    small_share: f64,
+    /// Seconds acceleration and corners add to one pass around the loops at
+    /// the external, inner and small-perimeter speeds (the planner's time less
+    /// length / speed).
+    external_extra: f64,
+    perimeter_extra: f64,
+    small_extra: f64,
+    /// Infill area of islands whose infill region is under
+    /// `solid_infill_below_area` (a slicer fills those solid), mm².
+    small_island_infill: f64,
+}
+
 /// A mesh's sections tabulated for the time model: any layer's time in O(1).
 #[derive(Clone, Debug)]
 pub struct TimeProfile {
@@ -446,15 +564,55 @@ pub struct TimeProfile {
     lengths: Vec<f64>,
     /// Area at `k·PROFILE_STEP`, mm²; `mins[j][k]` is the least area of the 2^j samples from k.
     mins: Vec<Vec<f64>>,
-    /// Loops per section every [`LOOP_STEP`] mm, and the share of the contour
-    /// in loops shorter than [`SMALL_PERIMETER`].
-    loops: Vec<(f64, f64)>,
+    /// The contours every [`LOOP_STEP`] mm.
+    contours: Vec<ContourSample>,
+    /// Infill, solid, top and bottom areas every [`shells::STEP`] mm.
+    shells: Vec<shells::ShellAreas>,
     /// Gaps the section sweep closed.
     pub closed_gaps: usize,
 }
 
-/// Sampling step of the loop counts, mm.
-pub const LOOP_STEP: f64 = 0.2;
+/// Sampling step of the contour analysis (loops, islands, corners), mm.
+pub const LOOP_STEP: f64 = 0.1;
+
+/// Cells of the grid the sections are drawn on for the shells (a cell is
+/// about 0.2 mm on a 60 mm part).
+const GRID_CELLS: f64 = 60_000.0;
+
+/// How far a slicer grows top and bottom surfaces into the infill so their
+/// solid infill anchors: PrusaSlicer 2.5's `EXTERNAL_INFILL_MARGIN`, mm.
+const SURFACE_MARGIN: f64 = 3.0;
+
+/// PrusaSlicer's G-code resolution (`gcode_resolution`): path points closer
+/// than this are merged, mm.
+const RESOLUTION: f64 = 0.0125;
+
+/// Layer height at which the contour's corner times are taken, mm (the
+/// extruder's jerk makes them depend a little on the height).
+const REFERENCE_HEIGHT: f64 = 0.2;
+
+impl PrintModel {
+    /// The bead's section at layer height `h`, mm² (PrusaSlicer's rounded
+    /// rectangle `(w − h)·h + π·h²/4`).
+    fn bead(&self, h: f64) -> f64 {
+        let w = self.extrusion_width;
+        (w - h).max(0.0) * h + std::f64::consts::PI * h * h / 4.0
+    }
+
+    /// The planner's limits for extruding at `v` and layer height `h`.
+    fn limits(&self, v: f64, h: f64) -> motion::Limits {
+        let filament = std::f64::consts::PI * self.filament_diameter.powi(2) / 4.0;
+        let mut safe = v.min(self.jerk);
+        if self.jerk_e > 0.0 && v * self.bead(h) / filament > self.jerk_e {
+            safe = safe.min(self.jerk_e);
+        }
+        motion::Limits {
+            acceleration: self.acceleration,
+            jerk: self.jerk,
+            safe,
+        }
+    }
+}
 
 impl TimeProfile {
     /// Tabulates the mesh's sections.
@@ -477,32 +635,85 @@ impl TimeProfile {
             mins.push(next);
             span *= 2;
         }
-        let nl = (height / LOOP_STEP).ceil() as usize + 1;
-        let zl: Vec<f64> = (0..nl)
-            .map(|k| (k as f64 * LOOP_STEP).clamp(1e-4, (height - 1e-4).max(0.0)))
+        let ns = (height / shells::STEP).ceil() as usize + 1;
+        let zc: Vec<f64> = (0..ns)
+            .map(|k| (k as f64 * shells::STEP).clamp(1e-4, (height - 1e-4).max(0.0)))
             .collect();
-        let loops = crate::section::loop_stats(mesh, &zl, SMALL_PERIMETER)
+        let all = section_contours(mesh, &zc);
+        let every = (LOOP_STEP / shells::STEP).round().max(1.0) as usize;
+        let contours = all
             .iter()
-            .zip(&zl)
-            .map(|(l, &z)| {
-                let total = Self::sample(&lengths, z);
-                let share = if total > 0.0 {
-                    (l.short_length / total).min(1.0)
-                } else {
-                    0.0
-                };
-                (l.loops as f64, share)
-            })
+            .step_by(every)
+            .map(|cs| Self::analyse(&model, cs))
             .collect();
+        let (lo, hi) = mesh.triangles.iter().flatten().fold(
+            (
+                glam::DVec2::splat(f64::INFINITY),
+                glam::DVec2::splat(f64::NEG_INFINITY),
+            ),
+            |(lo, hi), v| (lo.min(v.truncate()), hi.max(v.truncate())),
+        );
+        let grid = shells::Grid::new(lo, hi, GRID_CELLS);
+        let shells = shells::shell_table(
+            &grid,
+            &all,
+            &shells::ShellSettings {
+                band: model.perimeters * model.extrusion_width,
+                top_layers: model.top_solid_layers,
+                bottom_layers: model.bottom_solid_layers,
+                top_min: model.top_min_thickness,
+                bottom_min: model.bottom_min_thickness,
+                small_area: model.solid_infill_below_area,
+                margin: SURFACE_MARGIN,
+            },
+        );
         TimeProfile {
             model,
             height,
             first_layer,
             lengths,
             mins,
-            loops,
+            contours,
+            shells,
             closed_gaps: s.closed_gaps,
         }
+    }
+
+    /// One section's loops, islands and corner times.
+    fn analyse(m: &PrintModel, contours: &[Contour]) -> ContourSample {
+        let h = REFERENCE_HEIGHT;
+        let extra = |c: &Contour, v: f64| {
+            motion::polyline_time(&c.points, c.closed, v, &m.limits(v, h), RESOLUTION)
+                - c.length() / v
+        };
+        let mut out = ContourSample::default();
+        let (mut total, mut small) = (0.0, 0.0);
+        let band = m.perimeters * m.extrusion_width;
+        for c in contours {
+            let len = c.length();
+            if len <= 0.0 {
+                continue;
+            }
+            total += len;
+            out.loops += 1.0;
+            if len <= SMALL_PERIMETER {
+                small += len;
+                out.small_extra += extra(c, m.small_perimeter_speed);
+            } else {
+                out.external_extra += extra(c, m.external_perimeter_speed);
+                out.perimeter_extra += extra(c, m.perimeter_speed);
+            }
+            let area = c.signed_area();
+            if area > 0.0 {
+                out.islands += 1.0;
+                let infill = area - band * len;
+                if infill > 0.0 && infill < m.solid_infill_below_area {
+                    out.small_island_infill += infill;
+                }
+            }
+        }
+        out.small_share = if total > 0.0 { small / total } else { 0.0 };
+        out
     }
 
     fn sample(v: &[f64], z: f64) -> f64 {
@@ -525,56 +736,64 @@ impl TimeProfile {
         Self::sample(&self.mins[0], z)
     }
 
-    /// The least area over `[lo, hi]` (0 outside the object).
-    fn min_area(&self, lo: f64, hi: f64) -> f64 {
-        if lo < 0.0 || hi > self.height {
-            return 0.0;
+    /// The infill, solid, top and bottom areas of a layer at mid-height `z`,
+    /// `h` thick (interpolated between the tabulated heights).
+    fn shell_areas(&self, z: f64, h: f64) -> ShellAt {
+        let k = ((z / shells::STEP).round() as usize).min(self.shells.len().saturating_sub(1));
+        let Some(s) = self.shells.get(k) else {
+            return ShellAt::default();
+        };
+        let x = (h / shells::STEP).clamp(1.0, shells::MAX_STEPS as f64);
+        let i = (x.floor() as usize).clamp(1, shells::MAX_STEPS - 1);
+        let f = (x - i as f64).clamp(0.0, 1.0);
+        let at = |v: &[f64; shells::MAX_STEPS]| v[i - 1] * (1.0 - f) + v[i] * f;
+        ShellAt {
+            fill: s.fill,
+            top: at(&s.top),
+            bottom: at(&s.bottom),
+            solid: at(&s.solid),
         }
-        let a = self.mins[0].len();
-        let i = ((lo / PROFILE_STEP).round() as usize).min(a - 1);
-        let j = ((hi / PROFILE_STEP).round() as usize).clamp(i, a - 1);
-        let len = j - i + 1;
-        let lvl = (usize::BITS - 1 - len.leading_zeros()) as usize;
-        let t = &self.mins[lvl];
-        t[i].min(t[j + 1 - (1 << lvl)])
     }
 
     /// Estimated time of the layer `[bottom, top]`, s.
     pub fn layer_time(&self, bottom: f64, top: f64) -> f64 {
+        self.layer_parts(bottom, top).total()
+    }
+
+    /// Estimated time of the layer `[bottom, top]` by feature.
+    pub fn layer_parts(&self, bottom: f64, top: f64) -> LayerParts {
         let m = &self.model;
         let h = top - bottom;
         let z = 0.5 * (bottom + top);
         let first = bottom <= 1e-9;
         let (l, a) = (self.length_at(z), self.area_at(z));
+        let mut parts = LayerParts {
+            travel: LAYER_CHANGE,
+            ..LayerParts::default()
+        };
         if a <= 0.0 && l <= 0.0 {
-            return m.layer_overhead;
+            return parts;
         }
+        let k = ((z / LOOP_STEP).round() as usize).min(self.contours.len().saturating_sub(1));
+        let c = self.contours.get(k).copied().unwrap_or(ContourSample {
+            loops: 1.0,
+            islands: 1.0,
+            ..ContourSample::default()
+        });
         let w = m.extrusion_width;
         let perim_area = (m.perimeters * w * l).min(a);
         let perim_len = perim_area / w;
         let outer_len = l.min(perim_len);
-        let a_in = (a - perim_area).max(0.0);
-        let t_top = (m.top_solid_layers * h).max(m.top_min_thickness);
-        let t_bot = (m.bottom_solid_layers * h).max(m.bottom_min_thickness);
-        // The uncovered ring `ΔA` is about `L·d` wide `d`; its inner part,
-        // past the perimeters, is solid infill: `ΔA − P·w·L` (a flat top: `A_in`).
-        let band = m.perimeters * w * l;
-        let top_solid = if m.top_solid_layers > 0.0 {
-            (a - self.min_area(z, z + t_top) - band).max(0.0)
-        } else {
+        let shell = self.shell_areas(z, h);
+        // The grid's infill region: thin walls and islands told apart.
+        let a_in = shell.fill;
+        let solid = shell.solid.min(a_in);
+        let top_part = shell.top.min(solid);
+        let bridge_part = if first {
             0.0
-        };
-        let bottom_solid = if m.bottom_solid_layers > 0.0 {
-            (a - self.min_area(z - t_bot, z) - band).max(0.0)
         } else {
-            0.0
+            shell.bottom.min(solid - top_part)
         };
-        let solid = if a_in < m.solid_infill_below_area {
-            a_in
-        } else {
-            (top_solid + bottom_solid).min(a_in)
-        };
-        let top_part = top_solid.min(solid);
         let sparse = a_in - solid;
         let sp = |v: f64| {
             let v = if first { v.min(m.first_layer_speed) } else { v };
@@ -594,8 +813,7 @@ impl TimeProfile {
         } else {
             0.0
         };
-        let sparse_move = (2.2 * w / m.infill_density.max(1e-3)).min(chord);
-        let solid_len = (solid - top_part) / w;
+        let solid_len = (solid - top_part - bridge_part) / w;
         let top_len = top_part / w;
         let path = |len: f64, v: f64, seg: f64| {
             if len <= 0.0 {
@@ -606,26 +824,53 @@ impl TimeProfile {
             }
             len / seg.max(1e-3) * m.move_time(seg.max(1e-3), sp(v))
         };
-        let k = ((z / LOOP_STEP).round() as usize).min(self.loops.len().saturating_sub(1));
-        let (loops, small) = self.loops.get(k).copied().unwrap_or((1.0, 0.0));
         let inner_len = perim_len - outer_len;
-        let mut t = path(
-            outer_len * (1.0 - small),
+        // Loops a thin wall leaves room for: the corner times scale with them.
+        let passes = if l > 0.0 { perim_len / l } else { 0.0 };
+        parts.external_perimeter = path(
+            outer_len * (1.0 - c.small_share),
             m.external_perimeter_speed,
             f64::INFINITY,
-        ) + path(inner_len * (1.0 - small), m.perimeter_speed, f64::INFINITY)
-            + path(perim_len * small, m.small_perimeter_speed, f64::INFINITY)
-            + loops * m.loop_overhead
-            + path(top_len, m.top_solid_infill_speed, chord)
-            + path(solid_len, m.solid_infill_speed, chord)
-            + path(sparse_len, m.infill_speed, sparse_move);
-        if m.min_layer_time > 0.0 && t < m.min_layer_time {
+        ) + passes.min(1.0) * c.external_extra;
+        parts.perimeter = path(
+            inner_len * (1.0 - c.small_share),
+            m.perimeter_speed,
+            f64::INFINITY,
+        ) + (passes - 1.0).max(0.0) * c.perimeter_extra;
+        parts.small_perimeter = path(
+            perim_len * c.small_share,
+            m.small_perimeter_speed,
+            f64::INFINITY,
+        ) + passes * c.small_extra;
+        parts.top_solid_infill = path(top_len, m.top_solid_infill_speed, chord);
+        parts.solid_infill = path(solid_len, m.solid_infill_speed, chord);
+        parts.bridge_infill = path(bridge_part / w, m.bridge_speed, chord);
+        // Each line runs the chord straight (the pattern's crossings are
+        // collinear joins, no slowdown) and turns into its anchors, a short
+        // move between two corners.
+        parts.sparse_infill = if sparse_len > 0.0 {
+            let n_lines = m.infill_density * sparse / w / chord;
+            let anchors = 2.0 * m.infill_anchor.min(0.5 * chord);
+            let v = sp(m.infill_speed);
+            n_lines * (m.move_time(chord, v) + m.move_time(anchors, v))
+        } else {
+            0.0
+        };
+        parts.travel += (c.loops + sparse_len / SPARSE_PER_TRAVEL) * m.loop_overhead;
+        parts.perimeter_length = perim_len;
+        parts.loops = c.loops;
+        parts.islands = c.islands;
+        parts.solid_length = solid / w;
+        parts.sparse_length = sparse_len;
+        let t = parts.total();
+        if m.min_layer_time > 0.0 && t - LAYER_CHANGE < m.min_layer_time {
             // The slowdown stops at the minimum print speed.
             let slowest =
                 (perim_len + solid / w + m.infill_density * sparse / w) / m.min_print_speed;
-            t = m.min_layer_time.min(slowest.max(t));
+            let t = t - LAYER_CHANGE;
+            parts.slowdown = m.min_layer_time.min(slowest.max(t)) - t;
         }
-        t + m.layer_overhead
+        parts
     }
 
     /// The time of each layer of a stack, s.
@@ -687,23 +932,24 @@ mod tests {
 
     #[test]
     fn a_box_takes_what_its_paths_take() {
-        // A 20 mm cube, no acceleration, no overhead, no slowdown: the time of
+        // A 20 mm cube, no acceleration, no travel, no slowdown: the time of
         // a middle layer is its perimeters plus its sparse infill.
         let model = PrintModel {
             acceleration: 0.0,
             infill_anchor: 0.0,
             loop_overhead: 0.0,
-            layer_overhead: 0.0,
             min_layer_time: 0.0,
             ..PrintModel::default()
         };
         let p = TimeProfile::new(&shapes::cuboid(20.0, 20.0, 20.0), model, 0.2);
         let w = model.extrusion_width;
         let perim = 80.0 * 3.0;
-        let infill = 400.0 - 3.0 * w * 80.0;
-        let want = 80.0 / 30.0 + (perim - 80.0) / 60.0 + 0.2 * infill / w / 80.0;
+        // The infill region is the square offset inwards by the perimeters'
+        // band, drawn on the shell grid (cells of about 0.08 mm here).
+        let infill = (20.0 - 2.0 * 3.0 * w).powi(2);
+        let want = 80.0 / 30.0 + (perim - 80.0) / 60.0 + 0.2 * infill / w / 80.0 + LAYER_CHANGE;
         let got = p.layer_time(10.0, 10.2);
-        assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+        assert!((got - want).abs() < 0.005 * want, "{got} vs {want}");
         // Near the top the layer is solid infill, slower.
         assert!(p.layer_time(19.8, 20.0) > 2.0 * got);
         // Thicker layers print faster per mm only without a volumetric cap.
@@ -719,13 +965,18 @@ mod tests {
 
     #[test]
     fn small_layers_are_slowed_to_the_minimum_time() {
-        let p = TimeProfile::new(&shapes::prism(3.0, 10.0, 64), PrintModel::default(), 0.2);
+        // A thin pin: its layers take under 5 s at full speed.
+        let pin = shapes::prism(2.0, 10.0, 64);
+        let m = PrintModel {
+            min_print_speed: 1.0,
+            ..PrintModel::default()
+        };
+        let p = TimeProfile::new(&pin, m, 0.2);
         let t = p.layer_time(5.0, 5.2);
-        let m = PrintModel::default();
-        assert!(
-            (t - m.min_layer_time - m.layer_overhead).abs() < 1e-9,
-            "{t}"
-        );
+        assert!((t - m.min_layer_time - LAYER_CHANGE).abs() < 1e-9, "{t}");
+        // The slowdown stops at the minimum print speed.
+        let floor = TimeProfile::new(&pin, PrintModel::default(), 0.2).layer_time(5.0, 5.2);
+        assert!(floor < t, "{floor} vs {t}");
         let uniform = crate::uniform_stack(10.0, 0.2, &crate::SliceParams::default());
         assert!(p.stack_time(&uniform) >= uniform.len() as f64 * m.min_layer_time);
     }

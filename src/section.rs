@@ -108,12 +108,41 @@ fn planes_for(mesh: &Mesh, heights: &[f64]) -> (Vec<usize>, Vec<f64>) {
     (order, planes)
 }
 
-/// Chains each section's segments into loops (matching exact end and start
-/// points, as the facets of a closed mesh give them) and counts them: what the
-/// contour length alone cannot tell, such as how much of it is small holes.
-/// Slower than [`sections_at`] (it keeps the segments), so meant for a few
-/// hundred heights.
-pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
+/// One contour of a section, chained from the facets' segments.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Contour {
+    /// The segments' start points in order; a closed contour returns to the first.
+    pub points: Vec<DVec2>,
+    /// Whether the last segment ends at the first point.
+    pub closed: bool,
+}
+
+impl Contour {
+    /// Length along the points (and back to the first when closed), mm.
+    pub fn length(&self) -> f64 {
+        let open: f64 = self.points.windows(2).map(|w| (w[1] - w[0]).length()).sum();
+        match (self.closed, self.points.first(), self.points.last()) {
+            (true, Some(&a), Some(&b)) => open + (a - b).length(),
+            _ => open,
+        }
+    }
+
+    /// Signed enclosed area (positive counter-clockwise: an outline; negative:
+    /// a hole), mm²; an open chain is closed by a straight segment.
+    pub fn signed_area(&self) -> f64 {
+        let n = self.points.len();
+        0.5 * (0..n)
+            .map(|i| self.points[i].perp_dot(self.points[(i + 1) % n]))
+            .sum::<f64>()
+    }
+}
+
+/// Chains each section's segments into contours (matching exact end and
+/// start points, as the facets of a closed mesh give them): what the contour
+/// length alone cannot tell, such as how many islands and small holes a layer
+/// has and where its corners are. Slower than [`sections_at`] (it keeps the
+/// segments), so meant for a few hundred heights.
+pub fn section_contours(mesh: &Mesh, heights: &[f64]) -> Vec<Vec<Contour>> {
     use std::collections::HashMap;
     let (order, planes) = planes_for(mesh, heights);
     let mut segments: Vec<Vec<(DVec2, DVec2)>> = vec![Vec::new(); planes.len()];
@@ -121,7 +150,7 @@ pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
         for_each_crossing(tri, &planes, |k, p, q| segments[k].push((p, q)));
     }
     let key = |p: DVec2| ((p.x + 0.0).to_bits(), (p.y + 0.0).to_bits());
-    let mut out = vec![LoopStats::default(); heights.len()];
+    let mut out = vec![Vec::new(); heights.len()];
     for (k, segs) in segments.iter().enumerate() {
         let starts: HashMap<(u64, u64), usize> = segs
             .iter()
@@ -130,10 +159,7 @@ pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
             .collect();
         let ends: std::collections::HashSet<(u64, u64)> = segs.iter().map(|s| key(s.1)).collect();
         let mut seen = vec![false; segs.len()];
-        let mut stats = LoopStats {
-            z: heights[order[k]],
-            ..LoopStats::default()
-        };
+        let mut contours = Vec::new();
         // Open chains from their first segment, then the closed loops.
         let (open, closed): (Vec<usize>, Vec<usize>) =
             (0..segs.len()).partition(|&i| !ends.contains(&key(segs[i].0)));
@@ -141,24 +167,43 @@ pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
             if seen[i] {
                 continue;
             }
-            let mut len = 0.0;
+            let mut c = Contour::default();
             let mut j = i;
-            while !seen[j] {
+            loop {
                 seen[j] = true;
-                len += (segs[j].1 - segs[j].0).length();
+                c.points.push(segs[j].0);
                 match starts.get(&key(segs[j].1)) {
-                    Some(&n) => j = n,
-                    None => break,
+                    Some(&n) if n == i => {
+                        c.closed = true;
+                        break;
+                    }
+                    Some(&n) if !seen[n] => j = n,
+                    _ => {
+                        c.points.push(segs[j].1);
+                        break;
+                    }
                 }
             }
-            stats.loops += 1;
-            if len <= short {
-                stats.short_length += len;
-            }
+            contours.push(c);
         }
-        out[order[k]] = stats;
+        out[order[k]] = contours;
     }
     out
+}
+
+/// Counts each section's loops (outlines and holes; an open chain counts as
+/// one) and the length of those no longer than `short`, from
+/// [`section_contours`].
+pub fn loop_stats(mesh: &Mesh, heights: &[f64], short: f64) -> Vec<LoopStats> {
+    section_contours(mesh, heights)
+        .iter()
+        .zip(heights)
+        .map(|(cs, &z)| LoopStats {
+            z,
+            loops: cs.len(),
+            short_length: cs.iter().map(Contour::length).filter(|&l| l <= short).sum(),
+        })
+        .collect()
 }
 
 /// Per-section running sums.

@@ -103,10 +103,12 @@ fn benchy_stl(dir: &Path) -> Option<PathBuf> {
     Some(p)
 }
 
-/// For ≥ 5 meshes × 3 stacks: varilayer's estimate within ±25 % of
-/// PrusaSlicer's, and the saving of the adaptive stack over uniform 0.2 mm
-/// within ±25 % of PrusaSlicer's saving (or 3 % of the uniform time when the
-/// saving is small). Prints the whole table.
+/// For 6 meshes × 3 stacks and 3DBenchy at uniform 0.2 mm: varilayer's
+/// estimate within ±12 % of PrusaSlicer's (the model reaches ±8 %), and the
+/// saving of each stack over uniform 0.2 mm within ±25 % of PrusaSlicer's
+/// saving or 5 % of the uniform time, whichever is larger (a saving is the
+/// difference of two estimates, so its error is theirs). Prints the whole
+/// table.
 #[test]
 fn estimates_follow_prusaslicer() {
     let Some(ps) = slicer("prusa-slicer") else {
@@ -143,16 +145,31 @@ fn estimates_follow_prusaslicer() {
         }
         cases.extend([u, q, b]);
     }
+    if let Some(benchy) = benchy_stl(dir.path()) {
+        cases.push(run_case(
+            &ps,
+            &ini,
+            &benchy,
+            dir.path(),
+            "uniform 0.2",
+            &["--uniform", "0.2"],
+        ));
+    }
     print_cases("estimates", &cases);
-    eprintln!("\n| mesh | uniform 0.2 → | PrusaSlicer saving (s) | varilayer saving (s) |");
-    eprintln!("|---|---|---|---|");
+    eprintln!(
+        "\n| mesh | uniform 0.2 → | PrusaSlicer saving (s) | varilayer saving (s) | difference |"
+    );
+    eprintln!("|---|---|---|---|---|");
     for (m, s, real, model, _) in &savings {
-        eprintln!("| {m} | {s} | {real:.0} | {model:.0} |");
+        eprintln!(
+            "| {m} | {s} | {real:.0} | {model:.0} | {:+.1} % |",
+            100.0 * (model / real - 1.0)
+        );
     }
     for c in &cases {
         let d = c.model / c.real - 1.0;
         assert!(
-            d.abs() <= 0.25,
+            d.abs() <= 0.12,
             "{} {}: {:+.1} %",
             c.mesh,
             c.stack,
@@ -161,7 +178,7 @@ fn estimates_follow_prusaslicer() {
     }
     for (m, s, real, model, uniform) in &savings {
         assert!(
-            (model - real).abs() <= (0.25 * real.abs()).max(0.03 * uniform),
+            (model - real).abs() <= (0.25 * real.abs()).max(0.05 * uniform),
             "{m} {s}: saving {model:.0} s against PrusaSlicer's {real:.0} s"
         );
     }
@@ -301,4 +318,177 @@ fn report_and_time_budget_from_the_command_line() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.ini") && err.contains("line 1"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+/// Development aid, not a check: writes the 3DBenchy mesh as an STL to
+/// `$VARILAYER_BENCHY_STL` for slicing by hand.
+#[test]
+#[ignore]
+fn write_benchy_stl() {
+    let Ok(out) = std::env::var("VARILAYER_BENCHY_STL") else {
+        return;
+    };
+    let Some(mesh) = crate::util::benchy() else {
+        return;
+    };
+    std::fs::write(out, varilayer::write_binary_stl(&mesh, "benchy")).unwrap();
+}
+
+/// Development aid, not a check: the model's time by feature for uniform
+/// 0.2 mm layers of each mesh in `$VARILAYER_PARTS` (paths separated by
+/// `:`), with the shared settings, to set beside a G-code's feature sums.
+#[test]
+#[ignore]
+fn model_parts_by_feature() {
+    let Ok(list) = std::env::var("VARILAYER_PARTS") else {
+        return;
+    };
+    let Some(ini) = testdata(INI) else { return };
+    let settings = varilayer::read_print_settings(&ini).unwrap();
+    let model = varilayer::PrintModel::from_settings(&settings);
+    for path in list.split(':') {
+        let mesh = varilayer::load_model(Path::new(path)).unwrap();
+        let stack =
+            varilayer::uniform_stack(mesh.height(), 0.2, &varilayer::SliceParams::default());
+        let p = varilayer::TimeProfile::new(&mesh, model, 0.2);
+        let mut sum = varilayer::LayerParts::default();
+        let mut rows = String::new();
+        for (b, t) in stack.layers() {
+            let l = p.layer_parts(b, t);
+            rows += &format!(
+                "{t:.3} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.1} {:.1} {:.1} {:.2} {:.2} {} {}\n",
+                l.external_perimeter,
+                l.perimeter,
+                l.small_perimeter,
+                l.solid_infill,
+                l.top_solid_infill,
+                l.bridge_infill,
+                l.sparse_infill,
+                l.travel,
+                l.slowdown,
+                l.perimeter_length,
+                l.solid_length,
+                l.sparse_length,
+                p.area_at(0.5 * (b + t)),
+                p.length_at(0.5 * (b + t)),
+                l.loops,
+                l.islands,
+            );
+            sum.external_perimeter += l.external_perimeter;
+            sum.perimeter += l.perimeter;
+            sum.small_perimeter += l.small_perimeter;
+            sum.solid_infill += l.solid_infill;
+            sum.top_solid_infill += l.top_solid_infill;
+            sum.bridge_infill += l.bridge_infill;
+            sum.sparse_infill += l.sparse_infill;
+            sum.travel += l.travel;
+            sum.slowdown += l.slowdown;
+            sum.perimeter_length += l.perimeter_length;
+            sum.solid_length += l.solid_length;
+            sum.sparse_length += l.sparse_length;
+        }
+        std::fs::write(format!("{path}.parts"), rows).unwrap();
+        eprintln!(
+            "{path}: {} layers, total {:.1} min\n  {sum:.0?}",
+            stack.len(),
+            sum.total() / 60.0
+        );
+    }
+}
+
+/// A copy of the project `src` whose `Slic3r_PE.config` has `lines` added.
+fn with_project_settings(src: &Path, out: &Path, lines: &str) {
+    use std::io::{Read, Write};
+    let mut z = zip::ZipArchive::new(std::fs::File::open(src).unwrap()).unwrap();
+    let mut w = zip::ZipWriter::new(std::fs::File::create(out).unwrap());
+    let opts = zip::write::SimpleFileOptions::default();
+    for i in 0..z.len() {
+        let mut e = z.by_index(i).unwrap();
+        let name = e.name().unwrap().to_string();
+        let mut bytes = Vec::new();
+        e.read_to_end(&mut bytes).unwrap();
+        if name == "Metadata/Slic3r_PE.config" {
+            bytes.extend_from_slice(lines.as_bytes());
+        }
+        w.start_file(name.as_str(), opts).unwrap();
+        w.write_all(&bytes).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// `apply --time` on a project estimates with the project's own print
+/// settings, as `report` does, and `--print-settings` overrides them.
+#[test]
+fn apply_time_reads_the_project_settings() {
+    let Some(mesh) = testdata("stl/prusaslicer_shape_cone.stl") else {
+        return;
+    };
+    let dir = tempdir();
+    let base = dir.path().join("base.3mf");
+    apply(&mesh, &base, &["--uniform", "0.2"]);
+    // The project prints slowly: five perimeters, slow perimeters and infill.
+    let slow = [
+        ("perimeters", "5"),
+        ("perimeter_speed", "25"),
+        ("infill_speed", "30"),
+    ];
+    let project = dir.path().join("slow.3mf");
+    let lines: String = slow.iter().map(|(k, v)| format!("; {k} = {v}\n")).collect();
+    with_project_settings(&base, &project, &lines);
+    let ini = dir.path().join("slow.ini");
+    let ini_text: String = slow.iter().map(|(k, v)| format!("{k} = {v}\n")).collect();
+    std::fs::write(&ini, ini_text).unwrap();
+    let defaults = dir.path().join("empty.ini");
+    std::fs::write(&defaults, "").unwrap();
+    let q = report_json(&project, &["-q", "0.5"]);
+    assert_eq!(q["time"]["settings"], "the project's settings");
+    let limit = q["time"]["stack_seconds"].as_f64().unwrap();
+    let minutes = format!("{:.4}", limit / 60.0);
+    let run = |name: &str, extra: &[&OsStr]| {
+        let out = dir.path().join(name);
+        let mut args: Vec<&OsStr> = ["-q", "0.5", "--time", minutes.as_str()]
+            .into_iter()
+            .map(OsStr::new)
+            .collect();
+        args.extend_from_slice(extra);
+        let o = bin()
+            .arg("apply")
+            .arg(&project)
+            .arg("-o")
+            .arg(&out)
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        report_json(&out, &[] as &[&str])
+    };
+    let own = run("own.3mf", &[]);
+    let given = run(
+        "given.3mf",
+        &[OsStr::new("--print-settings"), ini.as_os_str()],
+    );
+    let default = run(
+        "default.3mf",
+        &[OsStr::new("--print-settings"), defaults.as_os_str()],
+    );
+    let layers = |r: &serde_json::Value| r["stack"]["layers"].as_u64().unwrap();
+    let seconds = |r: &serde_json::Value| r["time"]["stack_seconds"].as_f64().unwrap();
+    eprintln!(
+        "limit {limit:.0} s: project's settings {} layers {:.0} s, the same as an ini {} layers, defaults {} layers",
+        layers(&own),
+        seconds(&own),
+        layers(&given),
+        layers(&default)
+    );
+    // The project's settings and the same values from a file choose one stack.
+    assert_eq!(layers(&own), layers(&given));
+    assert_eq!(own["stack"]["mean_error"], given["stack"]["mean_error"]);
+    assert!(seconds(&own) <= limit + 0.5, "{} > {limit}", seconds(&own));
+    // PrusaSlicer's defaults print faster, so the same minutes buy more layers.
+    assert!(
+        layers(&default) > layers(&own),
+        "{} vs {}",
+        layers(&default),
+        layers(&own)
+    );
 }

@@ -190,6 +190,9 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
             fixed(params.first_layer, 3)
         );
     }
+    // A time budget estimates with the project's own print settings, as
+    // `report` does (`--print-settings` overrides them).
+    let print_settings = (!project.settings.values.is_empty()).then_some(&project.settings);
     let mut profiles = Vec::new();
     for obj in chosen {
         let context = || format!("{}: object {} ({})", a.input.display(), obj.index, obj.name);
@@ -198,7 +201,10 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
             printer: project_params,
             z_step: project_z_step,
         };
-        let recipe = a.stack.recipe(&obj.mesh, stored).with_context(context)?;
+        let recipe = a
+            .stack
+            .recipe_with_print(&obj.mesh, stored, print_settings)
+            .with_context(context)?;
         if let (Some(step), None) = (project_z_step, a.stack.given_z_step()?) {
             if recipe.z_step == Some(step) && stored.recipe.is_none_or(|r| r.z_step.is_none()) {
                 errln!(sink,

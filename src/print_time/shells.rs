@@ -1,0 +1,352 @@
+//! Where a layer's infill is solid, from the sections drawn on a pixel grid:
+//! the infill region is the section less the perimeters' band (a distance
+//! transform), and the part of it that some layer within the top (bottom)
+//! shell thickness above (below) does not cover is solid, as a slicer's
+//! shell propagation makes it; so is an island whose infill region is under
+//! the small-area limit. Area differences alone cannot tell a sloped wall
+//! (the uncovered ring lies under the perimeters) from a deck under thin
+//! walls (all of it is uncovered); the grid can.
+//!
+//! The table holds, for every sample height and every layer height in
+//! sample steps, the top, bottom and solid areas, so a layer's figures stay
+//! a function of its bottom and top (the time-budget DP needs that).
+
+use glam::DVec2;
+
+use crate::section::Contour;
+
+/// Vertical sample step of the shell table, mm.
+pub const STEP: f64 = 0.05;
+
+/// Layer heights tabulated, in sample steps (up to `MAX_STEPS · STEP`).
+pub const MAX_STEPS: usize = 8;
+
+/// One row of bits per grid line.
+#[derive(Clone)]
+struct Raster {
+    words: Vec<u64>,
+}
+
+/// A layer's infill areas at one sample, for `j` = 1..=`MAX_STEPS` steps of height.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ShellAreas {
+    /// The infill region (inside the perimeters), mm².
+    pub fill: f64,
+    /// Not covered by the layer above: top solid infill, mm².
+    pub top: [f64; MAX_STEPS],
+    /// Not covered by the layer below: bottom (bridge) infill, mm².
+    pub bottom: [f64; MAX_STEPS],
+    /// Solid in all (shells both ways and small islands), mm².
+    pub solid: [f64; MAX_STEPS],
+}
+
+/// The grid the sections are drawn on.
+pub struct Grid {
+    origin: DVec2,
+    px: f64,
+    nx: usize,
+    ny: usize,
+    row_words: usize,
+}
+
+impl Grid {
+    /// A grid over the mesh's footprint with about `cells` cells.
+    pub fn new(lo: DVec2, hi: DVec2, cells: f64) -> Grid {
+        let size = (hi - lo).max(DVec2::splat(1e-3));
+        let px = (size.x * size.y / cells).sqrt().max(0.05);
+        let nx = (size.x / px).ceil() as usize + 2;
+        let ny = (size.y / px).ceil() as usize + 2;
+        Grid {
+            origin: lo - DVec2::splat(px),
+            px,
+            nx,
+            ny,
+            row_words: nx.div_ceil(64),
+        }
+    }
+
+    fn empty(&self) -> Raster {
+        Raster {
+            words: vec![0; self.row_words * self.ny],
+        }
+    }
+
+    /// Cells whose centre is inside the contours (even-odd).
+    fn fill(&self, contours: &[Contour]) -> Raster {
+        let mut rows: Vec<Vec<f64>> = vec![Vec::new(); self.ny];
+        for c in contours {
+            let n = c.points.len();
+            if n < 3 {
+                continue;
+            }
+            for i in 0..n {
+                let (p, q) = (c.points[i], c.points[(i + 1) % n]);
+                let (a, b) = ((p - self.origin) / self.px, (q - self.origin) / self.px);
+                let (lo, hi) = (a.y.min(b.y), a.y.max(b.y));
+                // Rows whose centre r + 0.5 lies in [lo, hi).
+                let first = (lo - 0.5).ceil().max(0.0) as usize;
+                let last = ((hi - 0.5).ceil() as isize - 1).min(self.ny as isize - 1);
+                for r in first as isize..=last {
+                    let y = r as f64 + 0.5;
+                    let t = (y - a.y) / (b.y - a.y);
+                    rows[r as usize].push(a.x + t * (b.x - a.x));
+                }
+            }
+        }
+        let mut out = self.empty();
+        for (r, xs) in rows.iter_mut().enumerate() {
+            xs.sort_by(f64::total_cmp);
+            for pair in xs.chunks_exact(2) {
+                let from = (pair[0] - 0.5).ceil().max(0.0) as usize;
+                let to = ((pair[1] - 0.5).ceil().max(0.0) as usize).min(self.nx);
+                for x in from..to {
+                    out.words[r * self.row_words + x / 64] |= 1 << (x % 64);
+                }
+            }
+        }
+        out
+    }
+
+    fn get(&self, r: &Raster, x: usize, y: usize) -> bool {
+        r.words[y * self.row_words + x / 64] >> (x % 64) & 1 == 1
+    }
+
+    /// The cells farther than `band` from any cell outside (chamfer distance).
+    fn erode(&self, r: &Raster, band: f64) -> Raster {
+        let (nx, ny) = (self.nx, self.ny);
+        let big = f64::INFINITY;
+        let mut d: Vec<f64> = (0..nx * ny)
+            .map(|i| {
+                if self.get(r, i % nx, i / nx) {
+                    big
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let (s, g) = (1.0, std::f64::consts::SQRT_2);
+        for y in 0..ny {
+            for x in 0..nx {
+                let i = y * nx + x;
+                let mut v = d[i];
+                if x > 0 {
+                    v = v.min(d[i - 1] + s);
+                } else {
+                    v = v.min(s);
+                }
+                if y > 0 {
+                    v = v.min(d[i - nx] + s);
+                    if x > 0 {
+                        v = v.min(d[i - nx - 1] + g);
+                    }
+                    if x + 1 < nx {
+                        v = v.min(d[i - nx + 1] + g);
+                    }
+                } else {
+                    v = v.min(s);
+                }
+                d[i] = v;
+            }
+        }
+        for y in (0..ny).rev() {
+            for x in (0..nx).rev() {
+                let i = y * nx + x;
+                let mut v = d[i];
+                if x + 1 < nx {
+                    v = v.min(d[i + 1] + s);
+                }
+                if y + 1 < ny {
+                    v = v.min(d[i + nx] + s);
+                    if x + 1 < nx {
+                        v = v.min(d[i + nx + 1] + g);
+                    }
+                    if x > 0 {
+                        v = v.min(d[i + nx - 1] + g);
+                    }
+                }
+                d[i] = v;
+            }
+        }
+        let limit = band / self.px;
+        let mut out = self.empty();
+        for (i, &v) in d.iter().enumerate() {
+            if v > limit {
+                out.words[(i / nx) * self.row_words + (i % nx) / 64] |= 1 << ((i % nx) % 64);
+            }
+        }
+        out
+    }
+
+    /// The connected parts (4-neighbours) of `r` smaller than `cells` cells.
+    fn small_parts(&self, r: &Raster, cells: usize) -> Raster {
+        let (nx, ny) = (self.nx, self.ny);
+        let mut seen = vec![false; nx * ny];
+        let mut out = self.empty();
+        let mut stack = Vec::new();
+        let mut part = Vec::new();
+        for start in 0..nx * ny {
+            if seen[start] || !self.get(r, start % nx, start / nx) {
+                continue;
+            }
+            part.clear();
+            stack.push(start);
+            seen[start] = true;
+            while let Some(i) = stack.pop() {
+                part.push(i);
+                let (x, y) = (i % nx, i / nx);
+                let mut visit = |j: usize| {
+                    if !seen[j] && self.get(r, j % nx, j / nx) {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                };
+                if x > 0 {
+                    visit(i - 1);
+                }
+                if x + 1 < nx {
+                    visit(i + 1);
+                }
+                if y > 0 {
+                    visit(i - nx);
+                }
+                if y + 1 < ny {
+                    visit(i + nx);
+                }
+            }
+            if part.len() < cells {
+                for &i in &part {
+                    out.words[(i / nx) * self.row_words + (i % nx) / 64] |= 1 << ((i % nx) % 64);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The area `region` (inside `fill`) covers once grown by `margin` into the
+/// rest of `fill`, mm²: its own cells plus `margin` times the length of its
+/// border with the rest (cells of the rest next to it, 4-neighbours), capped
+/// by the rest. A slicer grows top and bottom surfaces so that their infill
+/// anchors (PrusaSlicer 2.5: 3 mm); the border-length form keeps the table
+/// cheap, it is exact for a straight border.
+fn grown(grid: &Grid, fill: &[u64], region: &[u64], margin: f64) -> f64 {
+    let rw = grid.row_words;
+    let cell = grid.px * grid.px;
+    let own = count(region.iter().copied());
+    if own == 0.0 || margin <= 0.0 {
+        return own * cell;
+    }
+    let rest: Vec<u64> = fill.iter().zip(region).map(|(f, r)| f & !r).collect();
+    let mut border = 0.0;
+    for (w, &r) in rest.iter().enumerate() {
+        if r == 0 {
+            continue;
+        }
+        let mut near = region[w] << 1 | region[w] >> 1;
+        if w % rw > 0 {
+            near |= region[w - 1] >> 63;
+        }
+        if w % rw + 1 < rw {
+            near |= region[w + 1] << 63;
+        }
+        if w >= rw {
+            near |= region[w - rw];
+        }
+        if w + rw < region.len() {
+            near |= region[w + rw];
+        }
+        border += (r & near).count_ones() as f64;
+    }
+    let rest_area = count(rest.iter().copied()) * cell;
+    own * cell + (border * grid.px * margin).min(rest_area)
+}
+
+fn count(words: impl Iterator<Item = u64>) -> f64 {
+    words.map(|w| w.count_ones() as f64).sum()
+}
+
+/// The shell settings the table needs.
+#[derive(Clone, Copy, Debug)]
+pub struct ShellSettings {
+    /// The perimeters' band, mm.
+    pub band: f64,
+    /// Top and bottom solid layers.
+    pub top_layers: f64,
+    /// Bottom solid layers.
+    pub bottom_layers: f64,
+    /// Least top and bottom shell thickness, mm.
+    pub top_min: f64,
+    /// Least bottom shell thickness, mm.
+    pub bottom_min: f64,
+    /// Infill regions under this are solid, mm².
+    pub small_area: f64,
+    /// How far top and bottom surfaces grow into the infill, mm.
+    pub margin: f64,
+}
+
+/// The table: one [`ShellAreas`] per sample `k·STEP` (sections given at those heights).
+pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) -> Vec<ShellAreas> {
+    let n = sections.len();
+    let cell = grid.px * grid.px;
+    let solid_raster: Vec<Raster> = sections.iter().map(|c| grid.fill(c)).collect();
+    let fills: Vec<Raster> = solid_raster.iter().map(|r| grid.erode(r, s.band)).collect();
+    let small_cells = (s.small_area / cell).ceil() as usize;
+    let words = grid.row_words * grid.ny;
+    let reach = |layers: f64, min: f64, j: usize| -> usize {
+        ((layers * j as f64).round() as usize).max((min / STEP).round() as usize)
+    };
+    let deepest = (1..=MAX_STEPS)
+        .map(|j| {
+            reach(s.top_layers, s.top_min, j)
+                .max(reach(s.bottom_layers, s.bottom_min, j))
+                .max(j)
+        })
+        .max()
+        .unwrap_or(1);
+    let mut out = vec![ShellAreas::default(); n];
+    let mut up: Vec<Vec<u64>> = vec![vec![0; words]; deepest + 1];
+    let mut down: Vec<Vec<u64>> = vec![vec![0; words]; deepest + 1];
+    for k in 0..n {
+        let fill = &fills[k].words;
+        let small = grid.small_parts(&fills[k], small_cells);
+        // up[j] = cells covered by every section in k+1..=k+j (none past the top).
+        for (dir, acc) in [(1isize, &mut up), (-1isize, &mut down)] {
+            acc[0].iter_mut().for_each(|w| *w = u64::MAX);
+            for j in 1..=deepest {
+                let i = k as isize + dir * j as isize;
+                let (prev, next) = acc.split_at_mut(j);
+                let (prev, next) = (&prev[j - 1], &mut next[0]);
+                if i < 0 || i >= n as isize {
+                    next.iter_mut().for_each(|w| *w = 0);
+                } else {
+                    let r = &solid_raster[i as usize].words;
+                    for w in 0..words {
+                        next[w] = prev[w] & r[w];
+                    }
+                }
+            }
+        }
+        let a = &mut out[k];
+        a.fill = count(fill.iter().copied()) * cell;
+        for j in 1..=MAX_STEPS {
+            let (jt, jb) = (
+                reach(s.top_layers, s.top_min, j),
+                reach(s.bottom_layers, s.bottom_min, j),
+            );
+            let top: Vec<u64> = (0..words).map(|w| fill[w] & !up[j][w]).collect();
+            let bottom: Vec<u64> = (0..words).map(|w| fill[w] & !down[j][w]).collect();
+            a.top[j - 1] = grown(grid, fill, &top, s.margin);
+            a.bottom[j - 1] = grown(grid, fill, &bottom, s.margin);
+            let shell: Vec<u64> = (0..words)
+                .map(|w| {
+                    let t = if jt > 0 { !up[jt][w] } else { 0 };
+                    let b = if jb > 0 { !down[jb][w] } else { 0 };
+                    fill[w] & (t | b) & !small.words[w]
+                })
+                .collect();
+            let small_area = count((0..words).map(|w| fill[w] & small.words[w])) * cell;
+            a.solid[j - 1] = grown(grid, fill, &shell, s.margin) + small_area;
+        }
+    }
+    out
+}
