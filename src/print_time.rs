@@ -4,35 +4,42 @@
 //! with a large surface and little volume spend their time on perimeters).
 //!
 //! ## The model
-//! A layer `[b, t]` (height `h`) has the section at its mid-height: contour
-//! length `L`, area `A`. With `P` perimeters of width `w`:
+//! A layer `[b, t]` (height `h`) is judged by the mesh's section at its
+//! mid-height (contour length `L`, area `A`) and by the sections around it.
+//! With `P` perimeters of width `w`, each feature at its own speed as
+//! PrusaSlicer names it:
 //! - perimeters: `min(P·L, A/w)` mm of path (a thin wall is filled by its
 //!   perimeters), the outer loop at the external speed, the rest at the
-//!   perimeter speed;
-//! - infill region `A_in = max(0, A − P·w·L)`, of which the part within the
-//!   top (bottom) solid thickness `max(layers·h, min thickness)` of a top
-//!   (bottom) surface is solid: `A(z) − min A over [z, z + T_top]`, less the
-//!   perimeters' band `P·w·L` (on a slope the uncovered ring lies mostly under
-//!   the perimeters), plus the same downwards, capped at `A_in`. Solid infill is `A_solid/w` mm of path,
-//!   sparse infill `density · A_sparse / w`;
+//!   perimeter speed, loops shorter than [`SMALL_PERIMETER`] at the
+//!   small-perimeter speed. Each contour is traced once by the motion
+//!   planner a slicer's estimate runs (`motion`: junction speeds capped by
+//!   the jerk per axis, acceleration, a backward and a forward pass), and
+//!   the time that adds over length/speed is added once per perimeter loop;
+//! - infill: the section less the perimeters' band, drawn on a grid
+//!   (`shells`). The part that some section within the top (bottom) shell
+//!   thickness `max(layers·h, min thickness)` above (below) does not cover is
+//!   solid, grown 3 mm into the rest as PrusaSlicer 2.5 grows its surfaces;
+//!   the part not covered by the next layer is top solid infill (not covered
+//!   by the one below: bridge infill); islands whose infill region is under
+//!   `solid_infill_below_area` are solid. Solid infill is `A_solid/w` mm of
+//!   path in lines about `π·A/L` long that start and end at the corner speed;
+//!   sparse infill is `density · A_sparse / w` plus anchors, each line a
+//!   straight run and a short move through its anchors;
 //! - every speed is capped by the max volumetric speed: `v ≤ MVS / (w·h)`, so
 //!   thick layers may print slower per mm of height than their count suggests;
-//! - acceleration: each straight infill line (about `π·A/L` long) starts and
-//!   ends at rest: `v/a` extra seconds each; perimeter corners are ignored;
-//! - loops shorter than [`SMALL_PERIMETER`] (holes, thin pins) get the
-//!   small-perimeter speed, and every loop costs a travel and a retraction
-//!   (loops counted every [`LOOP_STEP`] mm by [`crate::section::loop_stats`]);
-//!   an infill region under `solid_infill_below_area` is solid (judged on the
-//!   whole section: islands are not told apart);
+//! - a retracting travel ([`PrintModel::loop_overhead`]) to every contour and
+//!   every [`SPARSE_PER_TRAVEL`] mm of sparse infill, and [`LAYER_CHANGE`];
 //! - a layer faster than the minimum layer time is slowed to it (not below
-//!   the minimum print speed);
-//! - a fixed overhead per layer (layer change, retractions, travel to the
-//!   next island).
+//!   the minimum print speed).
 //!
 //! The time of a layer depends only on its bottom and top, so the time of a
 //! stack is additive over its layers: [`crate::budget`]'s time-budget mode
-//! relies on that. Sections come from a table sampled every
-//! [`PROFILE_STEP`] mm and interpolated linearly.
+//! relies on that. What that costs: the shells are judged from the sections
+//! of the mesh over the shell thickness, not from the stack's own
+//! neighbouring layers (the same for a smooth stack), and the corner times
+//! are taken at [`LOOP_STEP`] spacing at a 0.2 mm reference height. Lengths
+//! and areas come from a table sampled every [`PROFILE_STEP`] mm and
+//! interpolated linearly; the shells every 0.05 mm.
 
 use std::path::Path;
 

@@ -334,9 +334,10 @@ fn write_benchy_stl() {
     std::fs::write(out, varilayer::write_binary_stl(&mesh, "benchy")).unwrap();
 }
 
-/// Development aid, not a check: the model's time by feature for uniform
-/// 0.2 mm layers of each mesh in `$VARILAYER_PARTS` (paths separated by
-/// `:`), with the shared settings, to set beside a G-code's feature sums.
+/// Development aid, not a check: the model's time by feature for each model
+/// in `$VARILAYER_PARTS` (paths separated by `:`; a project's stored recipe,
+/// a mesh at uniform 0.2 mm), with the shared settings, to set beside a
+/// G-code's feature sums. Writes each layer's figures to `PATH.parts`.
 #[test]
 #[ignore]
 fn model_parts_by_feature() {
@@ -347,9 +348,15 @@ fn model_parts_by_feature() {
     let settings = varilayer::read_print_settings(&ini).unwrap();
     let model = varilayer::PrintModel::from_settings(&settings);
     for path in list.split(':') {
-        let mesh = varilayer::load_model(Path::new(path)).unwrap();
-        let stack =
-            varilayer::uniform_stack(mesh.height(), 0.2, &varilayer::SliceParams::default());
+        // A project's stored recipe, else uniform 0.2 mm.
+        let file = varilayer::load_model_file(Path::new(path)).unwrap();
+        let mesh = file.mesh;
+        let stack = match &file.recipe {
+            Some(r) => varilayer::build_stack_for_mesh(&mesh, r).unwrap(),
+            None => {
+                varilayer::uniform_stack(mesh.height(), 0.2, &varilayer::SliceParams::default())
+            }
+        };
         let p = varilayer::TimeProfile::new(&mesh, model, 0.2);
         let mut sum = varilayer::LayerParts::default();
         let mut rows = String::new();

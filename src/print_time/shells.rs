@@ -223,6 +223,43 @@ impl Grid {
     }
 }
 
+/// `region` less its parts a cell thin (an erosion and a dilation by one
+/// cell, 4-neighbours): a slicer drops slivers of top and bottom surface
+/// narrower than a fraction of the extrusion width before it grows them,
+/// and on the grid such slivers are cells where the section only grazes.
+fn opened(grid: &Grid, region: &[u64]) -> Vec<u64> {
+    let rw = grid.row_words;
+    let n = region.len();
+    let shift = |r: &[u64], w: usize, left: bool| -> u64 {
+        if left {
+            r[w] << 1 | if w % rw > 0 { r[w - 1] >> 63 } else { 0 }
+        } else {
+            r[w] >> 1 | if w % rw + 1 < rw { r[w + 1] << 63 } else { 0 }
+        }
+    };
+    let up = |r: &[u64], w: usize| if w >= rw { r[w - rw] } else { 0 };
+    let down = |r: &[u64], w: usize| if w + rw < n { r[w + rw] } else { 0 };
+    let core: Vec<u64> = (0..n)
+        .map(|w| {
+            region[w]
+                & shift(region, w, true)
+                & shift(region, w, false)
+                & up(region, w)
+                & down(region, w)
+        })
+        .collect();
+    (0..n)
+        .map(|w| {
+            region[w]
+                & (core[w]
+                    | shift(&core, w, true)
+                    | shift(&core, w, false)
+                    | up(&core, w)
+                    | down(&core, w))
+        })
+        .collect()
+}
+
 /// The area `region` (inside `fill`) covers once grown by `margin` into the
 /// rest of `fill`, mm²: its own cells plus `margin` times the length of its
 /// border with the rest (cells of the rest next to it, 4-neighbours), capped
@@ -335,8 +372,8 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
             );
             let top: Vec<u64> = (0..words).map(|w| fill[w] & !up[j][w]).collect();
             let bottom: Vec<u64> = (0..words).map(|w| fill[w] & !down[j][w]).collect();
-            a.top[j - 1] = grown(grid, fill, &top, s.margin);
-            a.bottom[j - 1] = grown(grid, fill, &bottom, s.margin);
+            a.top[j - 1] = grown(grid, fill, &opened(grid, &top), s.margin);
+            a.bottom[j - 1] = grown(grid, fill, &opened(grid, &bottom), s.margin);
             let shell: Vec<u64> = (0..words)
                 .map(|w| {
                     let t = if jt > 0 { !up[jt][w] } else { 0 };
@@ -345,8 +382,83 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
                 })
                 .collect();
             let small_area = count((0..words).map(|w| fill[w] & small.words[w])) * cell;
-            a.solid[j - 1] = grown(grid, fill, &shell, s.margin) + small_area;
+            a.solid[j - 1] = grown(grid, fill, &opened(grid, &shell), s.margin) + small_area;
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(half: f64, hole: bool) -> Contour {
+        let mut points = vec![
+            DVec2::new(-half, -half),
+            DVec2::new(half, -half),
+            DVec2::new(half, half),
+            DVec2::new(-half, half),
+        ];
+        if hole {
+            points.reverse();
+        }
+        Contour {
+            points,
+            closed: true,
+        }
+    }
+
+    const SETTINGS: ShellSettings = ShellSettings {
+        band: 1.35,
+        top_layers: 3.0,
+        bottom_layers: 3.0,
+        top_min: 0.0,
+        bottom_min: 0.0,
+        small_area: 70.0,
+        margin: 3.0,
+    };
+
+    fn grid() -> Grid {
+        Grid::new(DVec2::splat(-10.0), DVec2::splat(10.0), 40_000.0)
+    }
+
+    #[test]
+    fn a_deck_under_thin_walls_is_solid() {
+        // A 20 mm square slab, then walls 0.5 mm thick (under the perimeters).
+        let mut sections: Vec<Vec<Contour>> = (0..40).map(|_| vec![square(10.0, false)]).collect();
+        sections.extend((0..40).map(|_| vec![square(10.0, false), square(9.5, true)]));
+        let t = shell_table(&grid(), &sections, &SETTINGS);
+        let fill = (20.0f64 - 2.0 * 1.35).powi(2);
+        let j = 4; // 0.2 mm layers
+        let below = &t[38];
+        assert!((below.fill - fill).abs() < 0.03 * fill, "{}", below.fill);
+        // Every layer within three of the deck's top is solid all over; the
+        // area difference less the band (400 − 39 − 108 mm²) would leave
+        // 15 % of it sparse.
+        assert!(below.solid[j - 1] > 0.97 * below.fill, "{:?}", below);
+        // The last slab layer is the top surface; the walls have no infill.
+        assert!(t[39].top[j - 1] > 0.97 * t[39].fill);
+        assert_eq!(t[60].fill, 0.0);
+        // Far below the deck: sparse.
+        assert!(t[20].solid[j - 1] < 0.01 * fill);
+    }
+
+    #[test]
+    fn a_gentle_slope_stays_sparse() {
+        // A pyramid shrinking 0.02 mm per 0.05 mm step: the uncovered ring of
+        // three 0.2 mm layers (0.24 mm) lies under the 1.35 mm perimeters.
+        let sections: Vec<Vec<Contour>> = (0..200)
+            .map(|k| vec![square(10.0 - 0.02 * k as f64, false)])
+            .collect();
+        let t = shell_table(&grid(), &sections, &SETTINGS);
+        let mid = &t[100];
+        assert!(mid.fill > 100.0);
+        assert!(mid.solid[3] < 0.02 * mid.fill, "{:?}", mid);
+        // A steep step does uncover infill: 1 mm per sample.
+        let steps: Vec<Vec<Contour>> = (0..10)
+            .map(|k| vec![square(10.0 - 1.0 * k as f64, false)])
+            .collect();
+        let s = shell_table(&grid(), &steps, &SETTINGS);
+        assert!(s[3].solid[3] > 0.5 * s[3].fill, "{:?}", s[3]);
+    }
 }
