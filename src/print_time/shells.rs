@@ -232,7 +232,12 @@ fn opened(grid: &Grid, region: &[u64]) -> Vec<u64> {
     let n = region.len();
     let shift = |r: &[u64], w: usize, left: bool| -> u64 {
         if left {
-            r[w] << 1 | if w % rw > 0 { r[w - 1] >> 63 } else { 0 }
+            r[w] << 1
+                | if !w.is_multiple_of(rw) {
+                    r[w - 1] >> 63
+                } else {
+                    0
+                }
         } else {
             r[w] >> 1 | if w % rw + 1 < rw { r[w + 1] << 63 } else { 0 }
         }
@@ -280,7 +285,7 @@ fn grown(grid: &Grid, fill: &[u64], region: &[u64], margin: f64) -> f64 {
             continue;
         }
         let mut near = region[w] << 1 | region[w] >> 1;
-        if w % rw > 0 {
+        if !w.is_multiple_of(rw) {
             near |= region[w - 1] >> 63;
         }
         if w % rw + 1 < rw {
