@@ -20,7 +20,9 @@
 //!   thickness `max(layers·h, min thickness)` above (below) does not cover is
 //!   solid, grown 3 mm into the rest as PrusaSlicer 2.5 grows its surfaces;
 //!   the part not covered by the next layer is top solid infill (not covered
-//!   by the one below: bridge infill); islands whose infill region is under
+//!   by the one below: bridge infill); over the bed the shells are counted
+//!   in layers (the first and the next `bottom_solid_layers − 1` are solid
+//!   however thin); islands whose infill region is under
 //!   `solid_infill_below_area` are solid. Solid infill is `A_solid/w` mm of
 //!   path in lines about `π·A/L` long that start and end at the corner speed;
 //!   sparse infill is `density · A_sparse / w` plus anchors, each line a
@@ -794,7 +796,20 @@ impl TimeProfile {
         let shell = self.shell_areas(z, h);
         // The grid's infill region: thin walls and islands told apart.
         let a_in = shell.fill;
-        let solid = shell.solid.min(a_in);
+        // A slicer counts bottom shells in layers: the first layer (whatever
+        // its height) and the next `bottom_solid_layers − 1` are solid over
+        // the bed. The section window below measures thickness, so thin
+        // layers over a thick first layer would escape it. The layers between
+        // this one and the first are counted as layers of this one's height,
+        // rounded to the nearest.
+        let over_bed = !first
+            && m.bottom_solid_layers >= 1.0
+            && bottom - self.first_layer < (m.bottom_solid_layers - 1.5) * h - 1e-9;
+        let solid = if over_bed {
+            a_in
+        } else {
+            shell.solid.min(a_in)
+        };
         let top_part = shell.top.min(solid);
         let bridge_part = if first {
             0.0
@@ -968,6 +983,21 @@ mod tests {
         let per_mm = |p: &TimeProfile, h: f64| p.layer_time(10.0, 10.0 + h) / h;
         assert!(per_mm(&p, 0.3) < per_mm(&p, 0.1) * 0.5);
         assert!((per_mm(&c, 0.3) - per_mm(&c, 0.15)).abs() < 0.01 * per_mm(&c, 0.15));
+    }
+
+    #[test]
+    fn bottom_shells_count_layers_over_a_thick_first_layer() {
+        // Over a 0.2 mm first layer, the next two layers are solid however
+        // thin (three bottom layers), the third is not.
+        let p = TimeProfile::new(
+            &shapes::cuboid(20.0, 20.0, 20.0),
+            PrintModel::default(),
+            0.2,
+        );
+        let sparse = p.layer_time(10.0, 10.07);
+        assert!(p.layer_time(0.2, 0.27) > 2.0 * sparse);
+        assert!(p.layer_time(0.27, 0.34) > 2.0 * sparse);
+        assert!(p.layer_time(0.34, 0.41) < 1.01 * sparse);
     }
 
     #[test]
