@@ -34,9 +34,9 @@ pub struct Surface {
 impl Surface {
     /// Analyses a mesh, sorted by `z_min` (a total order, so the result does
     /// not depend on how the work is split). Small meshes take one pass into
-    /// per-facet records and a bucket sort of those ([`Surface::from_parts`]).
-    /// Above [`PARALLEL`] facets two threads analyse the halves. Above
-    /// [`KEYS_FIRST`] facets the records are never held in mesh order:
+    /// per-facet records and a bucket sort of those (`Surface::from_parts`).
+    /// Above `PARALLEL` facets two threads analyse the halves. Above
+    /// `KEYS_FIRST` facets the records are never held in mesh order:
     /// two threads first keep only each triangle's sort key (4 bytes instead
     /// of a 32-byte [`Facet`]), and after the counting sort two threads
     /// analyse the triangles again straight into their sorted slots. On 10M
