@@ -115,6 +115,13 @@ pub(crate) fn compress(input: &[u8], p: Params) -> Vec<u8> {
         if limit > break_even {
             let mut q = head[key(s)];
             while q != usize::MAX && q + window >= s {
+                // Only a candidate that also matches at `best_len` can be
+                // longer than the best so far (zlib's test): skipping the
+                // others changes no choice.
+                if best_len > 0 && v[q + best_len] != v[s + best_len] {
+                    q = prev[q];
+                    continue;
+                }
                 let mut len = 0;
                 while len < limit && v[q + len] == v[s + len] {
                     len += 1;
