@@ -449,13 +449,13 @@ fn apply_time_reads_the_project_settings() {
     std::fs::write(&ini, ini_text).unwrap();
     let defaults = dir.path().join("empty.ini");
     std::fs::write(&defaults, "").unwrap();
-    let q = report_json(&project, &["-q", "0.5"]);
+    let q = report_json(&project, &["-Q", "0.5"]);
     assert_eq!(q["time"]["settings"], "the project's settings");
     let limit = q["time"]["stack_seconds"].as_f64().unwrap();
     let minutes = format!("{:.4}", limit / 60.0);
     let run = |name: &str, extra: &[&OsStr]| {
         let out = dir.path().join(name);
-        let mut args: Vec<&OsStr> = ["-q", "0.5", "--time", minutes.as_str()]
+        let mut args: Vec<&OsStr> = ["-Q", "0.5", "--time", minutes.as_str()]
             .into_iter()
             .map(OsStr::new)
             .collect();
