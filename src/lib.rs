@@ -65,6 +65,8 @@ pub mod threemf;
 pub mod numbers;
 pub mod shapes;
 
+mod cores;
+
 pub use gcode::regrade_file;
 pub use mesh::{read_mesh, read_surface, Mesh};
 pub use recipe::{build_stack_for_mesh, Recipe};

@@ -478,28 +478,6 @@ pub struct BgCode {
     pub blocks: Vec<Block>,
 }
 
-/// `f(0), f(1), …, f(n − 1)`, computed in contiguous runs on every core.
-fn in_order_on_every_core<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |t| t.get())
-        .min(n.max(1));
-    if threads <= 1 {
-        return (0..n).map(f).collect();
-    }
-    let per = n.div_ceil(threads);
-    std::thread::scope(|s| {
-        let runs: Vec<_> = (0..threads)
-            .map(|t| {
-                let f = &f;
-                s.spawn(move || (t * per..((t + 1) * per).min(n)).map(f).collect::<Vec<T>>())
-            })
-            .collect();
-        runs.into_iter()
-            .flat_map(|h| h.join().expect("an encoding thread panicked"))
-            .collect()
-    })
-}
-
 /// Parses binary G-code, verifying every CRC32 and decompressing every block.
 pub fn read_bgcode(bytes: &[u8]) -> Result<BgCode, BgcodeError> {
     if !is_bgcode(bytes) || bytes.len() < 10 {
@@ -701,7 +679,7 @@ impl BgCode {
             chunk_like_libbgcode(text)
         };
         // Blocks are encoded independently: on every core, in order.
-        let new_gcode: Vec<Block> = in_order_on_every_core(chunks.len(), |k| match old.get(k) {
+        let new_gcode: Vec<Block> = crate::cores::in_order(chunks.len(), |k| match old.get(k) {
             Some((i, t)) if t.as_slice() == chunks[k] => self.blocks[*i].clone(),
             _ => Block::gcode(chunks[k], compression, encoding),
         });

@@ -330,8 +330,14 @@ pub struct ShellSettings {
 pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) -> Vec<ShellAreas> {
     let n = sections.len();
     let cell = grid.px * grid.px;
-    let solid_raster: Vec<Raster> = sections.iter().map(|c| grid.fill(c)).collect();
-    let fills: Vec<Raster> = solid_raster.iter().map(|r| grid.erode(r, s.band)).collect();
+    // Each section's raster and its erosion are independent: on every core.
+    let (solid_raster, fills): (Vec<Raster>, Vec<Raster>) = crate::cores::in_order(n, |k| {
+        let r = grid.fill(&sections[k]);
+        let e = grid.erode(&r, s.band);
+        (r, e)
+    })
+    .into_iter()
+    .unzip();
     let small_cells = (s.small_area / cell).ceil() as usize;
     let words = grid.row_words * grid.ny;
     let reach = |layers: f64, min: f64, j: usize| -> usize {
