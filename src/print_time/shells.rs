@@ -351,14 +351,20 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
         })
         .max()
         .unwrap_or(1);
-    let mut out = vec![ShellAreas::default(); n];
-    let mut up: Vec<Vec<u64>> = vec![vec![0; words]; deepest + 1];
-    let mut down: Vec<Vec<u64>> = vec![vec![0; words]; deepest + 1];
-    for k in 0..n {
+    // Each section's areas depend only on the rasters: on every core, each
+    // run with its own running intersections `up` and `down`.
+    let scratch = || {
+        (
+            vec![vec![0u64; words]; deepest + 1],
+            vec![vec![0u64; words]; deepest + 1],
+        )
+    };
+    crate::cores::in_order_with(n, scratch, |(up, down), k| {
+        let mut a = ShellAreas::default();
         let fill = &fills[k].words;
         let small = grid.small_parts(&fills[k], small_cells);
         // up[j] = cells covered by every section in k+1..=k+j (none past the top).
-        for (dir, acc) in [(1isize, &mut up), (-1isize, &mut down)] {
+        for (dir, acc) in [(1isize, &mut *up), (-1isize, &mut *down)] {
             acc[0].iter_mut().for_each(|w| *w = u64::MAX);
             for j in 1..=deepest {
                 let i = k as isize + dir * j as isize;
@@ -374,7 +380,6 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
                 }
             }
         }
-        let a = &mut out[k];
         a.fill = count(fill.iter().copied()) * cell;
         for j in 1..=MAX_STEPS {
             let (jt, jb) = (
@@ -395,8 +400,8 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
             let small_area = count((0..words).map(|w| fill[w] & small.words[w])) * cell;
             a.solid[j - 1] = grown(grid, fill, &opened(grid, &shell), s.margin) + small_area;
         }
-    }
-    out
+        a
+    })
 }
 
 #[cfg(test)]
