@@ -1,14 +1,14 @@
 //! `varilayer apply INPUT… [-o OUT]`: write a variable layer-height profile per
 //! object into a 3MF project (or make a new project from a mesh).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use clap::ValueEnum;
 use varilayer::numbers::fixed;
 use varilayer::threemf::{
-    profile_from_stack, slicer_layers, slicer_warnings, write_new_project_from_mesh,
+    is_zip_file, profile_from_stack, slicer_layers, slicer_warnings, write_new_project_from_mesh,
     write_project_with, ObjectProfile, SlicerModel, SlicerTarget, WriteOptions,
 };
 use varilayer::{read_project, LayerStack};
@@ -82,14 +82,6 @@ fn object_json(index: usize, name: &str, stack: &LayerStack) -> serde_json::Valu
     })
 }
 
-fn is_zip(path: &Path) -> bool {
-    let mut magic = [0u8; 2];
-    std::fs::File::open(path)
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
-        .is_ok()
-        && &magic == b"PK"
-}
-
 /// Runs `apply` on every input.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if a.inputs.len() > 1 && a.output.is_some() {
@@ -136,7 +128,7 @@ fn refuse_output_clash(a: &Args, all: &[PathBuf]) -> anyhow::Result<()> {
         .input
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("3mf"));
-    if all.len() > 1 && !named_3mf && !is_zip(&a.input) {
+    if all.len() > 1 && !named_3mf && !is_zip_file(&a.input) {
         let out = a.input.with_extension("3mf");
         if all.contains(&out) {
             bail!(
@@ -155,7 +147,7 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
         .input
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("3mf"));
-    if !named_3mf && !is_zip(&a.input) {
+    if !named_3mf && !is_zip_file(&a.input) {
         return from_mesh(a, sink);
     }
     let project = read_project(&a.input)?;

@@ -37,20 +37,11 @@ pub struct Args {
     pub output: Option<PathBuf>,
 }
 
-/// True when the file starts like a zip archive (a 3MF project).
-fn is_zip(path: &std::path::Path) -> bool {
-    let mut magic = [0u8; 2];
-    std::fs::File::open(path)
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
-        .is_ok()
-        && &magic == b"PK"
-}
-
 /// Runs `layers`.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     // A mesh file without a budget needs only its surface (a budget needs
     // the triangles, a 3MF its stored recipe): read the file straight into it.
-    let surface_only = !a.stack.budget.is_set() && !is_zip(&a.model);
+    let surface_only = !a.stack.budget.is_set() && !varilayer::threemf::is_zip_file(&a.model);
     let (model, surface) = if surface_only {
         let s = varilayer::read_surface(&a.model).context("reading the model")?;
         (None, s)

@@ -176,12 +176,7 @@ fn is_3mf(path: &Path) -> bool {
     let named = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("3mf"));
-    let mut magic = [0u8; 2];
-    named
-        || std::fs::File::open(path)
-            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
-            .is_ok()
-            && &magic == b"PK"
+    named || crate::threemf::is_zip_file(path)
 }
 
 impl EditObject {

@@ -62,7 +62,7 @@ pub use project::{
 
 pub use model::{parse_model, Content, ModelParseError, ModelPart};
 pub use orca_rules::{check_orca_profile, OrcaChecked, OrcaObject, OrcaRuleError};
-pub use package::{EntryInfo, Limits, Package};
+pub use package::{is_zip_file, EntryInfo, Limits, Package};
 pub use profile::{
     format_profile_text, parse_profile_text, profile_from_stack, slicer_layers, ProfileLine,
     ProfileParseError, SlicerModel,

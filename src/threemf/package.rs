@@ -92,6 +92,16 @@ pub fn unsafe_name(name: &str) -> Option<&'static str> {
     None
 }
 
+/// True when the file starts with a zip signature, as every 3MF project
+/// does (the content decides, not the name); false when it cannot be read.
+pub fn is_zip_file(path: &Path) -> bool {
+    let mut magic = [0u8; 2];
+    File::open(path)
+        .and_then(|mut f| f.read_exact(&mut magic))
+        .is_ok()
+        && &magic == b"PK"
+}
+
 impl Package {
     /// Opens an archive with the default [`Limits`].
     pub fn open(path: &Path) -> Result<Package, ThreeMfError> {

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::model::{Content, ModelPart};
 use super::objects::{bambu_objects, prusa_objects};
 use super::orca_rules::OrcaObject;
-use super::package::{EntryInfo, Limits, Package};
+use super::package::{is_zip_file, EntryInfo, Limits, Package};
 use super::parts::load_parts;
 use super::profile::{parse_profile_text, ProfileLine, ProfileParseError};
 use super::settings::{
@@ -366,12 +366,7 @@ pub fn load_model(path: &Path) -> Result<Mesh, ThreeMfError> {
 /// Reads a model file as [`load_model`] does, keeping a 3MF object's stored
 /// recipe and the project's settings.
 pub fn load_model_file(path: &Path) -> Result<ModelFile, ThreeMfError> {
-    let mut magic = [0u8; 2];
-    let is_zip = std::fs::File::open(path)
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
-        .is_ok()
-        && &magic == b"PK";
-    if !is_zip {
+    if !is_zip_file(path) {
         return Ok(ModelFile {
             mesh: crate::mesh::read_mesh(path)?,
             recipe: None,
