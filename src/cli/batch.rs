@@ -103,11 +103,7 @@ fn csv_cell(v: Option<&Value>) -> String {
             .join("; "),
         Some(other) => other.to_string(),
     };
-    if text.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", text.replace('"', "\"\""))
-    } else {
-        text
-    }
+    super::output::csv_field(&text)
 }
 
 /// Where a per-file command writes. Straight through for a single file;

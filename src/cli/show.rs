@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use varilayer::numbers::{fixed, trimmed};
 use varilayer::read_project;
 
-use super::output::Output;
+use super::output::{csv_field, Output};
 
 /// Output format of `show`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -64,15 +64,6 @@ fn json(p: &varilayer::threemf::Project) -> serde_json::Value {
         }).collect::<Vec<_>>(),
         "notes": p.notes,
     })
-}
-
-/// A CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
 }
 
 fn profile_summary(p: &[(f64, f64)]) -> String {
