@@ -351,19 +351,13 @@ mod tests {
         let model = crate::print_time::PrintModel::default();
         let profile = crate::print_time::TimeProfile::new(&mesh, model, 0.2);
         let base = Recipe {
-            metric: Some(Metric::Volumetric { quality: 0.5 }),
-            uniform: None,
-            params: SliceParams::default(),
-            smoothing: 0.0,
-            keep_bound: false,
             z_step: Some(0.02),
             edits: vec![Edit::Linear {
                 from: 2.0,
                 to: 3.0,
                 h: 0.12,
             }],
-            budget: None,
-            match_flats: true,
+            ..Recipe::adaptive(Metric::Volumetric { quality: 0.5 }, SliceParams::default())
         };
         let paper = build_stack_for_mesh(&mesh, &base).unwrap();
         let limit = profile.stack_time(&paper);

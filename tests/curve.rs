@@ -21,15 +21,11 @@ const Q05: Metric = Metric::Volumetric { quality: 0.5 };
 
 fn recipe(smoothing: f64, keep_bound: bool, z_step: Option<f64>, edits: Vec<Edit>) -> Recipe {
     Recipe {
-        metric: Some(Q05),
-        uniform: None,
-        params: SliceParams::default(),
         smoothing,
         keep_bound,
         z_step,
         edits,
-        budget: None,
-        match_flats: true,
+        ..Recipe::adaptive(Q05, SliceParams::default())
     }
 }
 

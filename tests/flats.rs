@@ -68,15 +68,8 @@ fn cup() -> Mesh {
 
 fn recipe(q: f64, z_step: Option<f64>) -> Recipe {
     Recipe {
-        metric: Some(Metric::Volumetric { quality: q }),
-        uniform: None,
-        params: P,
-        smoothing: 0.0,
-        keep_bound: false,
         z_step,
-        edits: Vec::new(),
-        budget: None,
-        match_flats: true,
+        ..Recipe::adaptive(Metric::Volumetric { quality: q }, P)
     }
 }
 

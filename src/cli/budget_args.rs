@@ -120,15 +120,10 @@ mod tests {
 
     fn recipe(budget: Budget, keep_bound: bool) -> Recipe {
         Recipe {
-            metric: Some(Metric::Volumetric { quality: 0.5 }),
-            uniform: None,
-            params: SliceParams::default(),
-            smoothing: 0.0,
             keep_bound,
             z_step: Some(0.05),
-            edits: Vec::new(),
             budget: Some(budget),
-            match_flats: true,
+            ..Recipe::adaptive(Metric::Volumetric { quality: 0.5 }, SliceParams::default())
         }
     }
 

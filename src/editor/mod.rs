@@ -160,15 +160,8 @@ struct SaveRequest {
 
 fn default_recipe(params: SliceParams, z_step: Option<f64>) -> Recipe {
     Recipe {
-        metric: Some(Metric::Volumetric { quality: 0.5 }),
-        uniform: None,
-        params,
-        smoothing: 0.0,
-        keep_bound: false,
         z_step,
-        edits: Vec::new(),
-        budget: None,
-        match_flats: true,
+        ..Recipe::adaptive(Metric::Volumetric { quality: 0.5 }, params)
     }
 }
 
