@@ -13,6 +13,10 @@ use std::sync::OnceLock;
 
 use varilayer::bgcode::{read_bgcode, BgCode};
 
+#[path = "release_bin.rs"]
+mod release_bin;
+use release_bin::exe;
+
 fn testdata(rel: &str) -> Option<Vec<u8>> {
     std::fs::read(
         Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -87,16 +91,7 @@ static BIG: OnceLock<Option<(PathBuf, PathBuf)>> = OnceLock::new();
 
 fn big() -> &'static Option<(PathBuf, PathBuf)> {
     BIG.get_or_init(|| {
-        let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/varilayer");
-        let exe = std::env::var_os("CARGO_TARGET_DIR")
-            .map_or(exe, |d| PathBuf::from(d).join("release/varilayer"));
-        if !exe.is_file() {
-            eprintln!(
-                "skipping: {} not built (cargo build --release)",
-                exe.display()
-            );
-            return None;
-        }
+        let exe = exe()?;
         let shell = read_bgcode(&testdata("gcode/libbgcode_mini_cube_ps2.8.1.bgcode")?).ok()?;
         let one = testdata("gcode/gcodepreview_benchy_prusaslicer261.gcode")?;
         let bytes = shell.with_gcode(&one.repeat(26)).ok()?.to_bytes();

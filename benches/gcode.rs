@@ -21,6 +21,10 @@ use std::sync::OnceLock;
 use varilayer::gcode::{regrade_bytes, RegradeOptions};
 use varilayer::regrade_file;
 
+#[path = "release_bin.rs"]
+mod release_bin;
+use release_bin::exe;
+
 fn main() {
     divan::main();
     if let Some((p, _)) = BIG.get() {
@@ -141,22 +145,6 @@ fn regrade_file_50mb() {
 fn regrade_bytes_50mb() {
     let (_, bytes) = big();
     divan::black_box(regrade_bytes(bytes, &opts()).unwrap());
-}
-
-/// The release binary, if built.
-fn exe() -> Option<PathBuf> {
-    let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/varilayer");
-    let exe = std::env::var_os("CARGO_TARGET_DIR")
-        .map_or(exe, |d| PathBuf::from(d).join("release/varilayer"));
-    if exe.is_file() {
-        Some(exe)
-    } else {
-        eprintln!(
-            "skipping CLI bench: {} not built (cargo build --release)",
-            exe.display()
-        );
-        None
-    }
 }
 
 /// The varilayer binary as a slicer would run it, in place on a copy, with

@@ -20,25 +20,14 @@ use std::sync::OnceLock;
 use divan::counter::BytesCount;
 use divan::Bencher;
 
+#[path = "release_bin.rs"]
+mod release_bin;
+use release_bin::exe;
+
 fn main() {
     divan::main();
     if let Some(f) = FILES.get().and_then(Option::as_ref) {
         let _ = std::fs::remove_dir_all(&f.dir);
-    }
-}
-
-fn exe() -> Option<PathBuf> {
-    let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/varilayer");
-    let exe = std::env::var_os("CARGO_TARGET_DIR")
-        .map_or(exe, |d| PathBuf::from(d).join("release/varilayer"));
-    if exe.is_file() {
-        Some(exe)
-    } else {
-        eprintln!(
-            "skipping: {} not built (cargo build --release)",
-            exe.display()
-        );
-        None
     }
 }
 
