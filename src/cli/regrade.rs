@@ -136,7 +136,8 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
         (None, None) => None,
     };
     let env = HookEnv::from_process();
-    let quiet = super::quiet() || is_hook_run(&env);
+    // A slicer's hook is silent on success; `--quiet` is the sink's business.
+    let hook = is_hook_run(&env);
     let opts = options_from_env(&env, step, a.z_offset)
         .with_context(|| format!("regrade {}", a.input.display()))?;
     let summary = if a.input.as_os_str() == "-" {
@@ -166,7 +167,7 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("regrade {}", a.input.display()))?
     };
     sink.field("regrade", summary_json(&summary));
-    if !quiet {
+    if !hook {
         errln!(sink, "varilayer: {}", summary.report());
     }
     Ok(ExitCode::SUCCESS)
