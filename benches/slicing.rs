@@ -22,6 +22,23 @@ static BENCHY: LazyLock<Option<Mesh>> = LazyLock::new(benchy_mesh::benchy);
 static M1: LazyLock<Mesh> = LazyLock::new(|| shapes::sphere(25.0, 500, 1000));
 /// A sphere of ~10M facets.
 static M10: LazyLock<Mesh> = LazyLock::new(|| shapes::sphere(25.0, 1581, 3162));
+/// The same facets in a scrambled order: a generated sphere comes ring by
+/// ring, nearly sorted by z already, which a file from a CAD export is not.
+static M10_SCRAMBLED: LazyLock<Mesh> = LazyLock::new(|| {
+    let t = &M10.triangles;
+    let n = t.len();
+    let gcd = |mut a: usize, mut b: usize| {
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        a
+    };
+    // A stride prime to n visits every facet once.
+    let stride = (7_919_993..).find(|&s| gcd(s, n) == 1).unwrap();
+    Mesh {
+        triangles: (0..n).map(|i| t[(i * stride) % n]).collect(),
+    }
+});
 
 fn main() {
     divan::main();
@@ -60,6 +77,12 @@ fn sphere_1m(b: Bencher) {
 #[divan::bench(sample_count = 3, sample_size = 1)]
 fn sphere_10m(b: Bencher) {
     let m = &*M10;
+    b.bench(|| stack(divan::black_box(m)));
+}
+
+#[divan::bench(sample_count = 3, sample_size = 1)]
+fn sphere_10m_scrambled(b: Bencher) {
+    let m = &*M10_SCRAMBLED;
     b.bench(|| stack(divan::black_box(m)));
 }
 

@@ -81,8 +81,8 @@ impl Surface {
         let bits = bucket_bits(n);
         let scale = (u32::MAX as f64) / span;
         // f32 rounding is monotone, so the buckets of the f32 keys are in
-        // z_min order up to neighbouring buckets, which the insertion pass
-        // of `finish_sort` puts in exact order like any other tie.
+        // z_min order up to neighbouring buckets, which `finish_sort` puts
+        // in exact order like any other tie.
         let digit = |k: &mut u32| {
             if *k != DEGENERATE {
                 *k = (((f32::from_bits(*k) as f64 - bottom) * scale) as u32) >> (32 - bits);
@@ -96,29 +96,12 @@ impl Surface {
             d != DEGENERATE
         });
         drop((ka, kb));
-        let gather = |idx: &[u32], out: &mut Vec<Facet>| {
-            out.extend(idx.iter().map(|&i| {
-                let mut f = facet_of(tris[i as usize]).0;
-                f.z_min -= bottom;
-                f.z_max -= bottom;
-                f
-            }));
-        };
-        let (plo, phi) = perm.split_at(n / 2);
-        let mut facets = Vec::with_capacity(n);
-        let upper = std::thread::scope(|sc| {
-            let h = sc.spawn(|| {
-                let mut v = Vec::with_capacity(phi.len());
-                gather(phi, &mut v);
-                v
-            });
-            gather(plo, &mut facets);
-            h.join().expect("analysis thread")
+        let facets = gather_sorted(&perm, |i| {
+            let mut f = facet_of(tris[i as usize]).0;
+            f.z_min -= bottom;
+            f.z_max -= bottom;
+            f
         });
-        facets.extend_from_slice(&upper);
-        drop(upper);
-        drop(perm);
-        finish_sort(&mut facets);
         Surface {
             facets,
             height: span,
@@ -327,37 +310,18 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
         }
         shifted(&lists[li][i - offsets[li]])
     };
-    let fill = |dst: &mut [Facet], idx: &[u32]| {
-        for (d, &i) in dst.iter_mut().zip(idx) {
-            *d = at(i as usize);
-        }
-    };
-    let zero = Facet {
-        z_min: 0.0,
-        z_max: 0.0,
-        n_z: 0.0,
-        area: 0.0,
-    };
-    let mut out = vec![zero; n];
-    if n > PARALLEL {
-        let (lo, hi) = out.split_at_mut(n / 2);
-        let (plo, phi) = perm.split_at(n / 2);
-        std::thread::scope(|sc| {
-            sc.spawn(|| fill(hi, phi));
-            fill(lo, plo);
-        });
-    } else {
-        fill(&mut out, &perm);
-    }
-    drop(perm);
+    let out = gather_sorted(&perm, |i| at(i as usize));
     drop(parts);
-    finish_sort(&mut out);
     out
 }
 
-/// Bits of the bucket index: about one bucket per facet.
+/// Bits of the bucket index: about one bucket per facet, at most 2²²
+/// (16 MB of counters). On 10M facets 2²⁴ buckets made the counting pass
+/// write 64 MB of counters at random: the 2²² cap took the stack from 388
+/// to 366 ms (median, same run; scrambled facet order 722 to 684 ms), the
+/// few more facets sharing a bucket costing less than the counters saved.
 fn bucket_bits(n: usize) -> u32 {
-    (usize::BITS - n.leading_zeros()).clamp(8, 24)
+    (usize::BITS - n.leading_zeros()).clamp(8, 22)
 }
 
 /// The stable counting sort of `n` kept items by their bucket `digits`
@@ -390,12 +354,70 @@ fn counting_perm(
     perm
 }
 
+/// The facets `at(perm[k])` for every k, in that order: above [`PARALLEL`]
+/// facets two threads each write their half straight into the result's
+/// memory and note whether it came out in `z_min` order. Where it did not,
+/// [`finish_sort`] puts the facets that share a bucket with a different
+/// `z_min` in exact, stable order.
+fn gather_sorted(perm: &[u32], at: impl Fn(u32) -> Facet + Sync) -> Vec<Facet> {
+    let n = perm.len();
+    // Writes `dst[k] = at(idx[k])`; true when the run is in order.
+    let fill = |dst: &mut [std::mem::MaybeUninit<Facet>], idx: &[u32]| {
+        let mut last = f64::NEG_INFINITY;
+        let mut sorted = true;
+        for (d, &i) in dst.iter_mut().zip(idx) {
+            let f = at(i);
+            sorted &= last <= f.z_min;
+            last = f.z_min;
+            d.write(f);
+        }
+        sorted
+    };
+    let mut out: Vec<Facet> = Vec::with_capacity(n);
+    let spare = &mut out.spare_capacity_mut()[..n];
+    let sorted = if n > PARALLEL {
+        let (lo, hi) = spare.split_at_mut(n / 2);
+        let (plo, phi) = perm.split_at(n / 2);
+        std::thread::scope(|sc| {
+            let h = sc.spawn(|| fill(hi, phi));
+            let a = fill(lo, plo);
+            a & h.join().expect("gather thread")
+        })
+    } else {
+        fill(spare, perm)
+    };
+    // SAFETY: both `fill` calls above returned, so every one of the first
+    // `n` slots was written (`dst` and `idx` have the same length in each
+    // half, and the halves cover 0..n). Writing into the spare capacity
+    // and then setting the length lets each thread fault in its own half
+    // of the pages. The safe ways cost a serial pass over all of them: on
+    // 10M facets a zero-filled vector written first made the stack 401 ms
+    // instead of 371 (medians of the same run, the surface 345 instead of
+    // 275), and two vectors joined by a copy 524 ms.
+    unsafe { out.set_len(n) };
+    let junction = n <= PARALLEL || n < 2 || out[n / 2 - 1].z_min <= out[n / 2].z_min;
+    if !(sorted && junction) {
+        finish_sort(&mut out);
+    }
+    out
+}
+
 /// Puts the facets that share a bucket with a different `z_min` in exact,
-/// stable order (an insertion pass: the buckets leave few of them).
+/// stable order: an insertion pass, since the buckets leave few of them,
+/// which hands over to a merge sort when a crowded bucket would make it
+/// quadratic (thousands of facets a few picometres apart in scrambled
+/// order). Both only move a facet past a strictly larger `z_min`, so ties
+/// keep mesh order either way.
 fn finish_sort(out: &mut [Facet]) {
+    let mut budget = 8 * out.len();
     for i in 1..out.len() {
         let mut j = i;
         while j > 0 && out[j - 1].z_min > out[j].z_min {
+            if budget == 0 {
+                out.sort_by(order);
+                return;
+            }
+            budget -= 1;
             out.swap(j - 1, j);
             j -= 1;
         }
@@ -470,6 +492,63 @@ mod tests {
         assert_eq!(s.degenerate, records.degenerate);
         assert_eq!(s.height, records.height);
         assert_eq!(s.facets, records.facets);
+    }
+
+    /// A scrambled soup with many equal and nearly equal `z_min` (one
+    /// bucket holding facets a picometre apart) and zero-area facets: both
+    /// sort paths give the stable sort by `z_min`, and so do halves that
+    /// come out of order only where they meet.
+    #[test]
+    fn radix_and_bucket_sorts_equal_a_stable_sort() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) as f64 / (1u64 << 31) as f64
+        };
+        let tris: Vec<[DVec3; 3]> = (0..150_000)
+            .map(|i| {
+                let z = match i % 4 {
+                    0 => (next() * 40.0).floor() * 0.25,
+                    1 => 3.0 + 1e-12 * (next() * 8.0).floor(),
+                    _ => next() * 30.0 - 5.0,
+                };
+                let (x, y) = (next() * 10.0, next() * 10.0);
+                let a = DVec3::new(x, y, z);
+                let b = DVec3::new(x + 1.0, y, z + next());
+                let c = if i % 997 == 0 {
+                    a
+                } else {
+                    DVec3::new(x, y + 1.0, z + next())
+                };
+                [a, b, c]
+            })
+            .collect();
+        let one = analyse(&tris);
+        let mut want: Vec<Facet> = one
+            .facets
+            .iter()
+            .map(|f| Facet {
+                z_min: f.z_min - one.bottom,
+                z_max: f.z_max - one.bottom,
+                ..*f
+            })
+            .collect();
+        want.sort_by(order);
+        let keys = Surface::by_keys(&tris);
+        let records = Surface::from_parts(vec![analyse(&tris)]);
+        assert!(one.degenerate > 100);
+        assert_eq!(keys.degenerate, one.degenerate);
+        assert_eq!(keys.facets, want);
+        assert_eq!(records.facets, want);
+        // Each half sorted, the whole not: only the junction check sees it.
+        let perm: Vec<u32> = (0..want.len() as u32).collect();
+        let half = want.len() / 2;
+        let mut swapped = want.clone();
+        swapped.swap(half - 1, half);
+        assert!(swapped[half - 1].z_min > swapped[half].z_min);
+        assert_eq!(gather_sorted(&perm, |i| swapped[i as usize]), want);
     }
 
     #[test]
