@@ -398,9 +398,81 @@ pub fn read_surface(path: &Path) -> Result<Surface, MeshError> {
 /// Facets per read of [`read_surface`]: 250 kB, small enough to stay in cache.
 const STL_CHUNK: usize = 5000;
 
+/// The text of a mesh file, borrowed when it is valid UTF-8 (the usual
+/// case: checking is much cheaper than `from_utf8_lossy`'s walk, which
+/// was 17 % of reading an ASCII STL).
+fn text_of(bytes: &[u8]) -> std::borrow::Cow<'_, str> {
+    match std::str::from_utf8(bytes) {
+        Ok(s) => s.into(),
+        Err(_) => String::from_utf8_lossy(bytes),
+    }
+}
+
+/// Text below this size is parsed in one piece (threads cost more).
+const PIECE_MIN: usize = 4 << 20;
+
+/// Where to cut `text` into one piece per core: byte offsets from 0 to
+/// `text.len()`, each cut at the start of a line that `starts_piece`
+/// accepts. Just `[0, len]` for small text or one core.
+fn line_pieces(text: &str, starts_piece: impl Fn(&str) -> bool) -> Vec<usize> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut cuts = vec![0];
+    if text.len() >= PIECE_MIN && cores > 1 {
+        let bytes = text.as_bytes();
+        for k in 1..cores {
+            let mut at = (text.len() * k / cores).max(*cuts.last().unwrap());
+            // The next line start at or after `at` that may start a piece.
+            loop {
+                let Some(nl) = memchr::memchr(b'\n', &bytes[at..]) else {
+                    at = text.len();
+                    break;
+                };
+                at += nl + 1;
+                let end = memchr::memchr(b'\n', &bytes[at..]).map_or(text.len(), |e| at + e);
+                if at >= text.len() || starts_piece(&text[at..end]) {
+                    break;
+                }
+            }
+            if at < text.len() && at > *cuts.last().unwrap() {
+                cuts.push(at);
+            }
+        }
+    }
+    cuts.push(text.len());
+    cuts
+}
+
+/// ASCII STL: on every core for a large file (pieces cut where a `facet`
+/// line starts), else, and whenever a piece fails, one pass over the whole
+/// text, which is the reference and gives the error its file-wide line.
 fn parse_ascii_stl(bytes: &[u8]) -> ParseResult {
-    let text = String::from_utf8_lossy(bytes);
-    let mut triangles = Vec::new();
+    let text = text_of(bytes);
+    let cuts = line_pieces(&text, |line| {
+        line.split_ascii_whitespace()
+            .next()
+            .is_some_and(|t| t.eq_ignore_ascii_case("facet"))
+    });
+    if cuts.len() > 2 {
+        let pieces = crate::cores::in_order(cuts.len() - 1, |k| {
+            ascii_stl_triangles(&text[cuts[k]..cuts[k + 1]])
+        });
+        if pieces.iter().all(|p| p.is_ok()) {
+            let triangles = pieces
+                .into_iter()
+                .flat_map(|p| p.unwrap().triangles)
+                .collect();
+            return Ok(Mesh { triangles });
+        }
+    }
+    ascii_stl_triangles(&text)
+}
+
+/// One pass of ASCII STL text. A piece that starts at a `facet` line
+/// starts in the state a pass over the whole file is in there (no vertices
+/// pending), so pieces that each parse cleanly give its triangles.
+fn ascii_stl_triangles(text: &str) -> ParseResult {
+    // About 250 bytes of text per facet: room up front, not regrowth.
+    let mut triangles = Vec::with_capacity(text.len() / 200);
     let mut pending: Vec<DVec3> = Vec::with_capacity(3);
     let mut facet_line = 0usize;
     for (ln, line) in text.lines().enumerate() {
@@ -474,8 +546,112 @@ fn parse_ascii_stl(bytes: &[u8]) -> ParseResult {
     Ok(Mesh { triangles })
 }
 
+/// Wavefront OBJ: on every core for a large file, else, and whenever a
+/// piece fails, one pass over the whole text (the reference, and the error
+/// with its file-wide line). Pieces keep their vertices and their faces'
+/// indices as written; once every piece's vertex count is known the faces
+/// are resolved against the vertices defined before them, as one pass does.
 fn parse_obj(bytes: &[u8]) -> ParseResult {
-    let text = String::from_utf8_lossy(bytes);
+    let text = text_of(bytes);
+    let cuts = line_pieces(&text, |_| true);
+    if cuts.len() > 2 {
+        let pieces =
+            crate::cores::in_order(cuts.len() - 1, |k| obj_piece(&text[cuts[k]..cuts[k + 1]]));
+        if let Some(mesh) = join_obj_pieces(&pieces) {
+            return Ok(mesh);
+        }
+    }
+    obj_triangles(&text)
+}
+
+/// The vertices of an OBJ piece and its fan-triangulated faces as written:
+/// the three indices and how many of the piece's vertices precede the face.
+struct ObjPiece {
+    verts: Vec<DVec3>,
+    faces: Vec<([i64; 3], usize)>,
+}
+
+/// An OBJ piece, `None` where one pass would report an error (or might:
+/// an index 0, a bad number, a face of fewer than three vertices).
+fn obj_piece(text: &str) -> Option<ObjPiece> {
+    let mut piece = ObjPiece {
+        verts: Vec::with_capacity(text.len() / 60),
+        faces: Vec::with_capacity(text.len() / 60),
+    };
+    let mut idx: Vec<i64> = Vec::new();
+    for line in text.lines() {
+        let mut tok = line.split_ascii_whitespace();
+        match tok.next() {
+            Some("v") => {
+                let mut c = [0.0f64; 3];
+                for slot in &mut c {
+                    *slot = tok.next()?.parse().ok().filter(|v: &f64| v.is_finite())?;
+                }
+                piece.verts.push(DVec3::from_array(c));
+            }
+            Some("f") => {
+                idx.clear();
+                for t in tok {
+                    let i: i64 = t.split('/').next().unwrap_or("").parse().ok()?;
+                    if i == 0 {
+                        return None;
+                    }
+                    idx.push(i);
+                }
+                if idx.len() < 3 {
+                    return None;
+                }
+                for k in 1..idx.len() - 1 {
+                    piece
+                        .faces
+                        .push(([idx[0], idx[k], idx[k + 1]], piece.verts.len()));
+                }
+            }
+            _ => {}
+        }
+    }
+    Some(piece)
+}
+
+/// The mesh of OBJ pieces in file order, `None` if a piece failed or an
+/// index is out of range (one pass then reports it).
+fn join_obj_pieces(pieces: &[Option<ObjPiece>]) -> Option<Mesh> {
+    let mut bases = Vec::with_capacity(pieces.len());
+    let mut total = 0;
+    for p in pieces {
+        bases.push(total);
+        total += p.as_ref()?.verts.len();
+    }
+    let vertex = |g: usize| {
+        let k = bases.partition_point(|&b| b <= g) - 1;
+        pieces[k].as_ref().map(|p| p.verts[g - bases[k]])
+    };
+    let resolved = crate::cores::in_order(pieces.len(), |k| {
+        let p = pieces[k].as_ref()?;
+        let mut out = Vec::with_capacity(p.faces.len());
+        for &(ix, before) in &p.faces {
+            let so_far = (bases[k] + before) as i64;
+            let mut t = [DVec3::ZERO; 3];
+            for (v, i) in t.iter_mut().zip(ix) {
+                let r = if i > 0 { i - 1 } else { so_far + i };
+                if r < 0 || r >= so_far {
+                    return None;
+                }
+                *v = vertex(r as usize)?;
+            }
+            out.push(t);
+        }
+        Some(out)
+    });
+    let mut triangles = Vec::with_capacity(resolved.iter().flatten().map(Vec::len).sum());
+    for r in resolved {
+        triangles.extend_from_slice(&r?);
+    }
+    Some(Mesh { triangles })
+}
+
+/// One pass of OBJ text.
+fn obj_triangles(text: &str) -> ParseResult {
     let mut verts: Vec<DVec3> = Vec::new();
     let mut triangles = Vec::new();
     let mut idx: Vec<usize> = Vec::new();
@@ -615,6 +791,88 @@ mod tests {
         let s = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 2\nf 1 2 3 4\nf -1 -2 -3\n";
         let m = parse_mesh(s.as_bytes(), Path::new("q.obj")).unwrap();
         assert_eq!(m.len(), 3);
+    }
+
+    /// Text above [`PIECE_MIN`], as exporters write it: `crlf` line ends,
+    /// OBJ faces that point back across the middle (negative indices too).
+    fn big_texts(crlf: bool) -> (String, String) {
+        let nl = if crlf { "\r\n" } else { "\n" };
+        let (mut stl, mut obj) = (format!("solid big{nl}"), String::new());
+        let mut i = 0;
+        while stl.len() < PIECE_MIN + PIECE_MIN / 2 {
+            let z = (i % 977) as f64 * 0.01;
+            let v = [[0.0, 0.0, z], [1.0 + z, 0.0, z + 0.3], [0.0, 1.0, z + 0.7]];
+            stl += &format!(" facet normal 0 0 0{nl}  outer loop{nl}");
+            for [x, y, z] in v {
+                stl += &format!("   vertex {x:e} {y} {z}{nl}");
+                obj += &format!("v {x} {y} {z}{nl}");
+            }
+            stl += &format!("  endloop{nl} endfacet{nl}");
+            // Every face uses one vertex from far back in the file.
+            obj += &format!("f {} -2 -1 {}{nl}", 1 + i / 2, 3 * i + 1);
+            i += 1;
+        }
+        stl += &format!("endsolid big{nl}");
+        (stl, obj)
+    }
+
+    #[test]
+    fn pieces_on_every_core_equal_one_pass() {
+        for crlf in [false, true] {
+            let (stl, obj) = big_texts(crlf);
+            assert!(
+                line_pieces(&stl, |_| true).len() > 2
+                    || std::thread::available_parallelism().map_or(1, |n| n.get()) == 1
+            );
+            let one = ascii_stl_triangles(&stl).unwrap();
+            let all = parse_mesh(stl.as_bytes(), Path::new("big.stl")).unwrap();
+            assert_eq!(all.triangles, one.triangles);
+            let one = obj_triangles(&obj).unwrap();
+            let all = parse_mesh(obj.as_bytes(), Path::new("big.obj")).unwrap();
+            assert!(one.len() > 2 * (stl.len() / 400));
+            assert_eq!(all.triangles, one.triangles);
+        }
+    }
+
+    /// An error in the second piece names its line in the whole file.
+    #[test]
+    fn errors_in_a_later_piece_name_the_file_line() {
+        let (stl, obj) = big_texts(false);
+        let lines = stl.lines().count();
+        let cut = |text: &str, at: usize, with: &str| -> String {
+            let mut l: Vec<&str> = text.lines().collect();
+            l[at] = with;
+            l.join("\n") + "\n"
+        };
+        // A bad coordinate, a facet with two vertices, a truncated end.
+        let bad = [
+            cut(&stl, lines - 40, "   vertex 1 nope 0"),
+            cut(&stl, lines - 41, "  outer loop"),
+            stl[..stl.len() - 40].to_string(),
+        ];
+        for text in bad {
+            let got = parse_mesh(text.as_bytes(), Path::new("b.stl"))
+                .unwrap_err()
+                .to_string();
+            let want = ascii_stl_triangles(&text).unwrap_err();
+            assert!(got.contains(&format!("{}: {}", want.0, want.1)), "{got}");
+            assert!(
+                want.0.starts_with("line ") && want.0 != "line 1",
+                "{want:?}"
+            );
+        }
+        let olines = obj.lines().count();
+        for text in [
+            cut(&obj, olines - 3, "f 1 2 0"),
+            cut(&obj, olines - 3, "f 1 2 99999999"),
+            cut(&obj, olines - 5, "v 1 x 2"),
+        ] {
+            let got = parse_mesh(text.as_bytes(), Path::new("b.obj"))
+                .unwrap_err()
+                .to_string();
+            let want = obj_triangles(&text).unwrap_err();
+            assert!(got.contains(&format!("{}: {}", want.0, want.1)), "{got}");
+        }
     }
 
     #[test]
