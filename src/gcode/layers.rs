@@ -219,7 +219,8 @@ pub(crate) struct Scan {
 
 /// Whether the E number at `b[e + 1..]` of a plain `G1` is positive, without
 /// parsing it: not negative and some digit is non-zero. Under relative E
-/// only the sign matters to pass one.
+/// only the sign matters to pass one. (`b` may run on past the line: the
+/// number ends at its line ending.)
 fn positive_e(b: &[u8], e: usize) -> bool {
     let rest = &b[e + 1..];
     let end = rest
@@ -306,14 +307,23 @@ pub(crate) fn scan(chunk: &[u8], pieces: Vec<Piece>) -> Scan {
     let mut start = 0;
     let mut index = 0u64;
     while start < chunk.len() {
-        let end = memchr::memchr(b'\n', &chunk[start..]).map_or(chunk.len(), |i| start + i + 1);
+        // A plain `G1` (nine lines in ten) is classified and its end found in
+        // one walk; anything else is found by its line end.
+        let g1 = chunk[start..]
+            .starts_with(b"G1 ")
+            .then(|| super::regrade::walk_g1(chunk, start))
+            .flatten();
+        let end = match g1 {
+            Some((end, ..)) => end,
+            None => memchr::memchr(b'\n', &chunk[start..]).map_or(chunk.len(), |i| start + i + 1),
+        };
         if end - start > super::MAX_LINE {
             out.too_long = Some(index);
             break;
         }
         let (c, _) = split_ending(&chunk[start..end]);
-        let skippable = match super::regrade::plain_g1(c) {
-            Some((e, xy)) => Some(xy && e.is_some_and(|e| positive_e(c, e))),
+        let skippable = match g1 {
+            Some((_, e, xy)) => Some(xy && e.is_some_and(|e| positive_e(chunk, e))),
             None => inert(c, index, &mut words).then_some(false),
         };
         match skippable {
@@ -417,17 +427,19 @@ impl Analyzer {
         }
         if lexed.code.is_none() {
             if lexed.comment.is_some() {
-                let wipe = self.in_wipe;
                 self.comment(b, &lexed, line);
-                // A comment that starts no layer and no wipe (`;TYPE:`, `;WIDTH:`,
-                // `;HEIGHT:`) changes nothing the fast path depends on.
-                self.settled = was_settled && marker.is_none() && wipe == self.in_wipe;
+                // A comment that starts no layer (`;TYPE:`, `;HEIGHT:`, a wipe)
+                // changes nothing the fast path depends on: it reads the wipe
+                // state itself, and the region has extruded at this Z whether
+                // or not a wipe follows.
+                self.settled = was_settled && marker.is_none();
             } else {
                 self.settled = was_settled;
             }
             return Ok(());
         }
         let z_before = self.machine.z();
+        let modes_before = self.machine.modes();
         let step: Step = self.machine.step(&lexed, &self.words);
         if step.inches {
             return Err(GcodeError::Inches { line: line + 1 });
@@ -470,6 +482,14 @@ impl Analyzer {
                 }
             }
             self.settled = step.e_relative && !self.machine.relative_xyz();
+        } else {
+            // A command that moves no Z, changes no mode and starts no layer
+            // (`M204`, `M106`, a travel with a comment, `G92 E0` under
+            // relative E) leaves the fast path's premise as it was.
+            self.settled = was_settled
+                && marker.is_none()
+                && self.machine.z() == z_before
+                && self.machine.modes() == modes_before;
         }
         Ok(())
     }

@@ -247,17 +247,21 @@ fn each_line(
     Ok(())
 }
 
-/// Pass two over a block of whole lines: unchanged lines are handed to
-/// `sink` in runs, as slices of the input, so most bytes are copied once.
+/// Pass two over a block of whole lines, appended to `out`: unchanged lines
+/// are copied in runs, so most bytes are copied once.
 fn rewrite_block(
     rw: &mut Rewriter,
     block: &[u8],
     line: &mut u64,
-    mut sink: impl FnMut(&[u8]) -> Result<(), GcodeError>,
+    out: &mut Vec<u8>,
 ) -> Result<(), GcodeError> {
     let mut run = 0;
     let mut start = 0;
     while start < block.len() {
+        *line += rw.fast_lines(block, &mut start, &mut run, out);
+        if start >= block.len() {
+            break;
+        }
         let end = memchr::memchr(b'\n', &block[start..]).map_or(block.len(), |i| start + i + 1);
         *line += 1;
         if end - start > MAX_LINE {
@@ -265,14 +269,15 @@ fn rewrite_block(
         }
         let (c, _) = lexer::split_ending(&block[start..end]);
         if let Some(new) = rw.feed(c) {
-            sink(&block[run..start])?;
-            sink(new)?;
+            out.extend_from_slice(&block[run..start]);
+            out.extend_from_slice(new);
             // The line ending goes out with the next run.
             run = start + c.len();
         }
         start = end;
     }
-    sink(&block[run..])
+    out.extend_from_slice(&block[run..]);
+    Ok(())
 }
 
 /// Reads `path` in blocks of whole lines (the last may lack its ending), so
@@ -416,10 +421,7 @@ pub fn regrade_bytes_with(
     let p = plan(&a, opts)?;
     let mut rw = Rewriter::new(&p, rule, rel);
     let mut out = Vec::with_capacity(input.len() + input.len() / 64);
-    rewrite_block(&mut rw, input, &mut 0, |b| {
-        out.extend_from_slice(b);
-        Ok(())
-    })?;
+    rewrite_block(&mut rw, input, &mut 0, &mut out)?;
     Ok((out, summary(&a, rw)))
 }
 
@@ -495,14 +497,15 @@ pub fn regrade_file_with(
     let mut rw = Rewriter::new(&p, rule, rel);
     write_atomically(output, input, |w| {
         let mut line = 0;
+        let mut out = Vec::new();
         each_block(input, |b| {
-            rewrite_block(&mut rw, b, &mut line, |bytes| {
-                w.write_all(bytes).map_err(|source| GcodeError::Io {
-                    path: output.to_path_buf(),
-                    source,
-                })
-            })
-            .map(|_| line)
+            out.clear();
+            rewrite_block(&mut rw, b, &mut line, &mut out)?;
+            w.write_all(&out).map_err(|source| GcodeError::Io {
+                path: output.to_path_buf(),
+                source,
+            })?;
+            Ok(line)
         })
     })?;
     Ok(summary(&a, rw))

@@ -433,6 +433,11 @@ fn speculate(
     let mut run = 0;
     let mut start = 0;
     while start < block.len() {
+        // Plain lines change no phase.
+        line += rw.fast_lines(block, &mut start, &mut run, out);
+        if start >= block.len() {
+            break;
+        }
         let end = memchr::memchr(b'\n', &block[start..]).map_or(block.len(), |i| start + i + 1);
         line += 1;
         if end - start > MAX_LINE {
@@ -548,11 +553,7 @@ pub(crate) fn rewrite(
                     let mut rw = Rewriter::resume(plan, rule, cp, prefix_max, Some(running));
                     let mut line = cp.line;
                     r.out.clear();
-                    let out = &mut r.out;
-                    rewrite_block(&mut rw, r.chunk.bytes(), &mut line, |bytes| {
-                        out.extend_from_slice(bytes);
-                        Ok(())
-                    })?;
+                    rewrite_block(&mut rw, r.chunk.bytes(), &mut line, &mut r.out)?;
                     running = rw.running();
                     counts.add(&RegradeCounts::of(&rw.summary));
                 } else if let Some(e) = r.error {
@@ -565,12 +566,15 @@ pub(crate) fn rewrite(
                     sink(&r.out[..sp.out_at])?;
                     let mut rw = Rewriter::from_snapshot(plan, &blind.state, running);
                     let mut line = blind.state.line;
+                    let mut redone = outs.take(sp.to - sp.from);
                     rewrite_block(
                         &mut rw,
                         &r.chunk.bytes()[sp.from..sp.to],
                         &mut line,
-                        &mut sink,
+                        &mut redone,
                     )?;
+                    sink(&redone)?;
+                    outs.give(redone);
                     running = rw.running();
                     counts.add(&RegradeCounts::of(&rw.summary));
                     if let Some(at_end) = blind.end {

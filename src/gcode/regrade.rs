@@ -302,6 +302,35 @@ pub(crate) fn plain_g1(b: &[u8]) -> Option<(Option<usize>, bool)> {
     Some((e, xy))
 }
 
+/// [`CLASS`], and 4 = the end of the line.
+const LINE_CLASS: [u8; 256] = {
+    let mut t = CLASS;
+    t[b'\n' as usize] = 4;
+    t
+};
+
+/// [`plain_g1`] on the line that starts at `block[from..]` (which starts
+/// with `G1 `), finding its end in the same table pass: `Some((the byte after
+/// its `\n` or the block's end, position of E, has X or Y))`. A `memchr`
+/// per line cost more than this walk on 25-byte lines. A `\r` before the
+/// `\n` is class 0, so the answer is [`plain_g1`]'s on the line's content.
+#[inline]
+pub(crate) fn walk_g1(block: &[u8], from: usize) -> Option<(usize, Option<usize>, bool)> {
+    let mut e = None;
+    let mut xy = false;
+    let body = from + 3;
+    for (i, &c) in block[body..].iter().enumerate() {
+        match LINE_CLASS[c as usize] {
+            0 => {}
+            1 => return None,
+            2 => e = Some(body + i),
+            3 => xy = true,
+            _ => return Some((body + i + 1, e, xy)),
+        }
+    }
+    Some((block.len(), e, xy))
+}
+
 /// E keeps at least PrusaSlicer's 5 decimals once it is rescaled.
 const E_DECIMALS: usize = 5;
 
@@ -657,6 +686,126 @@ impl<'p> Rewriter<'p> {
     pub fn feed(&mut self, b: &[u8]) -> Option<&[u8]> {
         let changed = self.feed_line(b).is_some();
         (changed && self.phase() != Phase::Blind).then_some(&self.line_out[..])
+    }
+
+    /// Rewrites whole lines of `block` from `*start` on, as [`Rewriter::feed`]
+    /// would one by one, for as long as they are plain `G1` lines and quiet
+    /// comments in one region under relative E (the bulk of a print), and
+    /// returns how many it took. A changed line goes to `out` as the bytes
+    /// from `*run` to its E number, then the new number; `*run` moves past
+    /// the old one (the caller copies the rest). It stops before the first
+    /// line that needs the lexer, a region's start, or the end of the print,
+    /// so everything [`Rewriter::feed_line`] decides per line is fixed here
+    /// once: the region, whether it is in the print, the E scale.
+    pub fn fast_lines(
+        &mut self,
+        block: &[u8],
+        start: &mut usize,
+        run: &mut usize,
+        out: &mut Vec<u8>,
+    ) -> u64 {
+        if !self.fast || !matches!(self.phase(), Phase::Open | Phase::Resumed) {
+            return 0;
+        }
+        let plan = self.plan;
+        while plan
+            .regions
+            .get(self.next_region)
+            .is_some_and(|r| r.start <= self.line)
+        {
+            self.region = Some(self.next_region);
+            self.next_region += 1;
+            self.path_height = None;
+        }
+        let in_print = self.region.is_some() && self.line <= plan.last_extrusion;
+        let mut bound = plan
+            .regions
+            .get(self.next_region)
+            .map_or(u64::MAX, |r| r.start);
+        if in_print {
+            bound = bound.min(plan.last_extrusion + 1);
+        }
+        let region = self
+            .region
+            .map(|i| &plan.regions[i])
+            .filter(|r| r.top.is_some());
+        // `e_word`'s choices, which depend on nothing a plain line changes.
+        let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
+            (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
+            _ => false,
+        };
+        let scale = match region {
+            Some(r) if in_print && !self.in_wipe && !stated_differs => r.ratio,
+            _ => 1.0,
+        };
+        let first = self.line;
+        while self.line < bound && *start < block.len() {
+            let s = *start;
+            let rest = &block[s..];
+            let next = if rest.starts_with(b"G1 ") {
+                let Some((next, e, xy)) = walk_g1(block, s) else {
+                    break;
+                };
+                if next - s > super::MAX_LINE {
+                    break;
+                }
+                if let Some((i, (value, end, sp))) =
+                    e.and_then(|i| Some((i, super::lexer::parse_number(block, i + 1)?)))
+                {
+                    self.fast_e(value, xy, scale, stated_differs);
+                    let s = if value > 1e-12 && xy { scale } else { 1.0 };
+                    let new = value * s;
+                    if s != 1.0 && differs(value, new, sp, E_DECIMALS) {
+                        self.summary.lines_changed += 1;
+                        out.extend_from_slice(&block[*run..=i]);
+                        push_like(out, new, sp, E_DECIMALS);
+                        *run = end;
+                    }
+                }
+                next
+            } else if rest.first() == Some(&b';') {
+                let next = memchr::memchr(b'\n', rest).map_or(block.len(), |i| s + i + 1);
+                if next - s > super::MAX_LINE
+                    || !super::layers::quiet_comment(super::lexer::split_ending(&block[s..next]).0)
+                {
+                    break;
+                }
+                next
+            } else {
+                break;
+            };
+            self.line += 1;
+            *start = next;
+        }
+        self.line - first
+    }
+
+    /// The E bookkeeping of one plain `G1` E word in [`Rewriter::fast_lines`],
+    /// with the same float operations as [`Rewriter::fast_line`] and
+    /// [`Rewriter::e_word`].
+    #[inline]
+    fn fast_e(&mut self, value: f64, xy: bool, scale: f64, stated_differs: bool) {
+        self.machine.pos[3] += value;
+        let extrudes = value > 1e-12 && xy;
+        let scale = if extrudes { scale } else { 1.0 };
+        if let Some(sp) = &mut self.spec {
+            sp.events.push(EEvent::Move {
+                raw: value,
+                slow: false,
+                scale,
+                extrudes,
+            });
+        }
+        if extrudes {
+            self.summary.e_before += value;
+            self.summary.e_after += value * scale;
+            if scale != 1.0 {
+                self.summary.moves_scaled += 1;
+            } else if stated_differs {
+                self.summary.moves_kept += 1;
+            }
+        }
+        self.new_e += value * scale;
     }
 
     fn feed_line(&mut self, b: &[u8]) -> Option<&[u8]> {
