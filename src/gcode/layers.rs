@@ -3,7 +3,7 @@
 //! moving in XY — taken from the moves, never from comments, which carry more
 //! decimals than the moves (PrusaSlicer writes `;Z:2.8455`, then `G1 Z2.846`).
 
-use super::lexer::{comment_text, lex_with, split_ending, tag_value, Lexed, Word};
+use super::lexer::{comment_text, lex_with, line_end, split_ending, tag_value, Lexed, Word};
 use super::machine::{EModeRule, Machine, Step};
 use super::GcodeError;
 
@@ -315,7 +315,7 @@ pub(crate) fn scan(chunk: &[u8], pieces: Vec<Piece>) -> Scan {
             .flatten();
         let end = match g1 {
             Some((end, ..)) => end,
-            None => memchr::memchr(b'\n', &chunk[start..]).map_or(chunk.len(), |i| start + i + 1),
+            None => line_end(chunk, start),
         };
         if end - start > super::MAX_LINE {
             out.too_long = Some(index);
@@ -394,7 +394,7 @@ impl Analyzer {
         let first = self.line;
         let mut start = 0;
         while !self.settled && self.line - first < lines {
-            let end = memchr::memchr(b'\n', &run[start..]).map_or(run.len(), |i| start + i + 1);
+            let end = line_end(run, start);
             self.feed(split_ending(&run[start..end]).0)?;
             start = end;
         }

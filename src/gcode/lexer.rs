@@ -330,6 +330,14 @@ pub fn tag_value(b: &[u8], lexed: &Lexed, tag: &[u8]) -> Option<(f64, usize, usi
     (b[end..].trim_ascii().is_empty()).then_some((v, k, end, sp))
 }
 
+/// Where the line that starts at `b[from..]` ends: the byte after its `\n`,
+/// or the end of `b`. (`memchr`: a loop over eight bytes at a time in a
+/// register took 4 % more CPU time on a regrade.)
+#[inline]
+pub fn line_end(b: &[u8], from: usize) -> usize {
+    memchr::memchr(b'\n', &b[from..]).map_or(b.len(), |p| from + p + 1)
+}
+
 /// Splits the line ending off: `(content, ending)` with `\r\n`, `\n` or none.
 pub fn split_ending(line: &[u8]) -> (&[u8], &[u8]) {
     let n = line.len();

@@ -235,7 +235,7 @@ fn each_line(
 ) -> Result<(), GcodeError> {
     let mut start = 0;
     while start < input.len() {
-        let end = memchr::memchr(b'\n', &input[start..]).map_or(input.len(), |i| start + i + 1);
+        let end = lexer::line_end(input, start);
         *line += 1;
         if end - start > MAX_LINE {
             return Err(GcodeError::LineTooLong { line: *line });
@@ -262,7 +262,7 @@ fn rewrite_block(
         if start >= block.len() {
             break;
         }
-        let end = memchr::memchr(b'\n', &block[start..]).map_or(block.len(), |i| start + i + 1);
+        let end = lexer::line_end(block, start);
         *line += 1;
         if end - start > MAX_LINE {
             return Err(GcodeError::LineTooLong { line: *line });

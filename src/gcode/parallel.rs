@@ -22,7 +22,7 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::Mutex;
 
 use super::layers::{scan, Analyzer, Checkpoint, Piece};
-use super::lexer::split_ending;
+use super::lexer::{line_end, split_ending};
 use super::machine::EModeRule;
 use super::regrade::{EEvent, ERunning, Phase, Plan, RegradeCounts, Rewriter, Speculation};
 use super::{rewrite_block, GcodeError, MAX_LINE};
@@ -438,7 +438,7 @@ fn speculate(
         if start >= block.len() {
             break;
         }
-        let end = memchr::memchr(b'\n', &block[start..]).map_or(block.len(), |i| start + i + 1);
+        let end = line_end(block, start);
         line += 1;
         if end - start > MAX_LINE {
             return Err(GcodeError::LineTooLong { line });

@@ -318,17 +318,25 @@ const LINE_CLASS: [u8; 256] = {
 pub(crate) fn walk_g1(block: &[u8], from: usize) -> Option<(usize, Option<usize>, bool)> {
     let mut e = None;
     let mut xy = false;
-    let body = from + 3;
-    for (i, &c) in block[body..].iter().enumerate() {
-        match LINE_CLASS[c as usize] {
-            0 => {}
-            1 => return None,
-            2 => e = Some(body + i),
-            3 => xy = true,
-            _ => return Some((body + i + 1, e, xy)),
+    let mut i = from + 3;
+    loop {
+        // Class 0 (digits, blanks, most letters) is skipped in a loop of its
+        // own: one `match` over every byte compiled to an indirect jump per
+        // byte.
+        while i < block.len() && LINE_CLASS[usize::from(block[i])] == 0 {
+            i += 1;
         }
+        let Some(&c) = block.get(i) else {
+            return Some((block.len(), e, xy));
+        };
+        match LINE_CLASS[usize::from(c)] {
+            1 => return None,
+            2 => e = Some(i),
+            3 => xy = true,
+            _ => return Some((i + 1, e, xy)),
+        }
+        i += 1;
     }
-    Some((block.len(), e, xy))
 }
 
 /// E keeps at least PrusaSlicer's 5 decimals once it is rescaled.
@@ -764,7 +772,7 @@ impl<'p> Rewriter<'p> {
                 }
                 next
             } else if rest.first() == Some(&b';') {
-                let next = memchr::memchr(b'\n', rest).map_or(block.len(), |i| s + i + 1);
+                let next = super::lexer::line_end(block, s);
                 if next - s > super::MAX_LINE
                     || !super::layers::quiet_comment(super::lexer::split_ending(&block[s..next]).0)
                 {
