@@ -3,7 +3,9 @@
 //! moving in XY — taken from the moves, never from comments, which carry more
 //! decimals than the moves (PrusaSlicer writes `;Z:2.8455`, then `G1 Z2.846`).
 
-use super::lexer::{comment_text, lex_with, line_end, split_ending, tag_value, Lexed, Word};
+use super::lexer::{
+    comment_text, inert_command, lex_with, line_end, split_ending, tag_value, Lexed, Word,
+};
 use super::machine::{EModeRule, Machine, Step};
 use super::GcodeError;
 
@@ -197,7 +199,8 @@ pub(crate) enum Piece {
     /// A line pass one must read: its content's byte range in the chunk.
     Line(usize, usize),
     /// Whole lines that a settled analyser passes over without reading:
-    /// plain `G1` moves and comments that carry no tag. `last_extrusion` is
+    /// plain `G1` moves, comments that carry no tag and commands no pass acts
+    /// on ([`super::lexer::inert_command`]). `last_extrusion` is
     /// the index (within the run) of the last move that extrudes on the
     /// fast path.
     Run {
@@ -257,10 +260,11 @@ fn inert(b: &[u8], index: u64, words: &mut Vec<Word>) -> bool {
     if index < 40 {
         return false;
     }
-    if quiet_comment(b) {
+    if quiet_comment(b) || inert_command(b) {
         return true;
     }
-    // A command (or a line number) is never inert: no need to lex its words.
+    // Any other command (or a line number) is never inert: no need to lex
+    // its words.
     if b.trim_ascii_start()
         .first()
         .is_some_and(|c| matches!(c.to_ascii_uppercase(), b'G' | b'M' | b'T' | b'N'))

@@ -89,6 +89,7 @@ fn skip_blank(b: &[u8], mut i: usize) -> usize {
 /// and the spelling. The mantissa is accumulated as an integer and divided
 /// once by a power of ten, which is correctly rounded for the ≤ 15 significant
 /// digits G-code carries and several times faster than `str::parse`.
+#[inline]
 pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
     // Fast path for ≤ 18 digits (every number a slicer writes): one integer
     // mantissa, one division.
@@ -128,6 +129,7 @@ pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
 }
 
 /// An optional sign at `i`: whether it is `-`, and where the digits start.
+#[inline]
 fn sign(b: &[u8], i: usize) -> (bool, usize) {
     match b.get(i) {
         Some(b'-') => (true, i + 1),
@@ -328,6 +330,26 @@ pub fn tag_value(b: &[u8], lexed: &Lexed, tag: &[u8]) -> Option<(f64, usize, usi
     let k = skip_blank(b, i + 1);
     let (v, end, sp) = parse_number(b, k)?;
     (b[end..].trim_ascii().is_empty()).then_some((v, k, end, sp))
+}
+
+/// A command line that neither pass acts on in any state: `M<n>` other than
+/// M82/M83, or `T<n>`, without a subcode (`M204 P800`, `M106 S255`,
+/// `M73 P5`). The lexer would see a command whose words it never reads, and
+/// the machine would change nothing. Only the upper-case, unnumbered
+/// spelling is taken; anything else goes through the lexer as before.
+#[inline]
+pub fn inert_command(b: &[u8]) -> bool {
+    let (Some(&letter), Some(d)) = (b.first(), b.get(1)) else {
+        return false;
+    };
+    if !matches!(letter, b'M' | b'T') || !d.is_ascii_digit() {
+        return false;
+    }
+    let digits = b[1..].iter().take_while(|c| c.is_ascii_digit()).count();
+    if b.get(1 + digits) == Some(&b'.') {
+        return false;
+    }
+    letter == b'T' || !matches!(&b[1..1 + digits], b"82" | b"83")
 }
 
 /// Where the line that starts at `b[from..]` ends: the byte after its `\n`,

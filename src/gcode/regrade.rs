@@ -323,6 +323,18 @@ pub(crate) fn walk_g1(block: &[u8], from: usize) -> Option<(usize, Option<usize>
         // Class 0 (digits, blanks, most letters) is skipped in a loop of its
         // own: one `match` over every byte compiled to an indirect jump per
         // byte.
+        // Four at a time first: the numbers between the letters are 5 to 8
+        // bytes long.
+        while let Some(w) = block.get(i..i + 4) {
+            let k = LINE_CLASS[usize::from(w[0])]
+                | LINE_CLASS[usize::from(w[1])]
+                | LINE_CLASS[usize::from(w[2])]
+                | LINE_CLASS[usize::from(w[3])];
+            if k != 0 {
+                break;
+            }
+            i += 4;
+        }
         while i < block.len() && LINE_CLASS[usize::from(block[i])] == 0 {
             i += 1;
         }
@@ -697,8 +709,9 @@ impl<'p> Rewriter<'p> {
     }
 
     /// Rewrites whole lines of `block` from `*start` on, as [`Rewriter::feed`]
-    /// would one by one, for as long as they are plain `G1` lines and quiet
-    /// comments in one region under relative E (the bulk of a print), and
+    /// would one by one, for as long as they are plain `G1` lines, quiet
+    /// comments and inert commands ([`super::lexer::inert_command`]) in one
+    /// region under relative E (the bulk of a print), and
     /// returns how many it took. A changed line goes to `out` as the bytes
     /// from `*run` to its E number, then the new number; `*run` moves past
     /// the old one (the caller copies the rest). It stops before the first
@@ -771,10 +784,11 @@ impl<'p> Rewriter<'p> {
                     }
                 }
                 next
-            } else if rest.first() == Some(&b';') {
+            } else if matches!(rest.first(), Some(b';' | b'M' | b'T')) {
                 let next = super::lexer::line_end(block, s);
+                let c = super::lexer::split_ending(&block[s..next]).0;
                 if next - s > super::MAX_LINE
-                    || !super::layers::quiet_comment(super::lexer::split_ending(&block[s..next]).0)
+                    || !(super::layers::quiet_comment(c) || super::lexer::inert_command(c))
                 {
                     break;
                 }
