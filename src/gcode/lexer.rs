@@ -89,7 +89,9 @@ fn skip_blank(b: &[u8], mut i: usize) -> usize {
 /// and the spelling. The mantissa is accumulated as an integer and divided
 /// once by a power of ten, which is correctly rounded for the ≤ 15 significant
 /// digits G-code carries and several times faster than `str::parse`.
-#[inline]
+// Inlined into the rewriter's loop over plain lines, which parses every
+// E number of a print.
+#[inline(always)]
 pub fn parse_number(b: &[u8], i: usize) -> Option<(f64, usize, Spelling)> {
     // Fast path for ≤ 18 digits (every number a slicer writes): one integer
     // mantissa, one division.

@@ -185,6 +185,18 @@ impl Plan {
     }
 }
 
+/// `"00"`, `"01"`, … `"99"` back to back.
+const DIGIT_PAIRS: [u8; 200] = {
+    let mut t = [0u8; 200];
+    let mut n = 0;
+    while n < 100 {
+        t[2 * n] = b'0' + (n / 10) as u8;
+        t[2 * n + 1] = b'0' + (n % 10) as u8;
+        n += 1;
+    }
+    t
+};
+
 /// Appends `x` in the style of the number it replaces, with at least
 /// `min_decimals` digits. Integer arithmetic on `round(|x|·10^d)`, several
 /// times faster than `format!` and free of float noise.
@@ -209,7 +221,18 @@ pub(crate) fn push_like(out: &mut Vec<u8>, x: f64, sp: Spelling, min_decimals: u
             frac_digits -= 1;
         }
     }
-    for _ in 0..frac_digits {
+    // Two digits per division (a table of "00".."99"): E numbers have five
+    // decimals, and every rescaled move writes one.
+    let mut left = frac_digits;
+    while left >= 2 {
+        let r = usize::try_from(rest % 100).unwrap_or(0) * 2;
+        rest /= 100;
+        i -= 2;
+        buf[i] = DIGIT_PAIRS[r];
+        buf[i + 1] = DIGIT_PAIRS[r + 1];
+        left -= 2;
+    }
+    if left == 1 {
         i -= 1;
         buf[i] = b'0' + (rest % 10) as u8;
         rest /= 10;
