@@ -226,12 +226,18 @@ pub(crate) struct Scan {
 /// number ends at its line ending.)
 fn positive_e(b: &[u8], e: usize) -> bool {
     let rest = &b[e + 1..];
-    let end = rest
-        .iter()
-        .position(|c| !matches!(c, b'0'..=b'9' | b'.' | b'-' | b'+'))
-        .unwrap_or(rest.len());
-    let num = &rest[..end];
-    num.first() != Some(&b'-') && num.iter().any(|c| matches!(c, b'1'..=b'9'))
+    if rest.first() == Some(&b'-') {
+        return false;
+    }
+    // One pass over the number (`[0-9.+-]*`): some digit is non-zero.
+    for &c in rest {
+        match c {
+            b'1'..=b'9' => return true,
+            b'0' | b'.' | b'+' | b'-' => {}
+            _ => return false,
+        }
+    }
+    false
 }
 
 /// A comment line (`;` first) that neither pass reads: no marker, no tag,
