@@ -284,8 +284,20 @@ fn format_like(x: f64, sp: Spelling, min_decimals: usize) -> String {
 /// byte the same.
 fn differs(old: f64, new: f64, sp: Spelling, min_decimals: usize) -> bool {
     let d = usize::from(sp.decimals).max(min_decimals).min(18);
-    (new - old).abs() >= 0.5 / POW10[d]
+    (new - old).abs() >= HALF_UNIT[d]
 }
+
+/// `0.5 / 10^d`, divided once at compile time (the same IEEE quotient) rather
+/// than on every rescaled move.
+const HALF_UNIT: [f64; 19] = {
+    let mut t = [0.0; 19];
+    let mut d = 0;
+    while d < 19 {
+        t[d] = 0.5 / POW10[d];
+        d += 1;
+    }
+    t
+};
 
 /// Byte classes for [`plain_g1`]: 1 = needs the lexer, 2 = `E`, 3 = `X`/`Y`.
 const CLASS: [u8; 256] = {
@@ -332,39 +344,51 @@ const LINE_CLASS: [u8; 256] = {
     t
 };
 
+/// Bit 7 of each byte of the result is set where the byte of `w` is none of
+/// `-./0123456789` and not a blank: the bytes of a move that
+/// [`walk_g1`] must look up ([`LINE_CLASS`] puts all of those in class 0).
+/// Each byte is computed on its own low seven bits, so no carry crosses
+/// from one byte into the next.
+#[inline]
+fn unusual_bytes(w: u64) -> u64 {
+    const LO: u64 = 0x0101_0101_0101_0101;
+    const HI: u64 = 0x8080_8080_8080_8080;
+    let low = w & !HI;
+    let from_minus = low + (0x80 - u64::from(b'-')) * LO;
+    let past_nine = low + (0x80 - u64::from(b'9') - 1) * LO;
+    let x = w ^ (u64::from(b' ') * LO);
+    let not_blank = ((x & !HI) + 0x7F * LO) | x;
+    let usual = (!w & from_minus & !past_nine) | !not_blank;
+    !usual & HI
+}
+
 /// [`plain_g1`] on the line that starts at `block[from..]` (which starts
-/// with `G1 `), finding its end in the same table pass: `Some((the byte after
-/// its `\n` or the block's end, position of E, has X or Y))`. A `memchr`
-/// per line cost more than this walk on 25-byte lines. A `\r` before the
-/// `\n` is class 0, so the answer is [`plain_g1`]'s on the line's content.
+/// with `G1 `), finding its end in the same pass: `Some((the byte after its
+/// `\n` or the block's end, position of E, has X or Y))`. A `memchr` per line
+/// cost more than this walk on 25-byte lines. A `\r` before the `\n` is
+/// class 0, so the answer is [`plain_g1`]'s on the line's content.
 #[inline]
 pub(crate) fn walk_g1(block: &[u8], from: usize) -> Option<(usize, Option<usize>, bool)> {
     let mut e = None;
     let mut xy = false;
     let mut i = from + 3;
     loop {
-        // Class 0 (digits, blanks, most letters) is skipped in a loop of its
-        // own: one `match` over every byte compiled to an indirect jump per
-        // byte.
-        // Four at a time first: the numbers between the letters are 5 to 8
-        // bytes long.
-        while let Some(w) = block.get(i..i + 4) {
-            let k = LINE_CLASS[usize::from(w[0])]
-                | LINE_CLASS[usize::from(w[1])]
-                | LINE_CLASS[usize::from(w[2])]
-                | LINE_CLASS[usize::from(w[3])];
-            if k != 0 {
+        // Eight bytes at a time past the digits, points, signs and blanks
+        // that make up most of a move; the rest go through the table.
+        while let Some(w) = block.get(i..i + 8) {
+            let w = u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]]);
+            let m = unusual_bytes(w);
+            if m != 0 {
+                i += (m.trailing_zeros() / 8) as usize;
                 break;
             }
-            i += 4;
-        }
-        while i < block.len() && LINE_CLASS[usize::from(block[i])] == 0 {
-            i += 1;
+            i += 8;
         }
         let Some(&c) = block.get(i) else {
             return Some((block.len(), e, xy));
         };
         match LINE_CLASS[usize::from(c)] {
+            0 => {}
             1 => return None,
             2 => e = Some(i),
             3 => xy = true,
