@@ -417,6 +417,15 @@ impl Analyzer {
         Ok(())
     }
 
+    /// [`Analyzer::feed`] as if the analyser had not settled: the line goes
+    /// through the lexer unless it is a quiet comment (what the fast paths
+    /// are checked against).
+    #[cfg(test)]
+    pub fn feed_through_the_lexer(&mut self, b: &[u8]) -> Result<(), GcodeError> {
+        self.settled = false;
+        self.feed(b)
+    }
+
     /// Feeds one line (without its ending).
     pub fn feed(&mut self, b: &[u8]) -> Result<(), GcodeError> {
         if (self.settled && self.fast_line(b)) || (self.line >= 40 && quiet_comment(b)) {

@@ -697,8 +697,64 @@ mod tests {
             b"N1 G1 X1*3",
             b"G1 (c) X1",
             b"G0 X1",
+            b"G1 X1 E1 E2",
         ] {
             assert_eq!(regrade::plain_g1(l), None, "{}", String::from_utf8_lossy(l));
+        }
+    }
+
+    #[test]
+    fn the_walk_classifies_as_plain_g1_does() {
+        let lines: [&[u8]; 15] = [
+            b"G1 X1 Y2 E.5 F300",
+            b"G1 X65.079 Y84.259 E.0046",
+            b"G1 F300",
+            b"G1 E-.8 F2100",
+            b"G1 X1 Z2",
+            b"G1 X1 ;c",
+            b"G1 x1 e1",
+            b"G1 (c) X1",
+            b"G1 X1 E1*3",
+            b"G1 X1\tE1.25\t",
+            b"G1 X1 \xc3\xa9 E2",
+            b"G1 X123456789012.345678 Y-0.000001 E+12345678901234567",
+            b"G1 X1 E2\r",
+            b"G1 X1 E1 E2",
+            b"G1 ",
+        ];
+        for l in lines {
+            let want = regrade::plain_g1(l);
+            for end in [&b""[..], b"\n", b"\nG1 Z5\n"] {
+                let block = [l, end].concat();
+                let got = regrade::walk_g1(&block, 0);
+                let next = if end.is_empty() { l.len() } else { l.len() + 1 };
+                assert_eq!(
+                    got,
+                    want.map(|(e, xy)| (next, e, xy)),
+                    "{}",
+                    String::from_utf8_lossy(l)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn inert_commands() {
+        for l in ["M204 P800", "M106 S255 ; fan", "T0", "M73 P5 R10", "M8"] {
+            assert!(lexer::inert_command(l.as_bytes()), "{l}");
+        }
+        for l in [
+            "M82",
+            "M83 ; relative",
+            "M622.1 S1",
+            "m204 P800",
+            " M204",
+            "N1 M204*5",
+            "MX",
+            "G92 E0",
+            "M",
+        ] {
+            assert!(!lexer::inert_command(l.as_bytes()), "{l}");
         }
     }
 

@@ -704,6 +704,7 @@ mod tests {
                         "G92 E0".into()
                     }
                     14 => format!("M106 S{}", r.below(256)),
+                    20 => "M204 P800\nT0\nG1 X1 Y1 F9000 ; travel\nG92 E0".into(),
                     15 => format!("G1 X{x:.3} Y{y:.3} E{d:.5} ; comment {i}"),
                     16 => String::new(),
                     17 => format!("G1 X{x:.2} Y{y:.2} E0"),
@@ -772,6 +773,95 @@ mod tests {
             let (_, s) = regrade_bytes_with(&g, &o, Parallelism::sequential()).unwrap();
             assert!(s.layers_changed > 5 && s.moves_scaled > 100, "{s:?}");
             agree(&g, &o, &[1, 50, 777, 4096, 65536, 1 << 20]);
+        }
+    }
+
+    /// Pass one's fast paths (plain moves, inert lines, staying settled
+    /// across commands and comments that change nothing) must find exactly
+    /// what the lexer finds line by line, with the sequential and the
+    /// parallel merge.
+    #[test]
+    fn pass_one_fast_paths_match_the_lexer() {
+        use super::super::layers::Analyzer;
+        use super::super::machine::EModeRule;
+        for seed in 0..12 {
+            let g = varied(seed, seed % 4 == 1);
+            let lines = || {
+                g.split_inclusive(|&b| b == b'\n')
+                    .map(super::super::lexer::split_ending)
+            };
+            let mut fast = Analyzer::new(EModeRule::Marlin, false);
+            let mut slow = Analyzer::new(EModeRule::Marlin, false);
+            for (c, _) in lines() {
+                fast.feed(c).unwrap();
+                slow.feed_through_the_lexer(c).unwrap();
+            }
+            let (fast, slow) = (fast.finish().unwrap(), slow.finish().unwrap());
+            assert_eq!(format!("{fast:?}"), format!("{slow:?}"), "seed {seed}");
+            for chunk in [1, 333, 65536] {
+                let mut an = Analyzer::new(EModeRule::Marlin, false);
+                let src = super::Source::Bytes(&g);
+                super::analyse(&src, par(2, chunk), &super::Pools::new(), &mut an).unwrap();
+                let merged = an.finish().unwrap();
+                assert_eq!(format!("{merged:?}"), format!("{slow:?}"), "seed {seed}");
+            }
+        }
+    }
+
+    /// Pass two's loop over plain lines (and inert commands) must write what
+    /// the lexer's path writes: the same file with a comment on every `G1`
+    /// line and its M/T commands in lower case takes the lexer everywhere.
+    #[test]
+    fn pass_two_fast_paths_match_the_lexer() {
+        for seed in 0..12 {
+            let g = String::from_utf8(varied(seed, false)).unwrap();
+            let slow: String = g
+                .split_inclusive('\n')
+                .map(|l| {
+                    let (c, end) = l.split_at(l.trim_end_matches('\n').len());
+                    if c.starts_with("G1 ") {
+                        format!("{c} ;c{end}")
+                    } else if c.starts_with('M') || c.starts_with('T') {
+                        format!("{}{end}", c.to_ascii_lowercase())
+                    } else {
+                        l.to_string()
+                    }
+                })
+                .collect();
+            let o = RegradeOptions {
+                relative_e: (seed % 5 == 0).then_some(true),
+                ..opts(0.04)
+            };
+            let seq = Parallelism::sequential();
+            let (a, sa) = regrade_bytes_with(g.as_bytes(), &o, seq).unwrap();
+            let (b, sb) = regrade_bytes_with(slow.as_bytes(), &o, seq).unwrap();
+            let back: String = String::from_utf8(b)
+                .unwrap()
+                .split_inclusive('\n')
+                .map(|l| {
+                    let (c, end) = l.split_at(l.trim_end_matches('\n').len());
+                    if let Some(c) = c.strip_suffix(" ;c") {
+                        format!("{c}{end}")
+                    } else if c.starts_with('m') || c.starts_with('t') {
+                        format!("{}{end}", c.to_ascii_uppercase())
+                    } else {
+                        l.to_string()
+                    }
+                })
+                .collect();
+            assert_eq!(String::from_utf8(a).unwrap(), back, "seed {seed}");
+            assert_eq!(
+                (sa.moves_scaled, sa.moves_kept, sa.lines_changed),
+                (sb.moves_scaled, sb.moves_kept, sb.lines_changed)
+            );
+            // The lexer's path takes a move's E change as the difference of
+            // two positions, the fast path as the word: the totals may differ
+            // in the last bits.
+            assert!(
+                (sa.e_before - sb.e_before).abs() < 1e-9 * sa.e_before.abs().max(1.0),
+                "seed {seed}: {sa:?} vs {sb:?}"
+            );
+            assert!((sa.e_after - sb.e_after).abs() < 1e-9 * sa.e_after.abs().max(1.0));
         }
     }
 

@@ -318,7 +318,7 @@ const CLASS: [u8; 256] = {
 };
 
 /// A `G1` line whose words are only X, Y, E, F and the like — no Z, comment,
-/// checksum or lower case: `Some((position of E, has X or Y))`. One table
+/// checksum, lower case or second E: `Some((position of E, has X or Y))`. One table
 /// pass, cheaper on 25-byte lines than several `memchr` calls.
 pub(crate) fn plain_g1(b: &[u8]) -> Option<(Option<usize>, bool)> {
     if !b.starts_with(b"G1 ") {
@@ -330,6 +330,7 @@ pub(crate) fn plain_g1(b: &[u8]) -> Option<(Option<usize>, bool)> {
         match CLASS[c as usize] {
             0 => {}
             1 => return None,
+            2 if e.is_some() => return None,
             2 => e = Some(i),
             _ => xy = true,
         }
@@ -390,6 +391,8 @@ pub(crate) fn walk_g1(block: &[u8], from: usize) -> Option<(usize, Option<usize>
         match LINE_CLASS[usize::from(c)] {
             0 => {}
             1 => return None,
+            // A second E word: the lexer's path applies both.
+            2 if e.is_some() => return None,
             2 => e = Some(i),
             3 => xy = true,
             _ => return Some((i + 1, e, xy)),
@@ -1272,6 +1275,30 @@ mod tests {
             "ramp is linear between tops"
         );
         assert!((p.map_z(0.29, None) - 0.28).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unusual_bytes_flags_all_but_number_bytes_and_blanks() {
+        for b in 0..=255u8 {
+            let usual = b == b' ' || (b'-'..=b'9').contains(&b);
+            for lane in 0..8 {
+                let mut w = [b'5'; 8];
+                w[lane] = b;
+                let m = unusual_bytes(u64::from_le_bytes(w));
+                let want = if usual { 0 } else { 0x80u64 << (8 * lane) };
+                assert_eq!(m, want, "byte {b:#x} in lane {lane}");
+            }
+        }
+    }
+
+    #[test]
+    fn half_units_are_the_quotients() {
+        for (d, h) in HALF_UNIT.iter().enumerate() {
+            assert_eq!(
+                h.to_bits(),
+                (0.5 / std::hint::black_box(POW10[d])).to_bits()
+            );
+        }
     }
 
     #[test]
