@@ -8,11 +8,13 @@
 //! or, when the shared test data is absent, generated layered G-code of the
 //! same size.
 //!
-//! Measured (medians, 52.6 MB, 2-core machine at a load of 6, one run):
-//! regrade_file 290 ms and the CLI to a file 324 ms (one thread 352 ms) against
-//! sed to a file 414 ms; CLI in place 350 ms (one thread 371 ms) against sed -i
-//! 584 ms. Under that load the wall clock understates the second core: CPU time
-//! on both cores is 277 ms, on one 238 ms, sed's 270 ms (`perf stat -r 7`).
+//! Measured (52.6 MB, 2-core machine shared with other builds, load 3, one
+//! run): CLI to a file 155 ms median (fastest 114) against sed to a file
+//! 294 ms (fastest 252); CLI in place 242 ms (fastest 194) against sed -i
+//! 318 ms. With the job's threads given a core whenever ready (`chrt -f 50`,
+//! hyperfine, see docs/speed.md) the ratios are 0.48–0.49 to a file and
+//! 0.42–0.48 in place. CPU time on both cores 206 ms, one thread 191 ms,
+//! sed 259 ms (`perf stat -r 7`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
