@@ -3,7 +3,9 @@
 //! moving in XY — taken from the moves, never from comments, which carry more
 //! decimals than the moves (PrusaSlicer writes `;Z:2.8455`, then `G1 Z2.846`).
 
-use super::lexer::{comment_text, lex_with, split_ending, tag_value, Lexed, Word};
+use super::lexer::{
+    comment_text, inert_command, lex_with, line_end, split_ending, tag_value, Lexed, Word,
+};
 use super::machine::{EModeRule, Machine, Step};
 use super::GcodeError;
 
@@ -197,7 +199,8 @@ pub(crate) enum Piece {
     /// A line pass one must read: its content's byte range in the chunk.
     Line(usize, usize),
     /// Whole lines that a settled analyser passes over without reading:
-    /// plain `G1` moves and comments that carry no tag. `last_extrusion` is
+    /// plain `G1` moves, comments that carry no tag and commands no pass acts
+    /// on ([`super::lexer::inert_command`]). `last_extrusion` is
     /// the index (within the run) of the last move that extrudes on the
     /// fast path.
     Run {
@@ -219,15 +222,22 @@ pub(crate) struct Scan {
 
 /// Whether the E number at `b[e + 1..]` of a plain `G1` is positive, without
 /// parsing it: not negative and some digit is non-zero. Under relative E
-/// only the sign matters to pass one.
+/// only the sign matters to pass one. (`b` may run on past the line: the
+/// number ends at its line ending.)
 fn positive_e(b: &[u8], e: usize) -> bool {
     let rest = &b[e + 1..];
-    let end = rest
-        .iter()
-        .position(|c| !matches!(c, b'0'..=b'9' | b'.' | b'-' | b'+'))
-        .unwrap_or(rest.len());
-    let num = &rest[..end];
-    num.first() != Some(&b'-') && num.iter().any(|c| matches!(c, b'1'..=b'9'))
+    if rest.first() == Some(&b'-') {
+        return false;
+    }
+    // One pass over the number (`[0-9.+-]*`): some digit is non-zero.
+    for &c in rest {
+        match c {
+            b'1'..=b'9' => return true,
+            b'0' | b'.' | b'+' | b'-' => {}
+            _ => return false,
+        }
+    }
+    false
 }
 
 /// A comment line (`;` first) that neither pass reads: no marker, no tag,
@@ -256,10 +266,11 @@ fn inert(b: &[u8], index: u64, words: &mut Vec<Word>) -> bool {
     if index < 40 {
         return false;
     }
-    if quiet_comment(b) {
+    if quiet_comment(b) || inert_command(b) {
         return true;
     }
-    // A command (or a line number) is never inert: no need to lex its words.
+    // Any other command (or a line number) is never inert: no need to lex
+    // its words.
     if b.trim_ascii_start()
         .first()
         .is_some_and(|c| matches!(c.to_ascii_uppercase(), b'G' | b'M' | b'T' | b'N'))
@@ -306,14 +317,23 @@ pub(crate) fn scan(chunk: &[u8], pieces: Vec<Piece>) -> Scan {
     let mut start = 0;
     let mut index = 0u64;
     while start < chunk.len() {
-        let end = memchr::memchr(b'\n', &chunk[start..]).map_or(chunk.len(), |i| start + i + 1);
+        // A plain `G1` (nine lines in ten) is classified and its end found in
+        // one walk; anything else is found by its line end.
+        let g1 = chunk[start..]
+            .starts_with(b"G1 ")
+            .then(|| super::regrade::walk_g1(chunk, start))
+            .flatten();
+        let end = match g1 {
+            Some((end, ..)) => end,
+            None => line_end(chunk, start),
+        };
         if end - start > super::MAX_LINE {
             out.too_long = Some(index);
             break;
         }
         let (c, _) = split_ending(&chunk[start..end]);
-        let skippable = match super::regrade::plain_g1(c) {
-            Some((e, xy)) => Some(xy && e.is_some_and(|e| positive_e(c, e))),
+        let skippable = match g1 {
+            Some((_, e, xy)) => Some(xy && e.is_some_and(|e| positive_e(chunk, e))),
             None => inert(c, index, &mut words).then_some(false),
         };
         match skippable {
@@ -384,7 +404,7 @@ impl Analyzer {
         let first = self.line;
         let mut start = 0;
         while !self.settled && self.line - first < lines {
-            let end = memchr::memchr(b'\n', &run[start..]).map_or(run.len(), |i| start + i + 1);
+            let end = line_end(run, start);
             self.feed(split_ending(&run[start..end]).0)?;
             start = end;
         }
@@ -395,6 +415,15 @@ impl Analyzer {
         }
         self.line = first + lines;
         Ok(())
+    }
+
+    /// [`Analyzer::feed`] as if the analyser had not settled: the line goes
+    /// through the lexer unless it is a quiet comment (what the fast paths
+    /// are checked against).
+    #[cfg(test)]
+    pub fn feed_through_the_lexer(&mut self, b: &[u8]) -> Result<(), GcodeError> {
+        self.settled = false;
+        self.feed(b)
     }
 
     /// Feeds one line (without its ending).
@@ -417,17 +446,19 @@ impl Analyzer {
         }
         if lexed.code.is_none() {
             if lexed.comment.is_some() {
-                let wipe = self.in_wipe;
                 self.comment(b, &lexed, line);
-                // A comment that starts no layer and no wipe (`;TYPE:`, `;WIDTH:`,
-                // `;HEIGHT:`) changes nothing the fast path depends on.
-                self.settled = was_settled && marker.is_none() && wipe == self.in_wipe;
+                // A comment that starts no layer (`;TYPE:`, `;HEIGHT:`, a wipe)
+                // changes nothing the fast path depends on: it reads the wipe
+                // state itself, and the region has extruded at this Z whether
+                // or not a wipe follows.
+                self.settled = was_settled && marker.is_none();
             } else {
                 self.settled = was_settled;
             }
             return Ok(());
         }
         let z_before = self.machine.z();
+        let modes_before = self.machine.modes();
         let step: Step = self.machine.step(&lexed, &self.words);
         if step.inches {
             return Err(GcodeError::Inches { line: line + 1 });
@@ -470,6 +501,14 @@ impl Analyzer {
                 }
             }
             self.settled = step.e_relative && !self.machine.relative_xyz();
+        } else {
+            // A command that moves no Z, changes no mode and starts no layer
+            // (`M204`, `M106`, a travel with a comment, `G92 E0` under
+            // relative E) leaves the fast path's premise as it was.
+            self.settled = was_settled
+                && marker.is_none()
+                && self.machine.z() == z_before
+                && self.machine.modes() == modes_before;
         }
         Ok(())
     }

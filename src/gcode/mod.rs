@@ -235,7 +235,7 @@ fn each_line(
 ) -> Result<(), GcodeError> {
     let mut start = 0;
     while start < input.len() {
-        let end = memchr::memchr(b'\n', &input[start..]).map_or(input.len(), |i| start + i + 1);
+        let end = lexer::line_end(input, start);
         *line += 1;
         if end - start > MAX_LINE {
             return Err(GcodeError::LineTooLong { line: *line });
@@ -247,32 +247,37 @@ fn each_line(
     Ok(())
 }
 
-/// Pass two over a block of whole lines: unchanged lines are handed to
-/// `sink` in runs, as slices of the input, so most bytes are copied once.
+/// Pass two over a block of whole lines, appended to `out`: unchanged lines
+/// are copied in runs, so most bytes are copied once.
 fn rewrite_block(
     rw: &mut Rewriter,
     block: &[u8],
     line: &mut u64,
-    mut sink: impl FnMut(&[u8]) -> Result<(), GcodeError>,
+    out: &mut Vec<u8>,
 ) -> Result<(), GcodeError> {
     let mut run = 0;
     let mut start = 0;
     while start < block.len() {
-        let end = memchr::memchr(b'\n', &block[start..]).map_or(block.len(), |i| start + i + 1);
+        *line += rw.fast_lines(block, &mut start, &mut run, out);
+        if start >= block.len() {
+            break;
+        }
+        let end = lexer::line_end(block, start);
         *line += 1;
         if end - start > MAX_LINE {
             return Err(GcodeError::LineTooLong { line: *line });
         }
         let (c, _) = lexer::split_ending(&block[start..end]);
         if let Some(new) = rw.feed(c) {
-            sink(&block[run..start])?;
-            sink(new)?;
+            out.extend_from_slice(&block[run..start]);
+            out.extend_from_slice(new);
             // The line ending goes out with the next run.
             run = start + c.len();
         }
         start = end;
     }
-    sink(&block[run..])
+    out.extend_from_slice(&block[run..]);
+    Ok(())
 }
 
 /// Reads `path` in blocks of whole lines (the last may lack its ending), so
@@ -416,10 +421,7 @@ pub fn regrade_bytes_with(
     let p = plan(&a, opts)?;
     let mut rw = Rewriter::new(&p, rule, rel);
     let mut out = Vec::with_capacity(input.len() + input.len() / 64);
-    rewrite_block(&mut rw, input, &mut 0, |b| {
-        out.extend_from_slice(b);
-        Ok(())
-    })?;
+    rewrite_block(&mut rw, input, &mut 0, &mut out)?;
     Ok((out, summary(&a, rw)))
 }
 
@@ -495,14 +497,15 @@ pub fn regrade_file_with(
     let mut rw = Rewriter::new(&p, rule, rel);
     write_atomically(output, input, |w| {
         let mut line = 0;
+        let mut out = Vec::new();
         each_block(input, |b| {
-            rewrite_block(&mut rw, b, &mut line, |bytes| {
-                w.write_all(bytes).map_err(|source| GcodeError::Io {
-                    path: output.to_path_buf(),
-                    source,
-                })
-            })
-            .map(|_| line)
+            out.clear();
+            rewrite_block(&mut rw, b, &mut line, &mut out)?;
+            w.write_all(&out).map_err(|source| GcodeError::Io {
+                path: output.to_path_buf(),
+                source,
+            })?;
+            Ok(line)
         })
     })?;
     Ok(summary(&a, rw))
@@ -694,8 +697,64 @@ mod tests {
             b"N1 G1 X1*3",
             b"G1 (c) X1",
             b"G0 X1",
+            b"G1 X1 E1 E2",
         ] {
             assert_eq!(regrade::plain_g1(l), None, "{}", String::from_utf8_lossy(l));
+        }
+    }
+
+    #[test]
+    fn the_walk_classifies_as_plain_g1_does() {
+        let lines: [&[u8]; 15] = [
+            b"G1 X1 Y2 E.5 F300",
+            b"G1 X65.079 Y84.259 E.0046",
+            b"G1 F300",
+            b"G1 E-.8 F2100",
+            b"G1 X1 Z2",
+            b"G1 X1 ;c",
+            b"G1 x1 e1",
+            b"G1 (c) X1",
+            b"G1 X1 E1*3",
+            b"G1 X1\tE1.25\t",
+            b"G1 X1 \xc3\xa9 E2",
+            b"G1 X123456789012.345678 Y-0.000001 E+12345678901234567",
+            b"G1 X1 E2\r",
+            b"G1 X1 E1 E2",
+            b"G1 ",
+        ];
+        for l in lines {
+            let want = regrade::plain_g1(l);
+            for end in [&b""[..], b"\n", b"\nG1 Z5\n"] {
+                let block = [l, end].concat();
+                let got = regrade::walk_g1(&block, 0);
+                let next = if end.is_empty() { l.len() } else { l.len() + 1 };
+                assert_eq!(
+                    got,
+                    want.map(|(e, xy)| (next, e, xy)),
+                    "{}",
+                    String::from_utf8_lossy(l)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn inert_commands() {
+        for l in ["M204 P800", "M106 S255 ; fan", "T0", "M73 P5 R10", "M8"] {
+            assert!(lexer::inert_command(l.as_bytes()), "{l}");
+        }
+        for l in [
+            "M82",
+            "M83 ; relative",
+            "M622.1 S1",
+            "m204 P800",
+            " M204",
+            "N1 M204*5",
+            "MX",
+            "G92 E0",
+            "M",
+        ] {
+            assert!(!lexer::inert_command(l.as_bytes()), "{l}");
         }
     }
 

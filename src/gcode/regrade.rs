@@ -185,6 +185,18 @@ impl Plan {
     }
 }
 
+/// `"00"`, `"01"`, … `"99"` back to back.
+const DIGIT_PAIRS: [u8; 200] = {
+    let mut t = [0u8; 200];
+    let mut n = 0;
+    while n < 100 {
+        t[2 * n] = b'0' + (n / 10) as u8;
+        t[2 * n + 1] = b'0' + (n % 10) as u8;
+        n += 1;
+    }
+    t
+};
+
 /// Appends `x` in the style of the number it replaces, with at least
 /// `min_decimals` digits. Integer arithmetic on `round(|x|·10^d)`, several
 /// times faster than `format!` and free of float noise.
@@ -209,7 +221,18 @@ pub(crate) fn push_like(out: &mut Vec<u8>, x: f64, sp: Spelling, min_decimals: u
             frac_digits -= 1;
         }
     }
-    for _ in 0..frac_digits {
+    // Two digits per division (a table of "00".."99"): E numbers have five
+    // decimals, and every rescaled move writes one.
+    let mut left = frac_digits;
+    while left >= 2 {
+        let r = usize::try_from(rest % 100).unwrap_or(0) * 2;
+        rest /= 100;
+        i -= 2;
+        buf[i] = DIGIT_PAIRS[r];
+        buf[i + 1] = DIGIT_PAIRS[r + 1];
+        left -= 2;
+    }
+    if left == 1 {
         i -= 1;
         buf[i] = b'0' + (rest % 10) as u8;
         rest /= 10;
@@ -261,8 +284,20 @@ fn format_like(x: f64, sp: Spelling, min_decimals: usize) -> String {
 /// byte the same.
 fn differs(old: f64, new: f64, sp: Spelling, min_decimals: usize) -> bool {
     let d = usize::from(sp.decimals).max(min_decimals).min(18);
-    (new - old).abs() >= 0.5 / POW10[d]
+    (new - old).abs() >= HALF_UNIT[d]
 }
+
+/// `0.5 / 10^d`, divided once at compile time (the same IEEE quotient) rather
+/// than on every rescaled move.
+const HALF_UNIT: [f64; 19] = {
+    let mut t = [0.0; 19];
+    let mut d = 0;
+    while d < 19 {
+        t[d] = 0.5 / POW10[d];
+        d += 1;
+    }
+    t
+};
 
 /// Byte classes for [`plain_g1`]: 1 = needs the lexer, 2 = `E`, 3 = `X`/`Y`.
 const CLASS: [u8; 256] = {
@@ -283,7 +318,7 @@ const CLASS: [u8; 256] = {
 };
 
 /// A `G1` line whose words are only X, Y, E, F and the like — no Z, comment,
-/// checksum or lower case: `Some((position of E, has X or Y))`. One table
+/// checksum, lower case or second E: `Some((position of E, has X or Y))`. One table
 /// pass, cheaper on 25-byte lines than several `memchr` calls.
 pub(crate) fn plain_g1(b: &[u8]) -> Option<(Option<usize>, bool)> {
     if !b.starts_with(b"G1 ") {
@@ -295,11 +330,75 @@ pub(crate) fn plain_g1(b: &[u8]) -> Option<(Option<usize>, bool)> {
         match CLASS[c as usize] {
             0 => {}
             1 => return None,
+            2 if e.is_some() => return None,
             2 => e = Some(i),
             _ => xy = true,
         }
     }
     Some((e, xy))
+}
+
+/// [`CLASS`], and 4 = the end of the line.
+const LINE_CLASS: [u8; 256] = {
+    let mut t = CLASS;
+    t[b'\n' as usize] = 4;
+    t
+};
+
+/// Bit 7 of each byte of the result is set where the byte of `w` is none of
+/// `-./0123456789` and not a blank: the bytes of a move that
+/// [`walk_g1`] must look up ([`LINE_CLASS`] puts all of those in class 0).
+/// Each byte is computed on its own low seven bits, so no carry crosses
+/// from one byte into the next.
+#[inline]
+fn unusual_bytes(w: u64) -> u64 {
+    const LO: u64 = 0x0101_0101_0101_0101;
+    const HI: u64 = 0x8080_8080_8080_8080;
+    let low = w & !HI;
+    let from_minus = low + (0x80 - u64::from(b'-')) * LO;
+    let past_nine = low + (0x80 - u64::from(b'9') - 1) * LO;
+    let x = w ^ (u64::from(b' ') * LO);
+    let not_blank = ((x & !HI) + 0x7F * LO) | x;
+    let usual = (!w & from_minus & !past_nine) | !not_blank;
+    !usual & HI
+}
+
+/// [`plain_g1`] on the line that starts at `block[from..]` (which starts
+/// with `G1 `), finding its end in the same pass: `Some((the byte after its
+/// `\n` or the block's end, position of E, has X or Y))`. A `memchr` per line
+/// cost more than this walk on 25-byte lines. A `\r` before the `\n` is
+/// class 0, so the answer is [`plain_g1`]'s on the line's content.
+#[inline]
+pub(crate) fn walk_g1(block: &[u8], from: usize) -> Option<(usize, Option<usize>, bool)> {
+    let mut e = None;
+    let mut xy = false;
+    let mut i = from + 3;
+    loop {
+        // Eight bytes at a time past the digits, points, signs and blanks
+        // that make up most of a move; the rest go through the table.
+        while let Some(w) = block.get(i..i + 8) {
+            let w = u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]]);
+            let m = unusual_bytes(w);
+            if m != 0 {
+                i += (m.trailing_zeros() / 8) as usize;
+                break;
+            }
+            i += 8;
+        }
+        let Some(&c) = block.get(i) else {
+            return Some((block.len(), e, xy));
+        };
+        match LINE_CLASS[usize::from(c)] {
+            0 => {}
+            1 => return None,
+            // A second E word: the lexer's path applies both.
+            2 if e.is_some() => return None,
+            2 => e = Some(i),
+            3 => xy = true,
+            _ => return Some((i + 1, e, xy)),
+        }
+        i += 1;
+    }
 }
 
 /// E keeps at least PrusaSlicer's 5 decimals once it is rescaled.
@@ -657,6 +756,128 @@ impl<'p> Rewriter<'p> {
     pub fn feed(&mut self, b: &[u8]) -> Option<&[u8]> {
         let changed = self.feed_line(b).is_some();
         (changed && self.phase() != Phase::Blind).then_some(&self.line_out[..])
+    }
+
+    /// Rewrites whole lines of `block` from `*start` on, as [`Rewriter::feed`]
+    /// would one by one, for as long as they are plain `G1` lines, quiet
+    /// comments and inert commands ([`super::lexer::inert_command`]) in one
+    /// region under relative E (the bulk of a print), and
+    /// returns how many it took. A changed line goes to `out` as the bytes
+    /// from `*run` to its E number, then the new number; `*run` moves past
+    /// the old one (the caller copies the rest). It stops before the first
+    /// line that needs the lexer, a region's start, or the end of the print,
+    /// so everything [`Rewriter::feed_line`] decides per line is fixed here
+    /// once: the region, whether it is in the print, the E scale.
+    pub fn fast_lines(
+        &mut self,
+        block: &[u8],
+        start: &mut usize,
+        run: &mut usize,
+        out: &mut Vec<u8>,
+    ) -> u64 {
+        if !self.fast || !matches!(self.phase(), Phase::Open | Phase::Resumed) {
+            return 0;
+        }
+        let plan = self.plan;
+        while plan
+            .regions
+            .get(self.next_region)
+            .is_some_and(|r| r.start <= self.line)
+        {
+            self.region = Some(self.next_region);
+            self.next_region += 1;
+            self.path_height = None;
+        }
+        let in_print = self.region.is_some() && self.line <= plan.last_extrusion;
+        let mut bound = plan
+            .regions
+            .get(self.next_region)
+            .map_or(u64::MAX, |r| r.start);
+        if in_print {
+            bound = bound.min(plan.last_extrusion + 1);
+        }
+        let region = self
+            .region
+            .map(|i| &plan.regions[i])
+            .filter(|r| r.top.is_some());
+        // `e_word`'s choices, which depend on nothing a plain line changes.
+        let stated_differs = match (region.and_then(|r| r.stated), self.path_height) {
+            (Some((layer, _)), Some(path)) => (layer - path).abs() > RATIO_NOISE,
+            _ => false,
+        };
+        let scale = match region {
+            Some(r) if in_print && !self.in_wipe && !stated_differs => r.ratio,
+            _ => 1.0,
+        };
+        let first = self.line;
+        while self.line < bound && *start < block.len() {
+            let s = *start;
+            let rest = &block[s..];
+            let next = if rest.starts_with(b"G1 ") {
+                let Some((next, e, xy)) = walk_g1(block, s) else {
+                    break;
+                };
+                if next - s > super::MAX_LINE {
+                    break;
+                }
+                if let Some((i, (value, end, sp))) =
+                    e.and_then(|i| Some((i, super::lexer::parse_number(block, i + 1)?)))
+                {
+                    self.fast_e(value, xy, scale, stated_differs);
+                    let s = if value > 1e-12 && xy { scale } else { 1.0 };
+                    let new = value * s;
+                    if s != 1.0 && differs(value, new, sp, E_DECIMALS) {
+                        self.summary.lines_changed += 1;
+                        out.extend_from_slice(&block[*run..=i]);
+                        push_like(out, new, sp, E_DECIMALS);
+                        *run = end;
+                    }
+                }
+                next
+            } else if matches!(rest.first(), Some(b';' | b'M' | b'T')) {
+                let next = super::lexer::line_end(block, s);
+                let c = super::lexer::split_ending(&block[s..next]).0;
+                if next - s > super::MAX_LINE
+                    || !(super::layers::quiet_comment(c) || super::lexer::inert_command(c))
+                {
+                    break;
+                }
+                next
+            } else {
+                break;
+            };
+            self.line += 1;
+            *start = next;
+        }
+        self.line - first
+    }
+
+    /// The E bookkeeping of one plain `G1` E word in [`Rewriter::fast_lines`],
+    /// with the same float operations as [`Rewriter::fast_line`] and
+    /// [`Rewriter::e_word`].
+    #[inline]
+    fn fast_e(&mut self, value: f64, xy: bool, scale: f64, stated_differs: bool) {
+        self.machine.pos[3] += value;
+        let extrudes = value > 1e-12 && xy;
+        let scale = if extrudes { scale } else { 1.0 };
+        if let Some(sp) = &mut self.spec {
+            sp.events.push(EEvent::Move {
+                raw: value,
+                slow: false,
+                scale,
+                extrudes,
+            });
+        }
+        if extrudes {
+            self.summary.e_before += value;
+            self.summary.e_after += value * scale;
+            if scale != 1.0 {
+                self.summary.moves_scaled += 1;
+            } else if stated_differs {
+                self.summary.moves_kept += 1;
+            }
+        }
+        self.new_e += value * scale;
     }
 
     fn feed_line(&mut self, b: &[u8]) -> Option<&[u8]> {
@@ -1054,6 +1275,30 @@ mod tests {
             "ramp is linear between tops"
         );
         assert!((p.map_z(0.29, None) - 0.28).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unusual_bytes_flags_all_but_number_bytes_and_blanks() {
+        for b in 0..=255u8 {
+            let usual = b == b' ' || (b'-'..=b'9').contains(&b);
+            for lane in 0..8 {
+                let mut w = [b'5'; 8];
+                w[lane] = b;
+                let m = unusual_bytes(u64::from_le_bytes(w));
+                let want = if usual { 0 } else { 0x80u64 << (8 * lane) };
+                assert_eq!(m, want, "byte {b:#x} in lane {lane}");
+            }
+        }
+    }
+
+    #[test]
+    fn half_units_are_the_quotients() {
+        for (d, h) in HALF_UNIT.iter().enumerate() {
+            assert_eq!(
+                h.to_bits(),
+                (0.5 / std::hint::black_box(POW10[d])).to_bits()
+            );
+        }
     }
 
     #[test]
