@@ -150,52 +150,89 @@ impl Contour {
 /// has and where its corners are. Slower than [`sections_at`] (it keeps the
 /// segments), so meant for a few hundred heights.
 pub fn section_contours(mesh: &Mesh, heights: &[f64]) -> Vec<Vec<Contour>> {
-    use std::collections::HashMap;
     let (order, planes) = planes_for(mesh, heights);
     let mut segments: Vec<Vec<(DVec2, DVec2)>> = vec![Vec::new(); planes.len()];
     for tri in &mesh.triangles {
         for_each_crossing(tri, &planes, |k, p, q| segments[k].push((p, q)));
     }
-    let key = |p: DVec2| ((p.x + 0.0).to_bits(), (p.y + 0.0).to_bits());
+    // Each section chains on its own: on every core.
+    let chained = crate::cores::in_order(segments.len(), |k| chain(&segments[k]));
     let mut out = vec![Vec::new(); heights.len()];
-    for (k, segs) in segments.iter().enumerate() {
-        let starts: HashMap<(u64, u64), usize> = segs
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (key(s.0), i))
-            .collect();
-        let ends: std::collections::HashSet<(u64, u64)> = segs.iter().map(|s| key(s.1)).collect();
-        let mut seen = vec![false; segs.len()];
-        let mut contours = Vec::new();
-        // Open chains from their first segment, then the closed loops.
-        let (open, closed): (Vec<usize>, Vec<usize>) =
-            (0..segs.len()).partition(|&i| !ends.contains(&key(segs[i].0)));
-        for i in open.into_iter().chain(closed) {
-            if seen[i] {
-                continue;
-            }
-            let mut c = Contour::default();
-            let mut j = i;
-            loop {
-                seen[j] = true;
-                c.points.push(segs[j].0);
-                match starts.get(&key(segs[j].1)) {
-                    Some(&n) if n == i => {
-                        c.closed = true;
-                        break;
-                    }
-                    Some(&n) if !seen[n] => j = n,
-                    _ => {
-                        c.points.push(segs[j].1);
-                        break;
-                    }
-                }
-            }
-            contours.push(c);
-        }
+    for (k, contours) in chained.into_iter().enumerate() {
         out[order[k]] = contours;
     }
     out
+}
+
+/// A point's exact bits (+0.0 for −0.0: the same point).
+fn point_key(p: DVec2) -> (u64, u64) {
+    ((p.x + 0.0).to_bits(), (p.y + 0.0).to_bits())
+}
+
+/// Hashes the exact-bits point keys with [`point_hash`]'s mix: the keys are
+/// not chosen by anyone, so a keyed hash buys nothing (SipHash was a quarter
+/// of the chaining).
+#[derive(Default)]
+struct PointHasher(u64);
+
+impl std::hash::Hasher for PointHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(b as u64);
+        }
+    }
+    fn write_u64(&mut self, x: u64) {
+        self.0 = mix64(self.0 ^ x);
+    }
+}
+
+type PointMap<V> =
+    std::collections::HashMap<(u64, u64), V, std::hash::BuildHasherDefault<PointHasher>>;
+
+/// One section's segments chained into contours.
+fn chain(segs: &[(DVec2, DVec2)]) -> Vec<Contour> {
+    let mut starts: PointMap<usize> = PointMap::default();
+    starts.reserve(segs.len());
+    for (i, s) in segs.iter().enumerate() {
+        starts.insert(point_key(s.0), i);
+    }
+    let mut is_end: PointMap<()> = PointMap::default();
+    is_end.reserve(segs.len());
+    for s in segs {
+        is_end.insert(point_key(s.1), ());
+    }
+    let mut seen = vec![false; segs.len()];
+    let mut contours = Vec::new();
+    // Open chains from their first segment, then the closed loops.
+    let (open, closed): (Vec<usize>, Vec<usize>) =
+        (0..segs.len()).partition(|&i| !is_end.contains_key(&point_key(segs[i].0)));
+    for i in open.into_iter().chain(closed) {
+        if seen[i] {
+            continue;
+        }
+        let mut c = Contour::default();
+        let mut j = i;
+        loop {
+            seen[j] = true;
+            c.points.push(segs[j].0);
+            match starts.get(&point_key(segs[j].1)) {
+                Some(&n) if n == i => {
+                    c.closed = true;
+                    break;
+                }
+                Some(&n) if !seen[n] => j = n,
+                _ => {
+                    c.points.push(segs[j].1);
+                    break;
+                }
+            }
+        }
+        contours.push(c);
+    }
+    contours
 }
 
 /// Counts each section's loops (outlines and holes; an open chain counts as
@@ -334,16 +371,19 @@ fn edge_point(u: DVec3, v: DVec3, z: f64) -> DVec2 {
 /// A 64-bit mix of a point's exact bits (splitmix64 finaliser).
 #[inline]
 fn point_hash(p: DVec2) -> u64 {
-    let mix = |mut x: u64| {
-        x ^= x >> 30;
-        x = x.wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        x ^= x >> 27;
-        x = x.wrapping_mul(0x94d0_49bb_1331_11eb);
-        x ^ (x >> 31)
-    };
     // +0.0 for −0.0: the same point.
     let bits = |x: f64| (x + 0.0).to_bits();
-    mix(bits(p.x) ^ mix(bits(p.y)))
+    mix64(bits(p.x) ^ mix64(bits(p.y)))
+}
+
+/// The splitmix64 finaliser.
+#[inline]
+fn mix64(mut x: u64) -> u64 {
+    x ^= x >> 30;
+    x = x.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x ^= x >> 27;
+    x = x.wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
 }
 
 /// The joins `(end, start)` that close a section's gaps (nearest pairs first,

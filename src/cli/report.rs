@@ -345,10 +345,12 @@ fn time_figures(
     let uniform_at = |h: f64| varilayer::stack::uniform_stack(errors.height, h, &params);
     let error_at = |h: f64| errors.mean_error(&uniform_at(h)).unwrap_or(f64::NAN);
     // The error of uniform layers grows with their height: bisect for the
-    // height with the stack's error, within the printer's range.
+    // height with the stack's error, within the printer's range. The height
+    // is shown to 0.001 mm: 16 halvings of a 0.23 mm range leave 4e-6 mm
+    // (each step is a pass over the facets).
     let (mut lo, mut hi) = (params.limits.min, params.limits.max);
     let same_error = if error_at(lo) <= target && target <= error_at(hi) {
-        for _ in 0..40 {
+        for _ in 0..16 {
             let mid = 0.5 * (lo + hi);
             if error_at(mid) <= target {
                 lo = mid;

@@ -107,115 +107,138 @@ impl Grid {
         out
     }
 
+    #[cfg(test)]
     fn get(&self, r: &Raster, x: usize, y: usize) -> bool {
         r.words[y * self.row_words + x / 64] >> (x % 64) & 1 == 1
     }
 
-    /// The cells farther than `band` from any cell outside (chamfer distance).
+    /// The cells farther than `band` from any cell outside, in the chamfer
+    /// distance (steps of 1 and √2 between neighbours, so an offset
+    /// `(dx, dy)` is `max − min + √2·min` of `|dx|`, `|dy|` away): the
+    /// raster eroded by the cells within `band`, row by row on whole words.
+    /// Each row of that disc is a run of half-width `w(dy)`; a horizontal
+    /// erosion by `w` is `w` one-bit shifts, then each row is the AND of the
+    /// eroded rows `dy` away. Outside the grid is outside.
     fn erode(&self, r: &Raster, band: f64) -> Raster {
-        let (nx, ny) = (self.nx, self.ny);
-        let big = f64::INFINITY;
-        let mut d: Vec<f64> = (0..nx * ny)
-            .map(|i| {
-                if self.get(r, i % nx, i / nx) {
-                    big
-                } else {
-                    0.0
+        let limit = band / self.px;
+        let rw = self.row_words;
+        let chamfer = |dx: usize, dy: usize| {
+            let (a, b) = (dx.max(dy), dx.min(dy));
+            (a - b) as f64 + b as f64 * std::f64::consts::SQRT_2
+        };
+        let reach = limit.max(0.0).floor() as usize;
+        let width: Vec<usize> = (0..=reach)
+            .map(|dy| {
+                let mut w = 0;
+                while chamfer(w + 1, dy) <= limit {
+                    w += 1;
                 }
+                w
             })
             .collect();
-        let (s, g) = (1.0, std::f64::consts::SQRT_2);
-        for y in 0..ny {
-            for x in 0..nx {
-                let i = y * nx + x;
-                let mut v = d[i];
-                if x > 0 {
-                    v = v.min(d[i - 1] + s);
-                } else {
-                    v = v.min(s);
-                }
-                if y > 0 {
-                    v = v.min(d[i - nx] + s);
-                    if x > 0 {
-                        v = v.min(d[i - nx - 1] + g);
-                    }
-                    if x + 1 < nx {
-                        v = v.min(d[i - nx + 1] + g);
-                    }
-                } else {
-                    v = v.min(s);
-                }
-                d[i] = v;
-            }
+        // across[w]: cells whose row neighbours within w are all inside.
+        let mut across: Vec<Vec<u64>> = Vec::with_capacity(width[0] + 1);
+        across.push(r.words.clone());
+        for _ in 0..width[0] {
+            let prev = across.last().unwrap();
+            let next: Vec<u64> = (0..prev.len())
+                .map(|i| {
+                    let at = i % rw;
+                    let left = prev[i] << 1 | if at > 0 { prev[i - 1] >> 63 } else { 0 };
+                    let right = prev[i] >> 1 | if at + 1 < rw { prev[i + 1] << 63 } else { 0 };
+                    prev[i] & left & right
+                })
+                .collect();
+            across.push(next);
         }
-        for y in (0..ny).rev() {
-            for x in (0..nx).rev() {
-                let i = y * nx + x;
-                let mut v = d[i];
-                if x + 1 < nx {
-                    v = v.min(d[i + 1] + s);
-                }
-                if y + 1 < ny {
-                    v = v.min(d[i + nx] + s);
-                    if x + 1 < nx {
-                        v = v.min(d[i + nx + 1] + g);
-                    }
-                    if x > 0 {
-                        v = v.min(d[i + nx - 1] + g);
-                    }
-                }
-                d[i] = v;
-            }
-        }
-        let limit = band / self.px;
         let mut out = self.empty();
-        for (i, &v) in d.iter().enumerate() {
-            if v > limit {
-                out.words[(i / nx) * self.row_words + (i % nx) / 64] |= 1 << ((i % nx) % 64);
+        for y in reach..self.ny.saturating_sub(reach) {
+            for i in 0..rw {
+                let mut acc = across[width[0]][y * rw + i];
+                for (dy, &w) in width.iter().enumerate().skip(1) {
+                    if acc == 0 {
+                        break;
+                    }
+                    acc &= across[w][(y - dy) * rw + i] & across[w][(y + dy) * rw + i];
+                }
+                out.words[y * rw + i] = acc;
             }
         }
         out
     }
 
-    /// The connected parts (4-neighbours) of `r` smaller than `cells` cells.
-    fn small_parts(&self, r: &Raster, cells: usize) -> Raster {
-        let (nx, ny) = (self.nx, self.ny);
-        let mut seen = vec![false; nx * ny];
-        let mut out = self.empty();
-        let mut stack = Vec::new();
-        let mut part = Vec::new();
-        for start in 0..nx * ny {
-            if seen[start] || !self.get(r, start % nx, start / nx) {
-                continue;
-            }
-            part.clear();
-            stack.push(start);
-            seen[start] = true;
-            while let Some(i) = stack.pop() {
-                part.push(i);
-                let (x, y) = (i % nx, i / nx);
-                let mut visit = |j: usize| {
-                    if !seen[j] && self.get(r, j % nx, j / nx) {
-                        seen[j] = true;
-                        stack.push(j);
+    /// The connected parts (4-neighbours) of `words` (whole rows of this
+    /// grid) smaller than `cells` cells: the rows' runs of set cells, joined
+    /// (union-find) where runs of neighbouring rows share a column.
+    fn small_parts(&self, words: &[u64], cells: usize) -> Vec<u64> {
+        let rw = self.row_words;
+        // (row, first cell, end cell) of each run, row by row.
+        let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+        let mut row_start = Vec::with_capacity(words.len() / rw + 1);
+        for (y, row) in words.chunks(rw).enumerate() {
+            row_start.push(runs.len());
+            let mut x = 0;
+            let n = rw * 64;
+            while x < n {
+                // The next set cell from x, then the next clear one.
+                let next = |from: usize, set: bool| -> usize {
+                    let mut i = from;
+                    while i < n {
+                        let w = if set { row[i / 64] } else { !row[i / 64] } >> (i % 64);
+                        if w != 0 {
+                            return i + w.trailing_zeros() as usize;
+                        }
+                        i = (i / 64 + 1) * 64;
                     }
+                    n
                 };
-                if x > 0 {
-                    visit(i - 1);
+                let a = next(x, true);
+                if a >= n {
+                    break;
                 }
-                if x + 1 < nx {
-                    visit(i + 1);
+                let b = next(a, false);
+                runs.push((y, a, b));
+                x = b;
+            }
+        }
+        row_start.push(runs.len());
+        let mut parent: Vec<usize> = (0..runs.len()).collect();
+        fn root(parent: &mut [usize], mut i: usize) -> usize {
+            while parent[i] != i {
+                parent[i] = parent[parent[i]];
+                i = parent[i];
+            }
+            i
+        }
+        for y in 1..row_start.len() - 1 {
+            let (prev, cur) = (
+                row_start[y - 1]..row_start[y],
+                row_start[y]..row_start[y + 1],
+            );
+            let mut i = prev.start;
+            for j in cur {
+                let (_, a, b) = runs[j];
+                while i < prev.end && runs[i].2 <= a {
+                    i += 1;
                 }
-                if y > 0 {
-                    visit(i - nx);
-                }
-                if y + 1 < ny {
-                    visit(i + nx);
+                let mut k = i;
+                while k < prev.end && runs[k].1 < b {
+                    let (ra, rb) = (root(&mut parent, k), root(&mut parent, j));
+                    parent[ra.max(rb)] = ra.min(rb);
+                    k += 1;
                 }
             }
-            if part.len() < cells {
-                for &i in &part {
-                    out.words[(i / nx) * self.row_words + (i % nx) / 64] |= 1 << ((i % nx) % 64);
+        }
+        let mut size = vec![0usize; runs.len()];
+        for (i, &(_, a, b)) in runs.iter().enumerate() {
+            let r = root(&mut parent, i);
+            size[r] += b - a;
+        }
+        let mut out = vec![0u64; words.len()];
+        for (i, &(y, a, b)) in runs.iter().enumerate() {
+            if size[root(&mut parent, i)] < cells {
+                for x in a..b {
+                    out[y * rw + x / 64] |= 1 << (x % 64);
                 }
             }
         }
@@ -244,8 +267,12 @@ fn opened(grid: &Grid, region: &[u64]) -> Vec<u64> {
     };
     let up = |r: &[u64], w: usize| if w >= rw { r[w - rw] } else { 0 };
     let down = |r: &[u64], w: usize| if w + rw < n { r[w + rw] } else { 0 };
+    // Both passes only where the region has cells (it is mostly empty).
     let core: Vec<u64> = (0..n)
         .map(|w| {
+            if region[w] == 0 {
+                return 0;
+            }
             region[w]
                 & shift(region, w, true)
                 & shift(region, w, false)
@@ -255,6 +282,9 @@ fn opened(grid: &Grid, region: &[u64]) -> Vec<u64> {
         .collect();
     (0..n)
         .map(|w| {
+            if region[w] == 0 {
+                return 0;
+            }
             region[w]
                 & (core[w]
                     | shift(&core, w, true)
@@ -339,7 +369,7 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
     .into_iter()
     .unzip();
     let small_cells = (s.small_area / cell).ceil() as usize;
-    let words = grid.row_words * grid.ny;
+    let (words, rw) = (grid.row_words * grid.ny, grid.row_words);
     let reach = |layers: f64, min: f64, j: usize| -> usize {
         ((layers * j as f64).round() as usize).max((min / STEP).round() as usize)
     };
@@ -361,43 +391,56 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
     };
     crate::cores::in_order_with(n, scratch, |(up, down), k| {
         let mut a = ShellAreas::default();
-        let fill = &fills[k].words;
-        let small = grid.small_parts(&fills[k], small_cells);
+        // Everything below lies inside the infill region: only its rows count
+        // (rows past them are empty to `opened`, `grown` and `small_parts`).
+        let all = &fills[k].words;
+        let rows = |r: &[u64]| {
+            let first = r.iter().position(|&w| w != 0).map(|i| i / rw);
+            let last = r.iter().rposition(|&w| w != 0).map(|i| i / rw);
+            first.zip(last)
+        };
+        let Some((r0, r1)) = rows(all) else {
+            return a;
+        };
+        let span = r0 * rw..(r1 + 1) * rw;
+        let m = span.len();
+        let fill = &all[span.clone()];
+        let small = grid.small_parts(fill, small_cells);
         // up[j] = cells covered by every section in k+1..=k+j (none past the top).
         for (dir, acc) in [(1isize, &mut *up), (-1isize, &mut *down)] {
-            acc[0].iter_mut().for_each(|w| *w = u64::MAX);
+            acc[0][..m].iter_mut().for_each(|w| *w = u64::MAX);
             for j in 1..=deepest {
                 let i = k as isize + dir * j as isize;
                 let (prev, next) = acc.split_at_mut(j);
-                let (prev, next) = (&prev[j - 1], &mut next[0]);
+                let (prev, next) = (&prev[j - 1][..m], &mut next[0][..m]);
                 if i < 0 || i >= n as isize {
                     next.iter_mut().for_each(|w| *w = 0);
                 } else {
-                    let r = &solid_raster[i as usize].words;
-                    for w in 0..words {
+                    let r = &solid_raster[i as usize].words[span.clone()];
+                    for w in 0..m {
                         next[w] = prev[w] & r[w];
                     }
                 }
             }
         }
         a.fill = count(fill.iter().copied()) * cell;
+        let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
         for j in 1..=MAX_STEPS {
             let (jt, jb) = (
                 reach(s.top_layers, s.top_min, j),
                 reach(s.bottom_layers, s.bottom_min, j),
             );
-            let top: Vec<u64> = (0..words).map(|w| fill[w] & !up[j][w]).collect();
-            let bottom: Vec<u64> = (0..words).map(|w| fill[w] & !down[j][w]).collect();
+            let top: Vec<u64> = (0..m).map(|w| fill[w] & !up[j][w]).collect();
+            let bottom: Vec<u64> = (0..m).map(|w| fill[w] & !down[j][w]).collect();
             a.top[j - 1] = grown(grid, fill, &opened(grid, &top), s.margin);
             a.bottom[j - 1] = grown(grid, fill, &opened(grid, &bottom), s.margin);
-            let shell: Vec<u64> = (0..words)
+            let shell: Vec<u64> = (0..m)
                 .map(|w| {
                     let t = if jt > 0 { !up[jt][w] } else { 0 };
                     let b = if jb > 0 { !down[jb][w] } else { 0 };
-                    fill[w] & (t | b) & !small.words[w]
+                    fill[w] & (t | b) & !small[w]
                 })
                 .collect();
-            let small_area = count((0..words).map(|w| fill[w] & small.words[w])) * cell;
             a.solid[j - 1] = grown(grid, fill, &opened(grid, &shell), s.margin) + small_area;
         }
         a
@@ -436,6 +479,119 @@ mod tests {
 
     fn grid() -> Grid {
         Grid::new(DVec2::splat(-10.0), DVec2::splat(10.0), 40_000.0)
+    }
+
+    /// The chamfer distance transform, two passes over the cells: what
+    /// `erode` must equal.
+    fn chamfer_eroded(grid: &Grid, r: &Raster, band: f64) -> Vec<bool> {
+        let (nx, ny) = (grid.nx, grid.ny);
+        let mut d: Vec<f64> = (0..nx * ny)
+            .map(|i| {
+                if grid.get(r, i % nx, i / nx) {
+                    f64::INFINITY
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let g = std::f64::consts::SQRT_2;
+        let at = |d: &[f64], x: isize, y: isize| {
+            if x < 0 || y < 0 || x >= nx as isize || y >= ny as isize {
+                0.0
+            } else {
+                d[y as usize * nx + x as usize]
+            }
+        };
+        for y in 0..ny as isize {
+            for x in 0..nx as isize {
+                let v = [(-1, 0, 1.0), (0, -1, 1.0), (-1, -1, g), (1, -1, g)]
+                    .iter()
+                    .map(|&(dx, dy, w)| at(&d, x + dx, y + dy) + w)
+                    .fold(d[y as usize * nx + x as usize], f64::min);
+                d[y as usize * nx + x as usize] = v;
+            }
+        }
+        for y in (0..ny as isize).rev() {
+            for x in (0..nx as isize).rev() {
+                let v = [(1, 0, 1.0), (0, 1, 1.0), (1, 1, g), (-1, 1, g)]
+                    .iter()
+                    .map(|&(dx, dy, w)| at(&d, x + dx, y + dy) + w)
+                    .fold(d[y as usize * nx + x as usize], f64::min);
+                d[y as usize * nx + x as usize] = v;
+            }
+        }
+        d.iter().map(|&v| v > band / grid.px).collect()
+    }
+
+    #[test]
+    fn erosion_is_the_chamfer_distance() {
+        // A square with a hole and a thin arm, at bands around the perimeters'.
+        let arm = Contour {
+            points: vec![
+                DVec2::new(-9.0, 4.0),
+                DVec2::new(9.0, 4.0),
+                DVec2::new(9.0, 4.9),
+                DVec2::new(-9.0, 4.9),
+            ],
+            closed: true,
+        };
+        let shapes = [vec![square(7.3, false), square(3.1, true)], vec![arm]];
+        let g = grid();
+        for contours in &shapes {
+            let r = g.fill(contours);
+            for band in [0.0, 0.2, 0.45, 1.35, 2.0, 3.7] {
+                let want = chamfer_eroded(&g, &r, band);
+                let got = g.erode(&r, band);
+                let differ = (0..g.nx * g.ny)
+                    .filter(|&i| g.get(&got, i % g.nx, i / g.nx) != want[i])
+                    .count();
+                assert_eq!(differ, 0, "band {band}");
+                assert!(want.iter().any(|&k| k) || band > 0.4);
+            }
+        }
+    }
+
+    #[test]
+    fn small_parts_are_the_small_islands() {
+        // A 12 mm square with a 4 mm square hole, a 2 mm square island in the
+        // hole and a U shape whose arms meet only at its base.
+        let at = |x0: f64, y0: f64, x1: f64, y1: f64| Contour {
+            points: vec![
+                DVec2::new(x0, y0),
+                DVec2::new(x1, y0),
+                DVec2::new(x1, y1),
+                DVec2::new(x0, y1),
+            ],
+            closed: true,
+        };
+        let hole = |c: Contour| Contour {
+            points: c.points.into_iter().rev().collect(),
+            closed: true,
+        };
+        let u = Contour {
+            points: [(4.0, 4.0), (9.0, 4.0), (9.0, 9.0), (8.0, 9.0), (8.0, 5.0)]
+                .into_iter()
+                .chain([(5.0, 5.0), (5.0, 9.0), (4.0, 9.0)])
+                .map(|(x, y)| DVec2::new(x, y))
+                .collect(),
+            closed: true,
+        };
+        let g = grid();
+        let r = g.fill(&[
+            at(-9.0, -9.0, 3.0, 3.0),
+            hole(at(-5.0, -5.0, -1.0, -1.0)),
+            at(-4.0, -4.0, -2.0, -2.0),
+            u,
+        ]);
+        let cell = g.px * g.px;
+        let area = |w: &[u64]| count(w.iter().copied()) * cell;
+        // Under 5 mm²: only the 4 mm² island; under 20 mm²: the U (13 mm²) too.
+        let small = g.small_parts(&r.words, (5.0 / cell) as usize);
+        assert!((area(&small) - 4.0).abs() < 0.3, "{}", area(&small));
+        let small = g.small_parts(&r.words, (20.0 / cell) as usize);
+        assert!((area(&small) - 17.0).abs() < 0.6, "{}", area(&small));
+        let none = g.small_parts(&r.words, 1);
+        assert_eq!(area(&none), 0.0);
     }
 
     #[test]
