@@ -592,6 +592,13 @@ pub struct TimeProfile {
     pub closed_gaps: usize,
 }
 
+/// The shells' and contours' sample heights are `k·STEP` plus this, mm:
+/// meshes put vertices and flat faces at round heights, where a section
+/// grazes them and its chained contours break (Benchy at 7.75 mm lost a
+/// third of its infill region in one sample, which the shells then took for
+/// a top and a bottom surface). A slicer's mid-layer planes seldom hit them.
+const SAMPLE_OFFSET: f64 = 0.0007;
+
 /// Sampling step of the contour analysis (loops, islands, corners), mm.
 pub const LOOP_STEP: f64 = 0.1;
 
@@ -657,7 +664,9 @@ impl TimeProfile {
         }
         let ns = (height / shells::STEP).ceil() as usize + 1;
         let zc: Vec<f64> = (0..ns)
-            .map(|k| (k as f64 * shells::STEP).clamp(1e-4, (height - 1e-4).max(0.0)))
+            .map(|k| {
+                (k as f64 * shells::STEP + SAMPLE_OFFSET).clamp(1e-4, (height - 1e-4).max(0.0))
+            })
             .collect();
         let all = section_contours(mesh, &zc);
         let every = (LOOP_STEP / shells::STEP).round().max(1.0) as usize;

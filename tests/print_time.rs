@@ -1,8 +1,10 @@
 //! The print-time model against PrusaSlicer 2.5's own estimate, and the
 //! time-budget mode against the other stacks at equal time.
 
+use std::collections::HashMap;
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use crate::util::{bin, prusa_estimate, prusa_gcode, report_json, slicer, tempdir, testdata};
 
@@ -27,6 +29,7 @@ const EQUAL_TIME: &[&str] = &[
 const INI: &str = "generated_recipes/ps_marlin2_relE.ini";
 
 /// One stack written into a project and sliced.
+#[derive(Clone, Debug)]
 struct Case {
     mesh: String,
     stack: String,
@@ -37,6 +40,8 @@ struct Case {
     model: f64,
     /// The stack's mean volumetric error, mm.
     error: f64,
+    /// The object's height, mm.
+    height: f64,
 }
 
 fn apply(mesh: &Path, out: &Path, args: &[&str]) {
@@ -51,27 +56,52 @@ fn apply(mesh: &Path, out: &Path, args: &[&str]) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
+/// The cases sliced so far in this run, by mesh and arguments: the tests
+/// share the stacks they both slice (a slice is seconds of PrusaSlicer).
+type Sliced = Mutex<HashMap<(PathBuf, Vec<String>), Arc<OnceLock<Case>>>>;
+
 /// Writes the stack `args` chooses into a project, slices it with the shared
-/// settings and reads both estimates and the error.
-fn run_case(ps: &Path, ini: &Path, mesh: &Path, dir: &Path, label: &str, args: &[&str]) -> Case {
-    let name = mesh.file_stem().unwrap().to_string_lossy().to_string();
-    let p = dir.join(format!("{name}-{}.3mf", label.replace([' ', '.'], "_")));
-    apply(mesh, &p, args);
-    let g = prusa_gcode(
-        ps,
-        &p,
-        &[OsStr::new("--load"), ini.as_os_str()],
-        &p.with_extension("gcode"),
+/// settings and reads both estimates and the error (once per mesh and
+/// arguments in a test run; the files go when the figures are read).
+fn run_case(ps: &Path, ini: &Path, mesh: &Path, label: &str, args: &[&str]) -> Case {
+    static SLICED: OnceLock<Sliced> = OnceLock::new();
+    let key = (
+        PathBuf::from(mesh.file_name().unwrap()),
+        args.iter().map(|a| a.to_string()).collect(),
     );
-    let r = report_json(&p, &[OsStr::new("--print-settings"), ini.as_os_str()]);
-    Case {
-        mesh: name,
-        stack: label.to_string(),
-        layers: r["stack"]["layers"].as_u64().unwrap() as usize,
-        real: prusa_estimate(&g).expect("PrusaSlicer writes its estimate"),
-        model: r["time"]["stack_seconds"].as_f64().unwrap(),
-        error: r["stack"]["mean_error"].as_f64().unwrap(),
-    }
+    let cell = SLICED
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap()
+        .entry(key)
+        .or_default()
+        .clone();
+    let mut case = cell
+        .get_or_init(|| {
+            let dir = tempdir();
+            let name = mesh.file_stem().unwrap().to_string_lossy().to_string();
+            let p = dir.path().join(format!("{name}.3mf"));
+            apply(mesh, &p, args);
+            let g = prusa_gcode(
+                ps,
+                &p,
+                &[OsStr::new("--load"), ini.as_os_str()],
+                &p.with_extension("gcode"),
+            );
+            let r = report_json(&p, &[OsStr::new("--print-settings"), ini.as_os_str()]);
+            Case {
+                mesh: name,
+                stack: String::new(),
+                layers: r["stack"]["layers"].as_u64().unwrap() as usize,
+                real: prusa_estimate(&g).expect("PrusaSlicer writes its estimate"),
+                model: r["time"]["stack_seconds"].as_f64().unwrap(),
+                error: r["stack"]["mean_error"].as_f64().unwrap(),
+                height: r["object_height"].as_f64().unwrap(),
+            }
+        })
+        .clone();
+    case.stack = label.to_string();
+    case
 }
 
 fn print_cases(title: &str, cases: &[Case]) {
@@ -120,20 +150,10 @@ fn estimates_follow_prusaslicer() {
     let mut savings = Vec::new();
     for rel in MESHES {
         let Some(mesh) = testdata(rel) else { return };
-        let n = report_json(&mesh, &["-Q", "0.5"])["stack"]["layers"]
-            .as_u64()
-            .unwrap()
-            .to_string();
-        let u = run_case(
-            &ps,
-            &ini,
-            &mesh,
-            dir.path(),
-            "uniform 0.2",
-            &["--uniform", "0.2"],
-        );
-        let q = run_case(&ps, &ini, &mesh, dir.path(), "Q 0.5", &["-Q", "0.5"]);
-        let b = run_case(&ps, &ini, &mesh, dir.path(), "budget", &["--layers", &n]);
+        let u = run_case(&ps, &ini, &mesh, "uniform 0.2", &["--uniform", "0.2"]);
+        let q = run_case(&ps, &ini, &mesh, "Q 0.5", &with_lo(&["-Q", "0.5"]));
+        let n = q.layers.to_string();
+        let b = run_case(&ps, &ini, &mesh, "budget", &with_lo(&["--layers", &n]));
         for other in [&q, &b] {
             savings.push((
                 u.mesh.clone(),
@@ -150,7 +170,6 @@ fn estimates_follow_prusaslicer() {
             &ps,
             &ini,
             &benchy,
-            dir.path(),
             "uniform 0.2",
             &["--uniform", "0.2"],
         ));
@@ -184,11 +203,33 @@ fn estimates_follow_prusaslicer() {
     }
 }
 
+/// `args` after PrusaSlicer's thinnest layer in the shared settings (the
+/// flat faces of the 32-bit Benchy STL need layers under 0.1 mm to land on a
+/// top); both tests slice their Q and layer-budget stacks with it, so they
+/// share them.
+fn with_lo<'a>(args: &[&'a str]) -> Vec<&'a str> {
+    ["--min-height", "0.07"]
+        .iter()
+        .chain(args)
+        .copied()
+        .collect()
+}
+
+/// The equal-time meshes: 3DBenchy (written into `dir`) and [`EQUAL_TIME`].
+fn equal_time_meshes(dir: &Path) -> Option<Vec<PathBuf>> {
+    let mut meshes: Vec<PathBuf> = benchy_stl(dir).into_iter().collect();
+    for rel in EQUAL_TIME {
+        meshes.push(testdata(rel)?);
+    }
+    Some(meshes)
+}
+
 /// Benchy and 4 more meshes at the time of the paper's Q 0.5 stack: the
 /// time-budget stack against uniform, the Q stack and the layer budget, all
 /// sliced by PrusaSlicer. The time budget gets the model's time of the Q stack
 /// as its limit; where the layer budget's model time is no larger, the time
-/// budget's error must not be larger (the DP's optimality).
+/// budget's error must not be larger (the DP's optimality). The comparison at
+/// equal real time (PrusaSlicer's) is [`time_budget_at_equal_real_time`].
 #[test]
 fn time_budget_at_equal_time() {
     let Some(ps) = slicer("prusa-slicer") else {
@@ -196,46 +237,24 @@ fn time_budget_at_equal_time() {
     };
     let Some(ini) = testdata(INI) else { return };
     let dir = tempdir();
-    let mut meshes: Vec<PathBuf> = benchy_stl(dir.path()).into_iter().collect();
-    for rel in EQUAL_TIME {
-        let Some(m) = testdata(rel) else { return };
-        meshes.push(m);
-    }
+    let Some(meshes) = equal_time_meshes(dir.path()) else {
+        return;
+    };
     let mut cases = Vec::new();
     for mesh in &meshes {
-        // PrusaSlicer's thinnest layer in the shared settings (the flat faces of
-        // the 32-bit Benchy STL need layers under 0.1 mm to land on a top).
-        let lo = ["--min-height", "0.07"];
-        let with =
-            |a: &[&'static str]| -> Vec<&'static str> { lo.iter().chain(a).copied().collect() };
-        let q = run_case(&ps, &ini, mesh, dir.path(), "Q 0.5", &with(&["-Q", "0.5"]));
+        let q = run_case(&ps, &ini, mesh, "Q 0.5", &with_lo(&["-Q", "0.5"]));
         let n = q.layers.to_string();
         let minutes = format!("{:.4}", q.model / 60.0);
-        let height = report_json(mesh, &with(&["-Q", "0.5"]))["object_height"]
-            .as_f64()
-            .unwrap();
-        let uh = format!("{:.4}", (height - 0.2) / (q.layers - 1) as f64);
-        let u = run_case(&ps, &ini, mesh, dir.path(), "uniform", &["--uniform", &uh]);
-        let b = run_case(
-            &ps,
-            &ini,
-            mesh,
-            dir.path(),
-            "layer budget",
-            &[&lo[..], &["--layers", &n]].concat(),
-        );
+        let uh = format!("{:.4}", (q.height - 0.2) / (q.layers - 1) as f64);
+        let u = run_case(&ps, &ini, mesh, "uniform", &["--uniform", &uh]);
+        let b = run_case(&ps, &ini, mesh, "layer budget", &with_lo(&["--layers", &n]));
         let ini_s = ini.to_str().unwrap();
         let t = run_case(
             &ps,
             &ini,
             mesh,
-            dir.path(),
             "time budget",
-            &[
-                &lo[..],
-                &["-Q", "0.5", "--time", &minutes, "--print-settings", ini_s],
-            ]
-            .concat(),
+            &with_lo(&["-Q", "0.5", "--time", &minutes, "--print-settings", ini_s]),
         );
         assert!(t.model <= q.model + 0.5, "{}: the limit holds", t.mesh);
         if b.model <= t.model {
@@ -261,6 +280,118 @@ fn time_budget_at_equal_time() {
             w[0].mesh,
             100.0 * (w[3].error / w[2].error - 1.0),
             100.0 * (w[3].real / w[2].real - 1.0)
+        );
+    }
+}
+
+/// The error at PrusaSlicer's time `target` along a family of stacks
+/// (`case(x)` for a time limit or a layer count `x`): secant steps on `x`
+/// from `x0` until the real time is within 0.5 % of `target` (at most
+/// `steps` slices past the first), then the error interpolated linearly in
+/// real time between the two closest slices. Returns that error and the
+/// slices.
+fn at_real_time(
+    target: f64,
+    x0: f64,
+    steps: usize,
+    round: impl Fn(f64) -> f64,
+    case: impl Fn(f64) -> Case,
+) -> (f64, Vec<(f64, Case)>) {
+    let mut seen = vec![(x0, case(x0))];
+    // The first step assumes real time ∝ x.
+    let mut x = round(x0 * target / seen[0].1.real);
+    for _ in 0..steps {
+        if seen.iter().any(|(s, _)| *s == x) {
+            break;
+        }
+        let c = case(x);
+        let done = (c.real / target - 1.0).abs() < 0.005;
+        seen.push((x, c));
+        if done {
+            break;
+        }
+        let n = seen.len();
+        let ((x1, c1), (x2, c2)) = (&seen[n - 2], &seen[n - 1]);
+        if (c2.real - c1.real).abs() < 1e-9 {
+            break;
+        }
+        x = round(x2 + (target - c2.real) * (x2 - x1) / (c2.real - c1.real));
+    }
+    let mut by = seen.clone();
+    by.sort_by(|a, b| {
+        (a.1.real - target)
+            .abs()
+            .total_cmp(&(b.1.real - target).abs())
+    });
+    let error = match by.as_slice() {
+        [(_, a), (_, b), ..] if (a.real - b.real).abs() > 1e-9 => {
+            a.error + (target - a.real) * (b.error - a.error) / (b.real - a.real)
+        }
+        [(_, a), ..] => a.error,
+        [] => f64::NAN,
+    };
+    (error, seen)
+}
+
+/// Measurement, not a check of CI (a few minutes of slicing): the time budget
+/// against the layer budget at equal REAL time. For Benchy and
+/// [`EQUAL_TIME`], the `--time` limit whose time-budget stack PrusaSlicer
+/// times equal to the Q 0.5 stack, and the `--layers` count whose layer
+/// budget does, found by secant steps (each a slice); their errors at that
+/// time compared. `cargo test --test integration
+/// print_time::time_budget_at_equal_real_time -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn time_budget_at_equal_real_time() {
+    let Some(ps) = slicer("prusa-slicer") else {
+        return;
+    };
+    let Some(ini) = testdata(INI) else { return };
+    let dir = tempdir();
+    let Some(meshes) = equal_time_meshes(dir.path()) else {
+        return;
+    };
+    let ini_s = ini.to_str().unwrap();
+    let mut rows = Vec::new();
+    for mesh in &meshes {
+        let q = run_case(&ps, &ini, mesh, "Q 0.5", &with_lo(&["-Q", "0.5"]));
+        let (time_error, by_time) = at_real_time(
+            q.real,
+            q.model / 60.0,
+            3,
+            |m| (m * 1e4).round() / 1e4,
+            |m| {
+                let minutes = format!("{m:.4}");
+                run_case(
+                    &ps,
+                    &ini,
+                    mesh,
+                    "time budget",
+                    &with_lo(&["-Q", "0.5", "--time", &minutes, "--print-settings", ini_s]),
+                )
+            },
+        );
+        let (layer_error, by_count) = at_real_time(q.real, q.layers as f64, 3, f64::round, |n| {
+            let n = format!("{n:.0}");
+            run_case(&ps, &ini, mesh, "layer budget", &with_lo(&["--layers", &n]))
+        });
+        for (x, c) in by_time.iter().chain(&by_count) {
+            eprintln!(
+                "{} {} {x}: {} layers, PrusaSlicer {:.0} s (Q 0.5: {:.0} s), model {:.0} s, error {:.5} mm",
+                c.mesh, c.stack, c.layers, c.real, q.real, c.model, c.error
+            );
+        }
+        rows.push((q, time_error, layer_error));
+    }
+    eprintln!("\n| mesh | PrusaSlicer time of Q 0.5 (s) | Q 0.5 error | layer budget error | time budget error | time vs layer budget |");
+    eprintln!("|---|---|---|---|---|---|");
+    for (q, t, l) in &rows {
+        eprintln!(
+            "| {} | {:.0} | {:.5} | {l:.5} | {t:.5} | {:+.1} % |",
+            q.mesh,
+            q.real,
+            q.error,
+            100.0 * (t / l - 1.0)
         );
     }
 }
