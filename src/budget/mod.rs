@@ -361,15 +361,21 @@ struct TimedPath {
 }
 
 impl Graph {
-    fn edge_times(&self, layer_time: &dyn Fn(f64, f64) -> f64) -> EdgeTimes {
-        let mut offsets = vec![0; self.nodes.len() + 1];
-        let mut times = Vec::new();
-        for j in 0..self.nodes.len() {
+    fn edge_times(&self, layer_time: &(dyn Fn(f64, f64) -> f64 + Sync)) -> EdgeTimes {
+        // Each node's layers are timed on their own: on every core.
+        let per_node = crate::cores::in_order(self.nodes.len(), |j| {
+            let mut times = Vec::new();
             // Nodes 0 and 1 (the bed and the first layer's top) have no layers ending there.
             if j >= 2 {
                 let pj = self.pos(j);
                 self.incoming(j, |i, _| times.push(layer_time(self.pos(i), pj)));
             }
+            times
+        });
+        let mut offsets = vec![0; self.nodes.len() + 1];
+        let mut times = Vec::with_capacity(per_node.iter().map(Vec::len).sum());
+        for (j, t) in per_node.into_iter().enumerate() {
+            times.extend(t);
             offsets[j + 1] = times.len();
         }
         EdgeTimes { offsets, times }
@@ -436,7 +442,7 @@ pub fn time_budget_stack(
     surface: &ErrorSurface,
     params: &SliceParams,
     seconds: f64,
-    layer_time: &dyn Fn(f64, f64) -> f64,
+    layer_time: &(dyn Fn(f64, f64) -> f64 + Sync),
     lattice: Lattice,
     keep_bound: Option<Metric>,
     fixed: &[FixedRun],
