@@ -394,6 +394,15 @@ fn time_budget_at_equal_real_time() {
             100.0 * (t / l - 1.0)
         );
     }
+    // What was measured (docs/print-time.md), with a margin: at equal real
+    // time the time budget is at most 3.2 % worse than the layer budget
+    // (testModel) and 4.5 % better on Benchy.
+    for (q, t, l) in &rows {
+        assert!(t <= &(l * 1.06), "{}: {t} against {l}", q.mesh);
+        if q.mesh == "benchy" {
+            assert!(t < l, "benchy: {t} against {l}");
+        }
+    }
 }
 
 /// Without a slicer: the report's time keys, `--time` keeps its limit and
