@@ -694,6 +694,8 @@ impl TimeProfile {
                 bottom_min: model.bottom_min_thickness,
                 small_area: model.solid_infill_below_area,
                 margin: SURFACE_MARGIN,
+                reference: ((REFERENCE_HEIGHT / shells::STEP).round() as usize)
+                    .clamp(1, shells::MAX_STEPS),
             },
         );
         TimeProfile {

@@ -354,6 +354,9 @@ pub struct ShellSettings {
     pub small_area: f64,
     /// How far top and bottom surfaces grow into the infill, mm.
     pub margin: f64,
+    /// Layers thinner than this many steps share the shells of a band
+    /// `layers` of them deep (see [`shell_table`]).
+    pub reference: usize,
 }
 
 /// The table: one [`ShellAreas`] per sample `k·STEP` (sections given at those heights).
@@ -425,6 +428,40 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
         }
         a.fill = count(fill.iter().copied()) * cell;
         let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
+        // Layers thinner than the reference height: a slicer counts shells in
+        // layers, so such a layer under thicker ones is solid farther from the
+        // surface than `layers` of its own heights. It gets the share
+        // `h / reference` of the cells within `layers` reference heights of
+        // a surface: the thin layers over a cell column then share `layers`
+        // solid layers whatever their heights (their shares add up to the
+        // band's depth), and a layer's time stays a function of its bottom
+        // and top. Where the part is thinner than the band both ways (a deck,
+        // a roof) the own-height window decides, as for thicker layers. The
+        // bed is no surface here: the layers over it are counted in layers
+        // where the layer's time is made.
+        let (tt, tb) = (
+            reach(s.top_layers, s.top_min, s.reference),
+            reach(s.bottom_layers, s.bottom_min, s.reference),
+        );
+        let exposed_up: Vec<u64> = (0..m)
+            .map(|w| if tt > 0 { fill[w] & !up[tt][w] } else { 0 })
+            .collect();
+        let below = tb.min(k);
+        let exposed_down: Vec<u64> = (0..m)
+            .map(|w| {
+                if below > 0 {
+                    fill[w] & !down[below][w]
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let slab: Vec<u64> = (0..m).map(|w| exposed_up[w] & exposed_down[w]).collect();
+        let band = |e: &[u64]| -> f64 {
+            let only: Vec<u64> = (0..m).map(|w| e[w] & !slab[w] & !small[w]).collect();
+            count(opened(grid, &only).into_iter()) * cell
+        };
+        let (band_top, band_bottom) = (band(&exposed_up), band(&exposed_down));
         for j in 1..=MAX_STEPS {
             let (jt, jb) = (
                 reach(s.top_layers, s.top_min, j),
@@ -441,7 +478,19 @@ pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) ->
                     fill[w] & (t | b) & !small[w]
                 })
                 .collect();
-            a.solid[j - 1] = grown(grid, fill, &opened(grid, &shell), s.margin) + small_area;
+            let own = opened(grid, &shell);
+            let own_area = grown(grid, fill, &own, s.margin);
+            a.solid[j - 1] = if j >= s.reference {
+                own_area + small_area
+            } else {
+                // The own window's cells in a slab and its growth into the
+                // rest, and the layer's share of the bands.
+                let in_slab = count((0..m).map(|w| own[w] & slab[w])) * cell;
+                let growth = own_area - count(own.iter().copied()) * cell;
+                let share = |r: usize, t: usize| if t > 0 { r as f64 / t as f64 } else { 0.0 };
+                let banded = share(jt, tt) * band_top + share(jb, tb) * band_bottom;
+                (in_slab + growth + banded + small_area).min(a.fill)
+            };
         }
         a
     })
@@ -475,6 +524,7 @@ mod tests {
         bottom_min: 0.0,
         small_area: 70.0,
         margin: 3.0,
+        reference: 4,
     };
 
     fn grid() -> Grid {
