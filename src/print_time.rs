@@ -18,7 +18,10 @@
 //! - infill: the section less the perimeters' band, drawn on a grid
 //!   (`shells`). The part that some section within the top (bottom) shell
 //!   thickness `max(layers·h, min thickness)` above (below) does not cover is
-//!   solid, grown 3 mm into the rest as PrusaSlicer 2.5 grows its surfaces;
+//!   solid, grown 3 mm into the rest as PrusaSlicer 2.5 grows its surfaces
+//!   (a layer thinner than 0.2 mm instead takes its share `h / 0.2 mm` of
+//!   the cells within the shell thickness of 0.2 mm layers, so thin layers
+//!   under a thick one share the slicer's shell count);
 //!   the part not covered by the next layer is top solid infill (not covered
 //!   by the one below: bridge infill); over the bed the shells are counted
 //!   in layers (the first and the next `bottom_solid_layers − 1` are solid
@@ -615,7 +618,8 @@ const SURFACE_MARGIN: f64 = 3.0;
 const RESOLUTION: f64 = 0.0125;
 
 /// Layer height at which the contour's corner times are taken, mm (the
-/// extruder's jerk makes them depend a little on the height).
+/// extruder's jerk makes them depend a little on the height), and below
+/// which a layer shares the shells of a band of layers this high.
 const REFERENCE_HEIGHT: f64 = 0.2;
 
 impl PrintModel {

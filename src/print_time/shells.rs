@@ -645,6 +645,39 @@ mod tests {
     }
 
     #[test]
+    fn thin_layers_share_the_shells_of_a_top() {
+        // A 20 mm square block 4 mm tall (80 samples); layers summed down
+        // from its top: whatever their heights, about three layers' worth of
+        // the infill region is solid under the top (a slicer counts three).
+        let sections: Vec<Vec<Contour>> = (0..80).map(|_| vec![square(10.0, false)]).collect();
+        let t = shell_table(&grid(), &sections, &SETTINGS);
+        let fill = t[40].fill;
+        // Layers of `steps[i]` samples, from the top down; their solid areas summed.
+        let solid = |steps: &[usize]| -> f64 {
+            let mut top = 80;
+            steps
+                .iter()
+                .map(|&j| {
+                    let mid = top - j / 2 - 1;
+                    top -= j;
+                    t[mid].solid[j - 1]
+                })
+                .sum()
+        };
+        let uniform = solid(&[4; 12]) / fill;
+        let thin = solid(&[2; 24]) / fill;
+        // A thick top layer over thin ones: their own height's window (three
+        // of 0.1 mm, from below a 0.3 mm layer) would leave them all sparse.
+        let mixed = solid(&[6, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2]) / fill;
+        for (name, n) in [("uniform", uniform), ("thin", thin)] {
+            assert!((n - 3.0).abs() < 0.35, "{name}: {n} layers' worth");
+        }
+        // The thick layer counts once but takes its height out of the band
+        // the thin ones share: 2.5 of the three (its own window alone: 1).
+        assert!((2.2..3.35).contains(&mixed), "mixed: {mixed} layers' worth");
+    }
+
+    #[test]
     fn a_deck_under_thin_walls_is_solid() {
         // A 20 mm square slab, then walls 0.5 mm thick (under the perimeters).
         let mut sections: Vec<Vec<Contour>> = (0..40).map(|_| vec![square(10.0, false)]).collect();
