@@ -395,8 +395,8 @@ fn time_budget_at_equal_real_time() {
         );
     }
     // What was measured (docs/print-time.md), with a margin: at equal real
-    // time the time budget is at most 3.2 % worse than the layer budget
-    // (testModel) and 4.5 % better on Benchy.
+    // time the time budget is at most 2.9 % worse than the layer budget
+    // (testModel) and 4.6 % better on Benchy.
     for (q, t, l) in &rows {
         assert!(t <= &(l * 1.06), "{}: {t} against {l}", q.mesh);
         if q.mesh == "benchy" {
