@@ -18,7 +18,10 @@
 //! - infill: the section less the perimeters' band, drawn on a grid
 //!   (`shells`). The part that some section within the top (bottom) shell
 //!   thickness `max(layers·h, min thickness)` above (below) does not cover is
-//!   solid, grown 3 mm into the rest as PrusaSlicer 2.5 grows its surfaces;
+//!   solid, grown 3 mm into the rest as PrusaSlicer 2.5 grows its surfaces
+//!   (a layer thinner than 0.2 mm instead takes its share `h / 0.2 mm` of
+//!   the cells within the shell thickness of 0.2 mm layers, so thin layers
+//!   under a thick one share the slicer's shell count);
 //!   the part not covered by the next layer is top solid infill (not covered
 //!   by the one below: bridge infill); over the bed the shells are counted
 //!   in layers (the first and the next `bottom_solid_layers − 1` are solid
@@ -592,6 +595,13 @@ pub struct TimeProfile {
     pub closed_gaps: usize,
 }
 
+/// The shells' and contours' sample heights are `k·STEP` plus this, mm:
+/// meshes put vertices and flat faces at round heights, where a section
+/// grazes them and its chained contours break (Benchy at 7.75 mm lost a
+/// third of its infill region in one sample, which the shells then took for
+/// a top and a bottom surface). A slicer's mid-layer planes seldom hit them.
+const SAMPLE_OFFSET: f64 = 0.0007;
+
 /// Sampling step of the contour analysis (loops, islands, corners), mm.
 pub const LOOP_STEP: f64 = 0.1;
 
@@ -608,7 +618,8 @@ const SURFACE_MARGIN: f64 = 3.0;
 const RESOLUTION: f64 = 0.0125;
 
 /// Layer height at which the contour's corner times are taken, mm (the
-/// extruder's jerk makes them depend a little on the height).
+/// extruder's jerk makes them depend a little on the height), and below
+/// which a layer shares the shells of a band of layers this high.
 const REFERENCE_HEIGHT: f64 = 0.2;
 
 impl PrintModel {
@@ -657,7 +668,9 @@ impl TimeProfile {
         }
         let ns = (height / shells::STEP).ceil() as usize + 1;
         let zc: Vec<f64> = (0..ns)
-            .map(|k| (k as f64 * shells::STEP).clamp(1e-4, (height - 1e-4).max(0.0)))
+            .map(|k| {
+                (k as f64 * shells::STEP + SAMPLE_OFFSET).clamp(1e-4, (height - 1e-4).max(0.0))
+            })
             .collect();
         let all = section_contours(mesh, &zc);
         let every = (LOOP_STEP / shells::STEP).round().max(1.0) as usize;
@@ -685,6 +698,8 @@ impl TimeProfile {
                 bottom_min: model.bottom_min_thickness,
                 small_area: model.solid_infill_below_area,
                 margin: SURFACE_MARGIN,
+                reference: ((REFERENCE_HEIGHT / shells::STEP).round() as usize)
+                    .clamp(1, shells::MAX_STEPS),
             },
         );
         TimeProfile {
