@@ -762,9 +762,11 @@ mod tests {
         }
     }
 
-    #[test]
-    fn splits_match_the_sequential_passes() {
-        for seed in 0..12 {
+    /// Both passes at chunk sizes from one byte up: the same bytes, plan
+    /// and summary as the sequential passes (the seeds in two tests, which
+    /// run side by side).
+    fn splits_match(seeds: std::ops::Range<u64>) {
+        for seed in seeds {
             let g = varied(seed, seed % 4 == 1);
             let o = RegradeOptions {
                 relative_e: (seed % 5 == 0).then_some(true),
@@ -774,6 +776,16 @@ mod tests {
             assert!(s.layers_changed > 5 && s.moves_scaled > 100, "{s:?}");
             agree(&g, &o, &[1, 50, 777, 4096, 65536, 1 << 20]);
         }
+    }
+
+    #[test]
+    fn splits_match_the_sequential_passes() {
+        splits_match(0..6);
+    }
+
+    #[test]
+    fn splits_match_the_sequential_passes_more_seeds() {
+        splits_match(6..12);
     }
 
     /// Pass one's fast paths (plain moves, inert lines, staying settled
