@@ -51,12 +51,23 @@ pub struct Flat {
 /// The flat faces strictly inside the object (above its bottom, below its
 /// top), ascending.
 pub fn find_flats(surface: &Surface) -> Vec<Flat> {
-    let mut levels: Vec<(f64, f64)> = surface
-        .facets
-        .iter()
-        .filter(|f| f.n_z >= 1.0 - FLAT_EPS && f.z_max - f.z_min <= FLAT_SPAN)
-        .map(|f| (0.5 * (f.z_min + f.z_max), f.area))
-        .collect();
+    let level_of = |facets: &[crate::stack::Facet]| -> Vec<(f64, f64)> {
+        facets
+            .iter()
+            .filter(|f| f.n_z >= 1.0 - FLAT_EPS && f.z_max - f.z_min <= FLAT_SPAN)
+            .map(|f| (0.5 * (f.z_min + f.z_max), f.area))
+            .collect()
+    };
+    // The scan is a pass over every facet record (7 MB for 3DBenchy): halves
+    // on two threads, joined in order, give the same levels.
+    let facets = &surface.facets;
+    let mut levels = if facets.len() > crate::stack::PARALLEL_FACETS {
+        let (lo, hi) = facets.split_at(facets.len() / 2);
+        let parts = crate::cores::in_order(2, |k| level_of(if k == 0 { lo } else { hi }));
+        parts.concat()
+    } else {
+        level_of(facets)
+    };
     levels.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let mut flats: Vec<Flat> = Vec::new();
     // Running sums of the current group: area and area × z.

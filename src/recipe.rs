@@ -146,19 +146,19 @@ impl Recipe {
     /// faces, on the Z step when it has one (none for a uniform stack or with
     /// flat matching off).
     pub fn flat_targets(&self, surface: &Surface) -> Vec<f64> {
-        self.targets_on(surface, self.z_step)
+        let [_, on_step] = self.targets_with_and_without_step(surface);
+        on_step
     }
 
-    fn targets_on(&self, surface: &Surface, z_step: Option<f64>) -> Vec<f64> {
+    /// The flat targets at the flats' own heights and on the Z step (the
+    /// same without one), from one search for the flats.
+    fn targets_with_and_without_step(&self, surface: &Surface) -> [Vec<f64>; 2] {
         if !self.match_flats || self.uniform.is_some() {
-            return Vec::new();
+            return [Vec::new(), Vec::new()];
         }
-        crate::flats::flat_targets(
-            &crate::flats::find_flats(surface),
-            &self.params,
-            surface.height,
-            z_step,
-        )
+        let flats = crate::flats::find_flats(surface);
+        let on = |z_step| crate::flats::flat_targets(&flats, &self.params, surface.height, z_step);
+        [on(None), on(self.z_step)]
     }
 
     /// Checks the metric, the edits and the mode combination.
@@ -192,8 +192,7 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
     let params = &recipe.params;
     // The sweep and the curve end layers at the flats' own heights (the
     // bound is judged there); gradation then moves them to the step.
-    let targets = recipe.targets_on(surface, None);
-    let graded_targets = recipe.flat_targets(surface);
+    let [targets, graded_targets] = recipe.targets_with_and_without_step(surface);
     let raw = match (recipe.uniform, &recipe.metric) {
         (Some(h), _) => uniform_stack(surface.height, h, params),
         (None, Some(m)) => adaptive_stack_through(surface, m, params, &targets),
