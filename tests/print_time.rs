@@ -224,6 +224,17 @@ fn equal_time_meshes(dir: &Path) -> Option<Vec<PathBuf>> {
     Some(meshes)
 }
 
+/// What both equal-time comparisons start from: PrusaSlicer, the shared
+/// settings, a folder (which holds Benchy's STL) and the meshes; `None`
+/// (skipped, with the reason printed) when one is absent.
+fn equal_time_setup() -> Option<(PathBuf, PathBuf, tempfile::TempDir, Vec<PathBuf>)> {
+    let ps = slicer("prusa-slicer")?;
+    let ini = testdata(INI)?;
+    let dir = tempdir();
+    let meshes = equal_time_meshes(dir.path())?;
+    Some((ps, ini, dir, meshes))
+}
+
 /// Benchy and 4 more meshes at the time of the paper's Q 0.5 stack: the
 /// time-budget stack against uniform, the Q stack and the layer budget, all
 /// sliced by PrusaSlicer. The time budget gets the model's time of the Q stack
@@ -232,12 +243,7 @@ fn equal_time_meshes(dir: &Path) -> Option<Vec<PathBuf>> {
 /// equal real time (PrusaSlicer's) is [`time_budget_at_equal_real_time`].
 #[test]
 fn time_budget_at_equal_time() {
-    let Some(ps) = slicer("prusa-slicer") else {
-        return;
-    };
-    let Some(ini) = testdata(INI) else { return };
-    let dir = tempdir();
-    let Some(meshes) = equal_time_meshes(dir.path()) else {
+    let Some((ps, ini, _dir, meshes)) = equal_time_setup() else {
         return;
     };
     let mut cases = Vec::new();
@@ -343,12 +349,7 @@ fn at_real_time(
 #[test]
 #[ignore]
 fn time_budget_at_equal_real_time() {
-    let Some(ps) = slicer("prusa-slicer") else {
-        return;
-    };
-    let Some(ini) = testdata(INI) else { return };
-    let dir = tempdir();
-    let Some(meshes) = equal_time_meshes(dir.path()) else {
+    let Some((ps, ini, _dir, meshes)) = equal_time_setup() else {
         return;
     };
     let ini_s = ini.to_str().unwrap();

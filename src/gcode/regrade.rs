@@ -860,24 +860,42 @@ impl<'p> Rewriter<'p> {
         self.machine.pos[3] += value;
         let extrudes = value > 1e-12 && xy;
         let scale = if extrudes { scale } else { 1.0 };
+        self.count_move(value, false, value, scale, extrudes, stated_differs);
+    }
+
+    /// Records one E move (`raw` as written, `delta` its relative amount):
+    /// the event for the merge's replay, the summary's E totals and move
+    /// counts, and the new E position, tracked in both modes (a file may
+    /// switch from M83 to M82, and its next absolute E must continue from
+    /// the rescaled total).
+    #[inline(always)]
+    fn count_move(
+        &mut self,
+        raw: f64,
+        slow: bool,
+        delta: f64,
+        scale: f64,
+        extrudes: bool,
+        stated_differs: bool,
+    ) {
         if let Some(sp) = &mut self.spec {
             sp.events.push(EEvent::Move {
-                raw: value,
-                slow: false,
+                raw,
+                slow,
                 scale,
                 extrudes,
             });
         }
         if extrudes {
-            self.summary.e_before += value;
-            self.summary.e_after += value * scale;
+            self.summary.e_before += delta;
+            self.summary.e_after += delta * scale;
             if scale != 1.0 {
                 self.summary.moves_scaled += 1;
             } else if stated_differs {
                 self.summary.moves_kept += 1;
             }
         }
-        self.new_e += value * scale;
+        self.new_e += delta * scale;
     }
 
     fn feed_line(&mut self, b: &[u8]) -> Option<&[u8]> {
@@ -1070,27 +1088,7 @@ impl<'p> Rewriter<'p> {
             }
             _ => 1.0,
         };
-        if let Some(sp) = &mut self.spec {
-            sp.events.push(EEvent::Move {
-                raw: m.raw,
-                slow: m.slow,
-                scale,
-                extrudes,
-            });
-        }
-        if extrudes {
-            self.summary.e_before += delta;
-            self.summary.e_after += delta * scale;
-            if scale != 1.0 {
-                self.summary.moves_scaled += 1;
-            } else if stated_differs {
-                self.summary.moves_kept += 1;
-            }
-        }
-        // The new absolute E position is tracked in both modes: a file may
-        // switch from M83 to M82, and its next absolute E must continue from
-        // the rescaled total.
-        self.new_e += delta * scale;
+        self.count_move(m.raw, m.slow, delta, scale, extrudes, stated_differs);
         let new = if relative {
             w.value * scale
         } else {
