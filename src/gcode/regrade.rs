@@ -779,15 +779,7 @@ impl<'p> Rewriter<'p> {
             return 0;
         }
         let plan = self.plan;
-        while plan
-            .regions
-            .get(self.next_region)
-            .is_some_and(|r| r.start <= self.line)
-        {
-            self.region = Some(self.next_region);
-            self.next_region += 1;
-            self.path_height = None;
-        }
+        self.enter_regions();
         let in_print = self.region.is_some() && self.line <= plan.last_extrusion;
         let mut bound = plan
             .regions
@@ -898,7 +890,10 @@ impl<'p> Rewriter<'p> {
         self.new_e += delta * scale;
     }
 
-    fn feed_line(&mut self, b: &[u8]) -> Option<&[u8]> {
+    /// Moves into every plan region that starts at or before the current
+    /// line (a new region forgets the height of the last path).
+    #[inline(always)]
+    fn enter_regions(&mut self) {
         let plan = self.plan;
         while plan
             .regions
@@ -909,6 +904,11 @@ impl<'p> Rewriter<'p> {
             self.next_region += 1;
             self.path_height = None;
         }
+    }
+
+    fn feed_line(&mut self, b: &[u8]) -> Option<&[u8]> {
+        let plan = self.plan;
+        self.enter_regions();
         let in_print = self.region.is_some() && self.line <= plan.last_extrusion;
         let region = self
             .region
