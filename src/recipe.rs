@@ -146,19 +146,26 @@ impl Recipe {
     /// faces, on the Z step when it has one (none for a uniform stack or with
     /// flat matching off).
     pub fn flat_targets(&self, surface: &Surface) -> Vec<f64> {
-        let [_, on_step] = self.targets_with_and_without_step(surface);
-        on_step
+        self.targets_of(&self.flats(surface), surface.height, self.z_step)
     }
 
-    /// The flat targets at the flats' own heights and on the Z step (the
-    /// same without one), from one search for the flats.
-    fn targets_with_and_without_step(&self, surface: &Surface) -> [Vec<f64>; 2] {
+    /// The flat faces this recipe matches (none for a uniform stack or with
+    /// flat matching off).
+    fn flats(&self, surface: &Surface) -> Vec<crate::flats::Flat> {
         if !self.match_flats || self.uniform.is_some() {
-            return [Vec::new(), Vec::new()];
+            return Vec::new();
         }
-        let flats = crate::flats::find_flats(surface);
-        let on = |z_step| crate::flats::flat_targets(&flats, &self.params, surface.height, z_step);
-        [on(None), on(self.z_step)]
+        crate::flats::find_flats(surface)
+    }
+
+    /// The layer tops for `flats`, on `z_step` when given.
+    fn targets_of(
+        &self,
+        flats: &[crate::flats::Flat],
+        height: f64,
+        z_step: Option<f64>,
+    ) -> Vec<f64> {
+        crate::flats::flat_targets(flats, &self.params, height, z_step)
     }
 
     /// Checks the metric, the edits and the mode combination.
@@ -192,7 +199,13 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
     let params = &recipe.params;
     // The sweep and the curve end layers at the flats' own heights (the
     // bound is judged there); gradation then moves them to the step.
-    let [targets, graded_targets] = recipe.targets_with_and_without_step(surface);
+    // One search for the flats serves both sets of targets.
+    let flats = recipe.flats(surface);
+    let targets = recipe.targets_of(&flats, surface.height, None);
+    let graded_targets = match recipe.z_step {
+        Some(_) => recipe.targets_of(&flats, surface.height, recipe.z_step),
+        None => targets.clone(),
+    };
     let raw = match (recipe.uniform, &recipe.metric) {
         (Some(h), _) => uniform_stack(surface.height, h, params),
         (None, Some(m)) => adaptive_stack_through(surface, m, params, &targets),

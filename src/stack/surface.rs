@@ -395,7 +395,8 @@ fn gather_sorted(perm: &[u32], at: impl Fn(u32) -> Facet + Sync) -> Vec<Facet> {
     // instead of 371 (medians of the same run, the surface 345 instead of
     // 275), and two vectors joined by a copy 524 ms.
     unsafe { out.set_len(n) };
-    let junction = n <= PARALLEL || n < 2 || out[n / 2 - 1].z_min <= out[n / 2].z_min;
+    // Only the two-thread path has a junction (n > PARALLEL, so n / 2 ≥ 1).
+    let junction = n <= PARALLEL || out[n / 2 - 1].z_min <= out[n / 2].z_min;
     if !(sorted && junction) {
         finish_sort(&mut out);
     }
