@@ -205,14 +205,13 @@ pub fn budget_stack(
         .ok_or_else(|| g.no_stack(lattice.step))?;
     let wanted = layers.saturating_sub(1);
     if wanted < p.count() || wanted > q.count() {
-        return Err(BudgetError::Count {
-            wanted: layers,
-            min: p.count() + 1,
-            max: q.count() + 1,
-            h_min: g.h_min,
-            h_max: g.h_max,
-            step: lattice.step,
-        });
+        return Err(count_error(
+            &g,
+            layers,
+            p.count() + 1,
+            q.count() + 1,
+            lattice.step,
+        ));
     }
     for _ in 0..200 {
         if p.count() == wanted {
@@ -269,14 +268,9 @@ pub fn exact_budget_stack(
     }
     let path = g.solve_exact(layers.saturating_sub(1)).ok_or_else(|| {
         match (g.solve(Rank::FEWEST), g.solve(Rank::MOST)) {
-            (Some(p), Some(q)) => BudgetError::Count {
-                wanted: layers,
-                min: p.count() + 1,
-                max: q.count() + 1,
-                h_min: g.h_min,
-                h_max: g.h_max,
-                step: lattice.step,
-            },
+            (Some(p), Some(q)) => {
+                count_error(&g, layers, p.count() + 1, q.count() + 1, lattice.step)
+            }
             _ => g.no_stack(lattice.step),
         }
     })?;
@@ -524,14 +518,19 @@ fn single_layer(g: &Graph, layers: usize, step: f64) -> Result<LayerStack, Budge
     if layers == 1 {
         Ok(LayerStack::from_tops(vec![g.pos(1)]))
     } else {
-        Err(BudgetError::Count {
-            wanted: layers,
-            min: 1,
-            max: 1,
-            h_min: g.h_min,
-            h_max: g.h_max,
-            step,
-        })
+        Err(count_error(g, layers, 1, 1, step))
+    }
+}
+
+/// `layers` is not a count the graph's stacks can have: they have `min..=max`.
+fn count_error(g: &Graph, layers: usize, min: usize, max: usize, step: f64) -> BudgetError {
+    BudgetError::Count {
+        wanted: layers,
+        min,
+        max,
+        h_min: g.h_min,
+        h_max: g.h_max,
+        step,
     }
 }
 
