@@ -8,7 +8,6 @@
 //! in parallel, decoding and encoding the blocks do not.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 use varilayer::bgcode::{read_bgcode, BgCode};
@@ -110,15 +109,7 @@ fn big() -> &'static Option<(PathBuf, PathBuf)> {
 
 fn regrade_big(threads: Option<&str>) {
     let Some((p, exe)) = big() else { return };
-    let mut cmd = Command::new(exe);
-    cmd.args(["regrade", "--z-step", "0.04", "-q"])
-        .arg(p)
-        .arg("-o")
-        .arg(p.with_file_name("out.bgcode"));
-    if let Some(t) = threads {
-        cmd.env("VARILAYER_THREADS", t);
-    }
-    assert!(cmd.status().unwrap().success());
+    release_bin::regrade(exe, p, Some(&p.with_file_name("out.bgcode")), threads);
 }
 
 /// The CLI on a 52.6 MB-of-text .bgcode, every core.

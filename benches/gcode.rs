@@ -156,29 +156,14 @@ fn cli_in_place(b: divan::Bencher, threads: Option<&str>) {
     let copy = p.with_file_name("copy.gcode");
     let Some(exe) = exe() else { return };
     b.with_inputs(|| std::fs::copy(p, &copy).unwrap())
-        .bench_values(|_| {
-            let mut cmd = Command::new(&exe);
-            cmd.args(["regrade", "--z-step", "0.04", "-q"]).arg(&copy);
-            if let Some(t) = threads {
-                cmd.env("VARILAYER_THREADS", t);
-            }
-            assert!(cmd.status().unwrap().success());
-        });
+        .bench_values(|_| release_bin::regrade(&exe, &copy, None, threads));
 }
 
 /// The varilayer binary writing to another file, as `sed_to_file` does.
 fn cli_to_file(threads: Option<&str>) {
     let (p, _) = big();
     let Some(exe) = exe() else { return };
-    let mut cmd = Command::new(&exe);
-    cmd.args(["regrade", "--z-step", "0.04", "-q"])
-        .arg(p)
-        .arg("-o")
-        .arg(p.with_file_name("cli-out.gcode"));
-    if let Some(t) = threads {
-        cmd.env("VARILAYER_THREADS", t);
-    }
-    assert!(cmd.status().unwrap().success());
+    release_bin::regrade(&exe, p, Some(&p.with_file_name("cli-out.gcode")), threads);
 }
 
 /// In place, every core.

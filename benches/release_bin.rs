@@ -2,6 +2,7 @@
 //! files through `#[path]` (each bench is its own crate).
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 /// `target/release/varilayer` (or under `CARGO_TARGET_DIR`), or `None` with
 /// a printed reason when it is not built.
@@ -18,4 +19,20 @@ pub fn exe() -> Option<PathBuf> {
         );
         None
     }
+}
+
+/// Runs `varilayer regrade --z-step 0.04 -q INPUT` (in place, or to
+/// `output`), with `VARILAYER_THREADS` set when `threads` is given, and
+/// asserts it succeeds.
+#[allow(dead_code)] // not every bench that includes this file regrades
+pub fn regrade(exe: &Path, input: &Path, output: Option<&Path>, threads: Option<&str>) {
+    let mut cmd = Command::new(exe);
+    cmd.args(["regrade", "--z-step", "0.04", "-q"]).arg(input);
+    if let Some(o) = output {
+        cmd.arg("-o").arg(o);
+    }
+    if let Some(t) = threads {
+        cmd.env("VARILAYER_THREADS", t);
+    }
+    assert!(cmd.status().unwrap().success());
 }
