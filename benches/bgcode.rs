@@ -4,8 +4,13 @@
 //! container (heatshrink 12/4 + MeatPack with comments, as PrusaSlicer writes).
 //! The `regrade_cli_*` benches put the Benchy G-code concatenated 26× (52.6 MB
 //! of text) into the same container and regrade it with the release binary on
-//! every core and on one thread (`VARILAYER_THREADS=1`): the text regrade runs
-//! in parallel, decoding and encoding the blocks do not.
+//! every core and on one thread (`VARILAYER_THREADS=1`); blocks are decoded
+//! and encoded on every core. The baseline in the same run,
+//! `libbgcode_sed_round_trip_52mb_text`, is the way round varilayer's binary
+//! support: libbgcode's `from_binary_to_ascii`, the G-code bench's `sed`, and
+//! `from_ascii_to_binary` back to heatshrink 12/4 + MeatPack with comments
+//! (through the bindings `.ci/run` installs in `target/venv-bgcode`; skipped
+//! when they are absent).
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -122,6 +127,48 @@ fn regrade_cli_52mb_text() {
 #[divan::bench(sample_count = 5, sample_size = 1)]
 fn regrade_cli_52mb_text_one_thread() {
     regrade_big(Some("1"));
+}
+
+/// libbgcode binary → text → `sed` → binary, as three processes.
+const ROUND_TRIP: &str = r#"
+import sys, subprocess, pybgcode
+from pybgcode import _bgcode as b
+src, text, edited, dst = sys.argv[1:5]
+i = pybgcode.open(src, "rb"); o = pybgcode.open(text, "w")
+assert pybgcode.from_binary_to_ascii(i, o, True) == b.EResult.Success
+pybgcode.close(i); pybgcode.close(o)
+with open(edited, "wb") as out:
+    subprocess.run(["sed", "-E", r"s/Z([0-9.]+)/Z\1/", text], stdout=out, check=True)
+c = b.BinarizerConfig()
+c.compression.gcode = b.CompressionType.Heatshrink_12_4
+c.gcode_encoding = b.GCodeEncodingType.MeatPackComments
+i = pybgcode.open(edited, "r"); o = pybgcode.open(dst, "wb")
+assert pybgcode.from_ascii_to_binary(i, o, c) == b.EResult.Success
+pybgcode.close(i); pybgcode.close(o)
+"#;
+
+/// The baseline: what a user without varilayer's binary support runs.
+#[divan::bench(sample_count = 3, sample_size = 1)]
+fn libbgcode_sed_round_trip_52mb_text() {
+    let Some((p, _)) = big() else { return };
+    let py = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/venv-bgcode/bin/python");
+    if !py.is_file() {
+        eprintln!("skipping: no libbgcode bindings at {}", py.display());
+        return;
+    }
+    let at = |name: &str| p.with_file_name(name);
+    let ok = std::process::Command::new(&py)
+        .args(["-c", ROUND_TRIP])
+        .args([
+            p.clone(),
+            at("text.gcode"),
+            at("edited.gcode"),
+            at("round.bgcode"),
+        ])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "libbgcode's round trip failed");
 }
 
 fn main() {

@@ -476,6 +476,15 @@ fn bgcode_other_damage_is_reported_not_panicked() {
         err.to_string().contains("heatshrink data expands to"),
         "{err}"
     );
+    // Blocks are checked on every core, yet the first damage in file order is
+    // the one named: a bad CRC in the first block, the file cut short in the last.
+    let mut two = cut.to_vec();
+    two[bg.blocks[1].offset - 5] ^= 0x5A;
+    assert!(
+        matches!(read_bgcode(&two), Err(BgcodeError::BadCrc { block: 0, .. })),
+        "{:?}",
+        read_bgcode(&two)
+    );
     assert_eq!(read_bgcode(b"G1 X1\n"), Err(BgcodeError::NotBgcode));
     let mut v2 = bytes[..10].to_vec();
     v2[4] = 2;

@@ -81,20 +81,36 @@ pub(crate) fn compress(input: &[u8], p: Params) -> Vec<u8> {
     // it covers more bytes than that many bits divided by 8.
     let break_even = (1 + p.window_bits as usize + p.lookahead_bits as usize) / 8;
     // Work on the virtual stream the C encoder sees: `window` zero bytes, then the input.
+    // 8 bytes of padding past the end let the match loop compare words.
     let mut v = vec![0u8; window];
     v.extend_from_slice(input);
     let total = v.len();
+    v.extend_from_slice(&[0u8; 8]);
+    let word = |i: usize| u64::from_le_bytes(v[i..i + 8].try_into().expect("8 bytes"));
+    // The length of the common prefix of v[a..] and v[b..], at most `limit` (≤ 16).
+    let common = |a: usize, b: usize, limit: usize| -> usize {
+        let mut len = 0;
+        while len < limit {
+            let diff = word(a + len) ^ word(b + len);
+            if diff != 0 {
+                return (len + (diff.trailing_zeros() / 8) as usize).min(limit);
+            }
+            len += 8;
+        }
+        limit
+    };
 
     // Hash chains over 3-byte prefixes: a match worth taking is at least
     // break_even + 1 >= 3 bytes long, so every such candidate shares the first 3
     // bytes, and walking the chain newest-first finds the nearest longest one.
     const HASH_BITS: u32 = 16;
+    const NONE: u32 = u32::MAX;
     let key = |i: usize| -> usize {
         let k = (v[i] as u32) << 16 | (v[i + 1] as u32) << 8 | v[i + 2] as u32;
         (k.wrapping_mul(2_654_435_761) >> (32 - HASH_BITS)) as usize
     };
-    let mut head = vec![usize::MAX; 1 << HASH_BITS];
-    let mut prev = vec![usize::MAX; total];
+    let mut head = vec![NONE; 1 << HASH_BITS];
+    let mut prev = vec![NONE; total];
     let mut inserted = 0usize;
 
     let mut w = BitWriter::default();
@@ -106,7 +122,7 @@ pub(crate) fn compress(input: &[u8], p: Params) -> Vec<u8> {
             if inserted + 2 < total {
                 let h = key(inserted);
                 prev[inserted] = head[h];
-                head[h] = inserted;
+                head[h] = inserted as u32;
             }
             inserted += 1;
         }
@@ -114,26 +130,24 @@ pub(crate) fn compress(input: &[u8], p: Params) -> Vec<u8> {
         let mut best_pos = 0usize;
         if limit > break_even {
             let mut q = head[key(s)];
-            while q != usize::MAX && q + window >= s {
+            while q != NONE && q as usize + window >= s {
+                let qu = q as usize;
                 // Only a candidate that also matches at `best_len` can be
                 // longer than the best so far (zlib's test): skipping the
                 // others changes no choice.
-                if best_len > 0 && v[q + best_len] != v[s + best_len] {
-                    q = prev[q];
+                if best_len > 0 && v[qu + best_len] != v[s + best_len] {
+                    q = prev[qu];
                     continue;
                 }
-                let mut len = 0;
-                while len < limit && v[q + len] == v[s + len] {
-                    len += 1;
-                }
+                let len = common(qu, s, limit);
                 if len > best_len {
                     best_len = len;
-                    best_pos = q;
+                    best_pos = qu;
                     if len == limit {
                         break;
                     }
                 }
-                q = prev[q];
+                q = prev[qu];
             }
         }
         if best_len > break_even {
@@ -152,48 +166,55 @@ pub(crate) fn compress(input: &[u8], p: Params) -> Vec<u8> {
 
 struct BitReader<'a> {
     data: &'a [u8],
-    bit: usize,
+    /// The next byte of `data` to load into `acc`.
+    next: usize,
+    /// Loaded bits, the next one at bit `n - 1`.
+    acc: u64,
+    n: u32,
 }
 
 impl<'a> BitReader<'a> {
     fn new(data: &'a [u8]) -> Self {
-        BitReader { data, bit: 0 }
+        BitReader {
+            data,
+            next: 0,
+            acc: 0,
+            n: 0,
+        }
     }
 
-    /// The next `n` bits, most significant first, or None at the end of the data.
+    /// The next `n` bits (at most 24), most significant first, or None at the
+    /// end of the data.
     fn take(&mut self, n: u8) -> Option<u32> {
-        let n = n as usize;
-        if self.bit + n > self.data.len() * 8 {
-            return None;
+        let n = n as u32;
+        while self.n < n {
+            let &byte = self.data.get(self.next)?;
+            self.next += 1;
+            self.acc = (self.acc << 8) | byte as u64;
+            self.n += 8;
         }
-        let mut v = 0u32;
-        for _ in 0..n {
-            let byte = self.data[self.bit / 8];
-            let b = (byte >> (7 - (self.bit % 8))) & 1;
-            v = (v << 1) | b as u32;
-            self.bit += 1;
-        }
-        Some(v)
+        self.n -= n;
+        Some(((self.acc >> self.n) & ((1 << n) - 1)) as u32)
     }
 }
 
 #[derive(Default)]
 struct BitWriter {
     out: Vec<u8>,
-    acc: u32,
-    n: u8,
+    /// Bits not yet written, the last pushed in the lowest bits.
+    acc: u64,
+    n: u32,
 }
 
 impl BitWriter {
+    /// Appends the low `bits` bits of `value` (at most 24), most significant first.
     fn push(&mut self, value: u32, bits: u8) {
-        for i in (0..bits).rev() {
-            self.acc = (self.acc << 1) | ((value >> i) & 1);
-            self.n += 1;
-            if self.n == 8 {
-                self.out.push(self.acc as u8);
-                self.acc = 0;
-                self.n = 0;
-            }
+        let bits = bits as u32;
+        self.acc = (self.acc << bits) | (value as u64 & ((1 << bits) - 1));
+        self.n += bits;
+        while self.n >= 8 {
+            self.n -= 8;
+            self.out.push((self.acc >> self.n) as u8);
         }
     }
 

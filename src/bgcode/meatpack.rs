@@ -153,14 +153,32 @@ pub(crate) fn encode(text: &[u8], keep_comments: bool) -> Vec<u8> {
 /// The parameter letters before which libbgcode's decoder re-inserts a space
 /// on G lines.
 fn is_g_parameter(c: u8) -> bool {
-    b"XYZEFIJRGPWHCA".contains(&c)
+    matches!(
+        c,
+        b'X' | b'Y'
+            | b'Z'
+            | b'E'
+            | b'F'
+            | b'I'
+            | b'J'
+            | b'R'
+            | b'G'
+            | b'P'
+            | b'W'
+            | b'H'
+            | b'C'
+            | b'A'
+    )
 }
 
 /// Decodes MeatPack data into the text libbgcode prints for it.
 pub(crate) fn decode(src: &[u8]) -> Vec<u8> {
     let mut raw = Rawer::default();
     let mut out: Vec<u8> = Vec::with_capacity(src.len() * 2);
-    let mut add_space = false;
+    let mut tidy = Tidy {
+        last: None,
+        add_space: false,
+    };
     let mut signals = 0usize;
     let mut cmd_active = false;
     for &b in src {
@@ -183,24 +201,41 @@ pub(crate) fn decode(src: &[u8]) -> Vec<u8> {
             raw.rx(b, &mut chars);
         }
         for &c in chars.as_slice() {
-            let at_line_start = out.last().is_none_or(|&p| p == b'\n');
-            let mut new_line = false;
-            if c == b'G' && at_line_start {
-                add_space = true;
-                new_line = true;
-            } else if c == b'\n' {
-                add_space = false;
-            }
-            if !new_line && add_space && out.last() != Some(&b' ') && is_g_parameter(c) {
-                out.push(b' ');
-            }
-            // Consecutive newlines fold into one.
-            if c != b'\n' || out.last() != Some(&b'\n') {
-                out.push(c);
-            }
+            tidy.push(c, &mut out);
         }
     }
     out
+}
+
+/// libbgcode's clean-up of decoded characters: spaces back before G-line
+/// parameters, runs of newlines folded into one.
+struct Tidy {
+    /// The last character written (None at the start).
+    last: Option<u8>,
+    /// Whether this is a G line (its parameters get their spaces back).
+    add_space: bool,
+}
+
+impl Tidy {
+    #[inline]
+    fn push(&mut self, c: u8, out: &mut Vec<u8>) {
+        let at_line_start = self.last.is_none_or(|p| p == b'\n');
+        let mut new_line = false;
+        if c == b'G' && at_line_start {
+            self.add_space = true;
+            new_line = true;
+        } else if c == b'\n' {
+            self.add_space = false;
+        }
+        if !new_line && self.add_space && self.last != Some(b' ') && is_g_parameter(c) {
+            out.push(b' ');
+            self.last = Some(b' ');
+        }
+        if c != b'\n' || self.last != Some(b'\n') {
+            out.push(c);
+            self.last = Some(c);
+        }
+    }
 }
 
 /// Up to two characters produced by one input byte.

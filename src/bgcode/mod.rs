@@ -497,101 +497,160 @@ pub fn read_bgcode(bytes: &[u8]) -> Result<BgCode, BgcodeError> {
     } else {
         0
     };
-    let mut blocks = Vec::new();
+    // The headers are walked in order (each says where the next begins); the
+    // blocks are then checked and expanded on every core. The first error in
+    // file order wins, as if one pass had read the file.
+    let mut spans = Vec::new();
+    let mut header_error = None;
     let mut pos = 10;
     while pos < bytes.len() {
-        let index = blocks.len();
-        let offset = pos;
-        let need = |n: usize| -> Result<(), BgcodeError> {
-            if offset + n > bytes.len() {
-                Err(BgcodeError::Truncated {
-                    block: index,
-                    offset,
-                    needed: offset + n - bytes.len(),
-                })
-            } else {
-                Ok(())
+        match block_span(bytes, pos, spans.len(), crc_len) {
+            Ok(span) => {
+                pos = span.end + crc_len;
+                spans.push(span);
             }
-        };
-        need(8)?;
-        let u16_at = |i: usize| u16::from_le_bytes([bytes[i], bytes[i + 1]]);
-        let u32_at = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().expect("4 bytes"));
-        let type_code = u16_at(pos);
-        let kind = BlockKind::from_u16(type_code).ok_or(BgcodeError::UnknownBlockType {
-            block: index,
-            offset,
-            value: type_code,
-        })?;
-        let comp_code = u16_at(pos + 2);
-        let compression =
-            Compression::from_u16(comp_code).ok_or_else(|| BgcodeError::UnknownCompression {
-                block: index,
-                offset,
-                kind: kind.to_string(),
-                value: comp_code,
-            })?;
-        let uncompressed = u32_at(pos + 4) as usize;
-        let header_len = if compression == Compression::None {
-            8
-        } else {
-            12
-        };
-        need(header_len)?;
-        let stored = if compression == Compression::None {
-            uncompressed
-        } else {
-            u32_at(pos + 8) as usize
-        };
-        let params_at = pos + header_len;
-        let data_at = params_at + kind.params_len();
-        let end = data_at + stored;
-        need(end + crc_len - offset)?;
-        if crc_len > 0 {
-            let stored_crc = u32_at(end);
-            let computed = crc32fast::hash(&bytes[offset..end]);
-            if stored_crc != computed {
-                return Err(BgcodeError::BadCrc {
-                    block: index,
-                    offset,
-                    kind: kind.to_string(),
-                    stored: stored_crc,
-                    computed,
-                });
+            Err(e) => {
+                header_error = Some(e);
+                break;
             }
         }
-        let params = bytes[params_at..data_at].to_vec();
-        let payload = bytes[data_at..end].to_vec();
-        let data = compression
-            .decompress(&payload, uncompressed)
-            .map_err(|what| BgcodeError::Decompress {
-                block: index,
-                offset,
-                kind: kind.to_string(),
-                what,
-            })?;
-        let block = Block {
-            kind,
-            compression,
-            params,
-            payload,
-            data,
-            offset,
-        };
-        if kind == BlockKind::Gcode && block.gcode_encoding().is_none() {
-            return Err(BgcodeError::UnknownEncoding {
-                block: index,
-                offset,
-                value: block.encoding(),
-            });
-        }
-        blocks.push(block);
-        pos = end + crc_len;
+    }
+    let read: Vec<Result<Block, BgcodeError>> =
+        crate::cores::in_order(spans.len(), |i| read_block(bytes, &spans[i], i, crc_len));
+    let mut blocks = Vec::with_capacity(read.len());
+    for b in read {
+        blocks.push(b?);
+    }
+    if let Some(e) = header_error {
+        return Err(e);
     }
     Ok(BgCode {
         version,
         checksum,
         blocks,
     })
+}
+
+/// Where one block's parts lie in the file, read from its header.
+struct Span {
+    offset: usize,
+    kind: BlockKind,
+    compression: Compression,
+    uncompressed: usize,
+    params_at: usize,
+    data_at: usize,
+    end: usize,
+}
+
+/// The header of the block `index` at `offset`, checked against the file's length.
+fn block_span(
+    bytes: &[u8],
+    offset: usize,
+    index: usize,
+    crc_len: usize,
+) -> Result<Span, BgcodeError> {
+    let need = |n: usize| -> Result<(), BgcodeError> {
+        if offset + n > bytes.len() {
+            Err(BgcodeError::Truncated {
+                block: index,
+                offset,
+                needed: offset + n - bytes.len(),
+            })
+        } else {
+            Ok(())
+        }
+    };
+    need(8)?;
+    let u16_at = |i: usize| u16::from_le_bytes([bytes[i], bytes[i + 1]]);
+    let u32_at = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().expect("4 bytes"));
+    let type_code = u16_at(offset);
+    let kind = BlockKind::from_u16(type_code).ok_or(BgcodeError::UnknownBlockType {
+        block: index,
+        offset,
+        value: type_code,
+    })?;
+    let comp_code = u16_at(offset + 2);
+    let compression =
+        Compression::from_u16(comp_code).ok_or_else(|| BgcodeError::UnknownCompression {
+            block: index,
+            offset,
+            kind: kind.to_string(),
+            value: comp_code,
+        })?;
+    let uncompressed = u32_at(offset + 4) as usize;
+    let header_len = if compression == Compression::None {
+        8
+    } else {
+        12
+    };
+    need(header_len)?;
+    let stored = if compression == Compression::None {
+        uncompressed
+    } else {
+        u32_at(offset + 8) as usize
+    };
+    let params_at = offset + header_len;
+    let data_at = params_at + kind.params_len();
+    let end = data_at + stored;
+    need(end + crc_len - offset)?;
+    Ok(Span {
+        offset,
+        kind,
+        compression,
+        uncompressed,
+        params_at,
+        data_at,
+        end,
+    })
+}
+
+/// The block at `span`: its CRC checked, its data expanded.
+fn read_block(
+    bytes: &[u8],
+    span: &Span,
+    index: usize,
+    crc_len: usize,
+) -> Result<Block, BgcodeError> {
+    let (offset, kind, end) = (span.offset, span.kind, span.end);
+    if crc_len > 0 {
+        let stored_crc = u32::from_le_bytes(bytes[end..end + 4].try_into().expect("4 bytes"));
+        let computed = crc32fast::hash(&bytes[offset..end]);
+        if stored_crc != computed {
+            return Err(BgcodeError::BadCrc {
+                block: index,
+                offset,
+                kind: kind.to_string(),
+                stored: stored_crc,
+                computed,
+            });
+        }
+    }
+    let payload = bytes[span.data_at..end].to_vec();
+    let data = span
+        .compression
+        .decompress(&payload, span.uncompressed)
+        .map_err(|what| BgcodeError::Decompress {
+            block: index,
+            offset,
+            kind: kind.to_string(),
+            what,
+        })?;
+    let block = Block {
+        kind,
+        compression: span.compression,
+        params: bytes[span.params_at..span.data_at].to_vec(),
+        payload,
+        data,
+        offset,
+    };
+    if kind == BlockKind::Gcode && block.gcode_encoding().is_none() {
+        return Err(BgcodeError::UnknownEncoding {
+            block: index,
+            offset,
+            value: block.encoding(),
+        });
+    }
+    Ok(block)
 }
 
 /// Reads binary G-code, hands its G-code text to `f`, and writes the result
@@ -602,8 +661,33 @@ pub fn map_gcode(
     f: impl FnOnce(&[u8]) -> Result<Vec<u8>, String>,
 ) -> Result<Vec<u8>, BgcodeError> {
     let bg = read_bgcode(bytes)?;
-    let text = f(&bg.gcode_text()).map_err(BgcodeError::Transform)?;
-    Ok(bg.with_gcode(&text)?.to_bytes())
+    let old = bg.gcode_blocks();
+    let text = f(&joined(&old)).map_err(BgcodeError::Transform)?;
+    Ok(bg.with_gcode_over(&old, &text)?.to_bytes())
+}
+
+/// The texts of blocks, one after the other.
+fn joined(blocks: &[(usize, Vec<u8>)]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(blocks.iter().map(|(_, t)| t.len()).sum());
+    for (_, t) in blocks {
+        out.extend_from_slice(t);
+    }
+    out
+}
+
+/// The number of lines of `text`, a last line without a newline included.
+fn line_count(text: &[u8]) -> usize {
+    memchr::memchr_iter(b'\n', text).count() + usize::from(text.last().is_some_and(|&c| c != b'\n'))
+}
+
+/// The length of the first `n` lines of `text` (all of it when it has fewer).
+fn lines_len(text: &[u8], n: usize) -> usize {
+    match n.checked_sub(1) {
+        None => 0,
+        Some(k) => memchr::memchr_iter(b'\n', text)
+            .nth(k)
+            .map_or(text.len(), |i| i + 1),
+    }
 }
 
 /// Splits text into lines, each with its newline.
@@ -633,10 +717,20 @@ fn chunk_like_libbgcode(text: &[u8]) -> Vec<&[u8]> {
 impl BgCode {
     /// The G-code blocks decoded and concatenated, in file order.
     pub fn gcode_text(&self) -> Vec<u8> {
-        self.blocks
-            .iter()
-            .filter_map(Block::gcode_text)
-            .flatten()
+        joined(&self.gcode_blocks())
+    }
+
+    /// Each G-code block's index in `blocks` and its decoded text, decoded on
+    /// every core (MeatPack state starts afresh in every block).
+    fn gcode_blocks(&self) -> Vec<(usize, Vec<u8>)> {
+        let gcode: Vec<usize> = (0..self.blocks.len())
+            .filter(|&i| self.blocks[i].kind == BlockKind::Gcode)
+            .collect();
+        let texts = crate::cores::in_order(gcode.len(), |k| self.blocks[gcode[k]].gcode_text());
+        gcode
+            .into_iter()
+            .zip(texts)
+            .filter_map(|(i, t)| Some((i, t?)))
             .collect()
     }
 
@@ -649,12 +743,15 @@ impl BgCode {
     /// block whose text is unchanged is kept byte for byte; otherwise the text is
     /// re-chunked as libbgcode does. Metadata and thumbnail blocks are untouched.
     pub fn with_gcode(&self, text: &[u8]) -> Result<BgCode, BgcodeError> {
-        let old: Vec<(usize, Vec<u8>)> = self
-            .blocks
-            .iter()
-            .enumerate()
-            .filter_map(|(i, b)| b.gcode_text().map(|t| (i, t)))
-            .collect();
+        self.with_gcode_over(&self.gcode_blocks(), text)
+    }
+
+    /// [`BgCode::with_gcode`] given the decoded G-code blocks ([`BgCode::gcode_blocks`]).
+    fn with_gcode_over(
+        &self,
+        old: &[(usize, Vec<u8>)],
+        text: &[u8],
+    ) -> Result<BgCode, BgcodeError> {
         let (compression, encoding) = old
             .first()
             .map(|&(i, _)| {
@@ -663,14 +760,13 @@ impl BgCode {
             })
             .unwrap_or((Compression::Heatshrink12_4, GcodeEncoding::MeatPackComments));
 
-        let old_counts: Vec<usize> = old.iter().map(|(_, t)| lines(t).count()).collect();
-        let chunks: Vec<&[u8]> = if old_counts.iter().sum::<usize>() == lines(text).count() {
+        let old_counts: Vec<usize> = old.iter().map(|(_, t)| line_count(t)).collect();
+        let chunks: Vec<&[u8]> = if old_counts.iter().sum::<usize>() == line_count(text) {
             let mut rest = text;
             old_counts
                 .iter()
                 .map(|&n| {
-                    let len: usize = lines(rest).take(n).map(<[u8]>::len).sum();
-                    let (head, tail) = rest.split_at(len);
+                    let (head, tail) = rest.split_at(lines_len(rest, n));
                     rest = tail;
                     head
                 })
