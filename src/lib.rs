@@ -66,6 +66,7 @@ pub mod numbers;
 pub mod shapes;
 
 mod cores;
+mod memory;
 
 pub use gcode::regrade_file;
 pub use mesh::{read_mesh, read_surface, Mesh};

@@ -103,7 +103,10 @@ fn sweep(
     }
     let mut tops = vec![params.first_layer];
     let mut z = params.first_layer;
-    let mut active: Vec<usize> = Vec::new();
+    // Each active facet as (z_max, allowed height): its allowed height is
+    // worked out once, when it enters, and the passes over the list read
+    // these pairs instead of facet records scattered in memory.
+    let mut active: Vec<(f64, f64)> = Vec::new();
     let mut next = 0;
     let ends = targets
         .iter()
@@ -117,15 +120,16 @@ fn sweep(
         while end - z > TOUCH_EPS {
             // Pass 1: facets crossing the layer bottom.
             while next < facets.len() && facets[next].z_min <= z {
-                if facets[next].z_max > z + TOUCH_EPS {
-                    active.push(next);
+                let f = &facets[next];
+                if f.z_max > z + TOUCH_EPS {
+                    active.push((f.z_max, allowed(f)));
                 }
                 next += 1;
             }
-            active.retain(|&k| facets[k].z_max > z + TOUCH_EPS);
+            active.retain(|&(z_max, _)| z_max > z + TOUCH_EPS);
             let mut h = h_max;
-            for &k in &active {
-                h = h.min(allowed(&facets[k]));
+            for &(_, a) in &active {
+                h = h.min(a);
             }
             // Pass 2: facets starting inside the candidate layer (Fig. 6).
             let mut j = next;

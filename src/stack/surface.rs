@@ -146,7 +146,7 @@ impl Analysed {
     /// An empty run with room for `n` facets.
     pub(crate) fn with_capacity(n: usize) -> Analysed {
         Analysed {
-            facets: Vec::with_capacity(n),
+            facets: crate::memory::with_capacity(n),
             bottom: f64::INFINITY,
             top: f64::NEG_INFINITY,
             degenerate: 0,
@@ -373,7 +373,7 @@ fn gather_sorted(perm: &[u32], at: impl Fn(u32) -> Facet + Sync) -> Vec<Facet> {
         }
         sorted
     };
-    let mut out: Vec<Facet> = Vec::with_capacity(n);
+    let mut out: Vec<Facet> = crate::memory::with_capacity(n);
     let spare = &mut out.spare_capacity_mut()[..n];
     let sorted = if n > PARALLEL {
         let (lo, hi) = spare.split_at_mut(n / 2);

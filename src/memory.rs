@@ -1,0 +1,40 @@
+//! Fresh memory for the few big per-facet arrays, backed by transparent huge
+//! pages where the kernel offers them on request (`madvise` mode, the common
+//! default): a 7 MB array is then a handful of page faults instead of ~1,800.
+
+/// An empty vector with room for `n` items; when that is at least one huge
+/// page, the kernel is asked to back it with huge pages before it is touched.
+pub(crate) fn with_capacity<T>(n: usize) -> Vec<T> {
+    let size = std::mem::size_of::<T>().max(1);
+    let bytes = n * size;
+    if bytes < HUGE {
+        return Vec::with_capacity(n);
+    }
+    let v = Vec::with_capacity(n);
+    advise_huge_pages(v.as_ptr() as usize, n * size);
+    v
+}
+
+/// One huge page (x86-64 and arm64 with 4 KiB pages).
+const HUGE: usize = 2 << 20;
+
+/// Asks for huge pages over the 4 KiB pages that `[addr, addr + len)` touches.
+/// Only advice: where the kernel says no, nothing changes.
+fn advise_huge_pages(addr: usize, len: usize) {
+    #[cfg(target_os = "linux")]
+    {
+        const PAGE: usize = 4096;
+        // From the page that holds the allocator's header: a huge page must
+        // lie wholly inside the advised range, and the first one starts there.
+        let (start, end) = (addr & !(PAGE - 1), (addr + len).next_multiple_of(PAGE));
+        // SAFETY: madvise reads no memory and writes none; MADV_HUGEPAGE
+        // only changes how the kernel backs these pages (of our own
+        // allocation and its header), never their contents, and its result
+        // is ignored.
+        unsafe {
+            libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE);
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (addr, len);
+}
