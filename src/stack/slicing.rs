@@ -18,6 +18,12 @@
 //! greedy step would leave a remainder thinner than `h_min`, the layer is
 //! shortened so the remainder is printable, and where even that fails the last
 //! layers are re-spread (see `finish_at_top`).
+//!
+//! With flat faces as targets the sweep is a chain of runs, each ending
+//! exactly at its target, and a run needs nothing from the runs below but
+//! that target: on large meshes the runs above a middle target are swept on
+//! a second thread, and swept again after the lower runs in the rare case
+//! that those do not end there (the result is always the one-thread stack).
 
 use serde::{Deserialize, Serialize};
 
@@ -88,103 +94,192 @@ impl<F: Fn(&Facet) -> f64 + Copy> Allowed for F {}
 fn sweep(
     height: f64,
     facets: &[Facet],
-    allowed: impl Allowed,
+    allowed: impl Allowed + Sync,
     params: &SliceParams,
     targets: &[f64],
 ) -> LayerStack {
-    let HeightLimits {
-        min: h_min,
-        max: h_max,
-    } = params.limits;
     // An object no taller than the first layer plus one printable layer is a
     // single (exempt) layer.
-    if height <= params.first_layer + h_min - TOUCH_EPS {
+    if height <= params.first_layer + params.limits.min - TOUCH_EPS {
         return LayerStack::from_tops(vec![height]);
     }
-    let mut tops = vec![params.first_layer];
-    let mut z = params.first_layer;
-    // Each active facet as (z_max, allowed height): its allowed height is
-    // worked out once, when it enters, and the passes over the list read
-    // these pairs instead of facet records scattered in memory.
-    let mut active: Vec<(f64, f64)> = Vec::new();
-    let mut next = 0;
-    let ends = targets
+    let ends: Vec<f64> = targets
         .iter()
         .copied()
         .filter(|&t| t > params.first_layer && t < height)
-        .chain([height]);
-    for end in ends {
-        // The run [anchor, end]: its first top is never moved.
-        let anchor = tops.len() - 1;
-        let mut finished = false;
-        while end - z > TOUCH_EPS {
-            // Pass 1: facets crossing the layer bottom.
-            while next < facets.len() && facets[next].z_min <= z {
-                let f = &facets[next];
-                if f.z_max > z + TOUCH_EPS {
-                    active.push((f.z_max, allowed(f)));
-                }
-                next += 1;
-            }
-            active.retain(|&(z_max, _)| z_max > z + TOUCH_EPS);
-            let mut h = h_max;
-            for &(_, a) in &active {
-                h = h.min(a);
-            }
-            // Pass 2: facets starting inside the candidate layer (Fig. 6).
-            let mut j = next;
-            while j < facets.len() && facets[j].z_min < z + h - TOUCH_EPS {
-                let c = allowed(&facets[j]);
-                if c < h {
-                    h = c.max(facets[j].z_min - z);
-                }
-                j += 1;
-            }
-            h = h.max(h_min);
-
-            let remaining = end - z;
-            if remaining <= h + 1e-9 {
-                if remaining < h_min - TOUCH_EPS {
-                    break;
-                }
-                tops.push(end);
-                finished = true;
-                break;
-            }
-            if remaining - h < h_min - TOUCH_EPS {
-                // Leave a printable remainder: a thinner layer never breaks the bound.
-                let shorter = remaining - h_min;
-                if shorter >= h_min - TOUCH_EPS {
-                    h = shorter;
-                } else {
-                    break;
-                }
-            }
-            z += h;
-            tops.push(z);
+        .chain([height])
+        .collect();
+    let job = Job {
+        height,
+        facets,
+        allowed,
+        params,
+    };
+    let mut low = Sweep::at(params.first_layer);
+    // A run that ends at its target leaves the next run nothing but that
+    // target (see `Sweep`): the runs above a target in the middle are swept
+    // on a second thread from there, and kept if the runs below do end
+    // there (else they are swept again after them, as on one thread).
+    let split = (facets.len() > crate::stack::PARALLEL_FACETS && SPLIT_SWEEP.get())
+        .then(|| middle_end(facets, &ends))
+        .flatten();
+    if let Some(k) = split {
+        let (below, above) = ends.split_at(k + 1);
+        let at = ends[k];
+        let high = std::thread::scope(|sc| {
+            let h = sc.spawn(|| {
+                let mut high = Sweep::at(at);
+                high.runs(&job, above);
+                high
+            });
+            low.runs(&job, below);
+            h.join().expect("sweep thread")
+        });
+        if low.z == at && low.tops.last() == Some(&at) {
+            low.tops.extend_from_slice(&high.tops[1..]);
+        } else {
+            low.runs(&job, above);
         }
-        if !finished && end - z > TOUCH_EPS {
-            // Only facets starting below the run's end can meet its layers.
-            let upto = facets.partition_point(|f| f.z_min < end);
-            let run = tops.split_off(anchor);
-            let last_run = end >= height;
-            match finish_at_top(run.clone(), end, &facets[..upto], allowed, params, last_run) {
-                Some(fitted) => tops.extend(fitted.tops),
-                None => {
-                    // No run of printable layers that keeps the bound ends at
-                    // this flat: leave it inside a layer and sweep on.
-                    tops.extend(run);
-                    continue;
-                }
-            }
-        }
-        // The loop stops within 10 nm of the run's end; the run ends exactly there.
-        if let Some(last) = tops.last_mut() {
-            *last = end;
-        }
-        z = end;
+    } else {
+        low.runs(&job, &ends);
     }
-    LayerStack::from_tops(tops)
+    LayerStack::from_tops(low.tops)
+}
+
+thread_local! {
+    /// Whether a sweep may split at a target; tests turn it off to compare
+    /// with one thread.
+    static SPLIT_SWEEP: std::cell::Cell<bool> = const { std::cell::Cell::new(true) };
+}
+
+/// The index of the run end (not the last) nearest the median facet's
+/// bottom, where the two threads' shares of the sweep are about equal.
+fn middle_end(facets: &[Facet], ends: &[f64]) -> Option<usize> {
+    let mid = facets.get(facets.len() / 2)?.z_min;
+    let inner = &ends[..ends.len().saturating_sub(1)];
+    (0..inner.len()).min_by(|&i, &j| (inner[i] - mid).abs().total_cmp(&(inner[j] - mid).abs()))
+}
+
+/// What every run of a sweep shares.
+struct Job<'a, A> {
+    height: f64,
+    facets: &'a [Facet],
+    allowed: A,
+    params: &'a SliceParams,
+}
+
+/// A sweep's state between runs. After a run that ends at its target `t`
+/// it is exactly `Sweep::at(t)` but for the tops below: the active facets
+/// are those crossing `t` (a set: only their least allowed height is read),
+/// and every facet starting at or below `t` has been seen.
+struct Sweep {
+    tops: Vec<f64>,
+    z: f64,
+    /// Each active facet as (z_max, allowed height): its allowed height is
+    /// worked out once, when it enters, and the passes over the list read
+    /// these pairs instead of facet records scattered in memory.
+    active: Vec<(f64, f64)>,
+    /// The first facet not yet seen.
+    next: usize,
+}
+
+impl Sweep {
+    /// A sweep whose last top is `z`, with no facet seen yet: the first
+    /// layer of the next run pushes every facet crossing `z` into the
+    /// active list.
+    fn at(z: f64) -> Sweep {
+        Sweep {
+            tops: vec![z],
+            z,
+            active: Vec::new(),
+            next: 0,
+        }
+    }
+
+    /// Sweeps the runs ending at `ends`, in order.
+    fn runs<A: Allowed>(&mut self, job: &Job<'_, A>, ends: &[f64]) {
+        let Job {
+            height,
+            facets,
+            allowed,
+            params,
+        } = *job;
+        let HeightLimits {
+            min: h_min,
+            max: h_max,
+        } = params.limits;
+        for &end in ends {
+            // The run [anchor, end]: its first top is never moved.
+            let anchor = self.tops.len() - 1;
+            let mut finished = false;
+            while end - self.z > TOUCH_EPS {
+                // Pass 1: facets crossing the layer bottom.
+                while self.next < facets.len() && facets[self.next].z_min <= self.z {
+                    let f = &facets[self.next];
+                    if f.z_max > self.z + TOUCH_EPS {
+                        self.active.push((f.z_max, allowed(f)));
+                    }
+                    self.next += 1;
+                }
+                self.active.retain(|&(z_max, _)| z_max > self.z + TOUCH_EPS);
+                let mut h = h_max;
+                for &(_, a) in &self.active {
+                    h = h.min(a);
+                }
+                // Pass 2: facets starting inside the candidate layer (Fig. 6).
+                let mut j = self.next;
+                while j < facets.len() && facets[j].z_min < self.z + h - TOUCH_EPS {
+                    let c = allowed(&facets[j]);
+                    if c < h {
+                        h = c.max(facets[j].z_min - self.z);
+                    }
+                    j += 1;
+                }
+                h = h.max(h_min);
+
+                let remaining = end - self.z;
+                if remaining <= h + 1e-9 {
+                    if remaining < h_min - TOUCH_EPS {
+                        break;
+                    }
+                    self.tops.push(end);
+                    finished = true;
+                    break;
+                }
+                if remaining - h < h_min - TOUCH_EPS {
+                    // Leave a printable remainder: a thinner layer never breaks the bound.
+                    let shorter = remaining - h_min;
+                    if shorter >= h_min - TOUCH_EPS {
+                        h = shorter;
+                    } else {
+                        break;
+                    }
+                }
+                self.z += h;
+                self.tops.push(self.z);
+            }
+            if !finished && end - self.z > TOUCH_EPS {
+                // Only facets starting below the run's end can meet its layers.
+                let upto = facets.partition_point(|f| f.z_min < end);
+                let run = self.tops.split_off(anchor);
+                let last_run = end >= height;
+                match finish_at_top(run.clone(), end, &facets[..upto], allowed, params, last_run) {
+                    Some(fitted) => self.tops.extend(fitted.tops),
+                    None => {
+                        // No run of printable layers that keeps the bound ends at
+                        // this flat: leave it inside a layer and sweep on.
+                        self.tops.extend(run);
+                        continue;
+                    }
+                }
+            }
+            // The loop stops within 10 nm of the run's end; the run ends exactly there.
+            if let Some(last) = self.tops.last_mut() {
+                *last = end;
+            }
+            self.z = end;
+        }
+    }
 }
 
 /// Ends a stack whose uncovered remainder `[z, top]` (z = the last top) is not
@@ -387,6 +482,40 @@ fn lattice_tail(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The stack both ways: split at a middle target, and on one thread.
+    fn split_and_not(
+        s: &Surface,
+        m: &Metric,
+        p: &SliceParams,
+        targets: &[f64],
+    ) -> (LayerStack, LayerStack) {
+        let split = adaptive_stack_through(s, m, p, targets);
+        SPLIT_SWEEP.set(false);
+        let one = adaptive_stack_through(s, m, p, targets);
+        SPLIT_SWEEP.set(true);
+        (split, one)
+    }
+
+    #[test]
+    fn a_sweep_split_at_a_target_equals_one_thread() {
+        let s = Surface::new(&crate::shapes::sphere(10.0, 300, 400));
+        assert!(s.facets.len() > crate::stack::PARALLEL_FACETS);
+        let p = SliceParams::default();
+        for q in [0.2, 0.5, 1.0] {
+            let m = Metric::Volumetric { quality: q };
+            for targets in [&[][..], &[10.0][..], &[3.05, 9.87, 10.0, 14.2][..]] {
+                let (split, one) = split_and_not(&s, &m, &p, targets);
+                assert_eq!(split.tops, one.tops, "Q {q}, targets {targets:?}");
+            }
+        }
+        // Every layer h_min and a target off the 0.1 mm grid: the run below
+        // it cannot end there, so the runs above are swept again after it.
+        let m = Metric::Volumetric { quality: 0.0 };
+        let (split, one) = split_and_not(&s, &m, &p, &[10.05]);
+        assert_eq!(split.tops, one.tops);
+        assert!(!split.tops.iter().any(|&t| (t - 10.05).abs() < 1e-9));
+    }
     use crate::shapes;
     use crate::stack::violations;
 
