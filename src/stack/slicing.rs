@@ -169,9 +169,10 @@ struct Job<'a, A> {
 }
 
 /// A sweep's state between runs. After a run that ends at its target `t`
-/// it is exactly `Sweep::at(t)` but for the tops below: the active facets
-/// are those crossing `t` (a set: only their least allowed height is read),
-/// and every facet starting at or below `t` has been seen.
+/// the rest of the sweep goes as from `Sweep::at(t)`: the next layer's
+/// first pass leaves exactly the facets crossing `t` active either way (a
+/// set: only their least allowed height is read), and the layers above read
+/// nothing else of what came before.
 struct Sweep {
     tops: Vec<f64>,
     z: f64,
