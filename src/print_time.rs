@@ -32,8 +32,11 @@
 //!   straight run and a short move through its anchors;
 //! - every speed is capped by the max volumetric speed: `v ≤ MVS / (w·h)`, so
 //!   thick layers may print slower per mm of height than their count suggests;
-//! - a retracting travel ([`PrintModel::loop_overhead`]) to every contour and
-//!   every [`SPARSE_PER_TRAVEL`] mm of sparse infill, and [`LAYER_CHANGE`];
+//! - retracting travels ([`PrintModel::loop_overhead`] each):
+//!   [`LOOP_TRAVELS`] per contour, one per [`THIN_PER_TRAVEL`] mm of thin
+//!   wall (where the section is narrower than two perimeter bands, a
+//!   slicer's walls break into open pieces) and per [`SPARSE_PER_TRAVEL`] mm
+//!   of sparse infill, and [`LAYER_CHANGE`];
 //! - a layer faster than the minimum layer time is slowed to it (not below
 //!   the minimum print speed).
 //!
@@ -147,9 +150,26 @@ pub const LAYER_CHANGE: f64 = 0.1;
 pub const TRAVEL_LENGTH: f64 = 15.0;
 
 /// Sparse infill path per retracting travel, mm: PrusaSlicer's stars
-/// pattern breaks into groups that it reaches by travel (measured on the
-/// shared meshes' G-code: about one retraction per 100 mm of sparse infill).
-pub const SPARSE_PER_TRAVEL: f64 = 100.0;
+/// pattern breaks into groups that it reaches by travel. This and the two
+/// below were fitted together, layer by layer, to the travel and retraction
+/// time of PrusaSlicer 2.5's G-code of six shared meshes at uniform 0.2 mm
+/// (docs/print-time.md).
+pub const SPARSE_PER_TRAVEL: f64 = 155.0;
+
+/// Retracting travels per contour loop: to the loop's perimeters and from
+/// them into the infill.
+pub const LOOP_TRAVELS: f64 = 1.5;
+
+/// Thin-wall length per retracting travel, mm ([`LayerParts::thin_length`]):
+/// PrusaSlicer's Arachne walls break into open pieces where a section is
+/// narrower than two perimeter bands (3DBenchy's hull above the deck and its
+/// cabin: 8–18 open pieces a layer).
+pub const THIN_PER_TRAVEL: f64 = 2.5;
+
+/// What a loop's corners and curvature add to the band's overlap with
+/// itself, mm of contour per loop (a circle of any size: `π·band`), left out
+/// of the thin-wall length.
+pub const THIN_CORNERS: f64 = 6.0;
 
 /// PrusaSlicer's small-perimeter length: a loop of radius 6.5 mm, mm.
 pub const SMALL_PERIMETER: f64 = 2.0 * std::f64::consts::PI * 6.5;
@@ -528,6 +548,12 @@ pub struct LayerParts {
     pub loops: f64,
     /// Islands (outlines) of the layer's section.
     pub islands: f64,
+    /// Contour length along which the perimeters' band overlaps itself
+    /// (the section is narrower than two bands there), less
+    /// [`THIN_CORNERS`] mm per loop, mm.
+    pub thin_length: f64,
+    /// The infill region (the section less the perimeters' band), mm².
+    pub infill_area: f64,
 }
 
 impl LayerParts {
@@ -904,10 +930,24 @@ impl TimeProfile {
         } else {
             0.0
         };
-        parts.travel += (c.loops + sparse_len / SPARSE_PER_TRAVEL) * m.loop_overhead;
+        // Where the section is narrower than two perimeter bands, the band
+        // overlaps itself: `band·L` exceeds the band's area `A − fill` by
+        // about the overlap's length times the band. There PrusaSlicer's
+        // Arachne walls break into open pieces, each reached by a travel.
+        let band = m.perimeters * w;
+        let thin = if band > 0.0 {
+            ((band * l - (a - a_in)) / band - THIN_CORNERS * c.loops).max(0.0)
+        } else {
+            0.0
+        };
+        parts.travel +=
+            (LOOP_TRAVELS * c.loops + thin / THIN_PER_TRAVEL + sparse_len / SPARSE_PER_TRAVEL)
+                * m.loop_overhead;
         parts.perimeter_length = perim_len;
         parts.loops = c.loops;
         parts.islands = c.islands;
+        parts.thin_length = thin;
+        parts.infill_area = a_in;
         parts.solid_length = solid / w;
         parts.sparse_length = sparse_len;
         let t = parts.total();

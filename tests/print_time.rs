@@ -506,7 +506,7 @@ fn model_parts_by_feature() {
         for (b, t) in stack.layers() {
             let l = p.layer_parts(b, t);
             rows += &format!(
-                "{t:.3} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.1} {:.1} {:.1} {:.2} {:.2} {} {}\n",
+                "{t:.3} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.1} {:.1} {:.1} {:.2} {:.2} {} {} {:.2} {:.2}\n",
                 l.external_perimeter,
                 l.perimeter,
                 l.small_perimeter,
@@ -523,6 +523,8 @@ fn model_parts_by_feature() {
                 p.length_at(0.5 * (b + t)),
                 l.loops,
                 l.islands,
+                l.infill_area,
+                l.thin_length,
             );
             sum.external_perimeter += l.external_perimeter;
             sum.perimeter += l.perimeter;
