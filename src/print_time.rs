@@ -804,15 +804,24 @@ impl TimeProfile {
         let Some(s) = self.shells.get(k) else {
             return ShellAt::default();
         };
-        let x = (h / shells::STEP).clamp(1.0, shells::MAX_STEPS as f64);
-        let i = (x.floor() as usize).clamp(1, shells::MAX_STEPS - 1);
-        let f = (x - i as f64).clamp(0.0, 1.0);
-        let at = |v: &[f64; shells::MAX_STEPS]| v[i - 1] * (1.0 - f) + v[i] * f;
+        let at = |v: &[f64; shells::MAX_STEPS], reach: f64| {
+            let x = (reach / shells::STEP).clamp(1.0, shells::MAX_STEPS as f64);
+            let i = (x.floor() as usize).clamp(1, shells::MAX_STEPS - 1);
+            let f = (x - i as f64).clamp(0.0, 1.0);
+            v[i - 1] * (1.0 - f) + v[i] * f
+        };
+        // A top (bridge) is what the next layer up (down) does not cover,
+        // judged at that layer's middle. For a stack of one height that is
+        // `h` from this one's middle; a layer thicker than the reference
+        // height reaches only to the middle of a reference-height neighbour,
+        // or a 0.3 mm layer over a 0.1 mm bridge layer would be taken for a
+        // second bridge (testModel's time-budget stack).
+        let next = h.min(0.5 * (h + REFERENCE_HEIGHT));
         ShellAt {
             fill: s.fill,
-            top: at(&s.top),
-            bottom: at(&s.bottom),
-            solid: at(&s.solid),
+            top: at(&s.top, next),
+            bottom: at(&s.bottom, next),
+            solid: at(&s.solid, h),
         }
     }
 
