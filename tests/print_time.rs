@@ -134,7 +134,7 @@ fn benchy_stl(dir: &Path) -> Option<PathBuf> {
 }
 
 /// For 6 meshes × 3 stacks and 3DBenchy at uniform 0.2 mm: varilayer's
-/// estimate within ±12 % of PrusaSlicer's (the model reaches ±8 %), and the
+/// estimate within ±8 % of PrusaSlicer's (the model reaches ±5.3 %), and the
 /// saving of each stack over uniform 0.2 mm within ±25 % of PrusaSlicer's
 /// saving or 5 % of the uniform time, whichever is larger (a saving is the
 /// difference of two estimates, so its error is theirs). Prints the whole
@@ -188,7 +188,7 @@ fn estimates_follow_prusaslicer() {
     for c in &cases {
         let d = c.model / c.real - 1.0;
         assert!(
-            d.abs() <= 0.12,
+            d.abs() <= 0.08,
             "{} {}: {:+.1} %",
             c.mesh,
             c.stack,
@@ -396,8 +396,8 @@ fn time_budget_at_equal_real_time() {
         );
     }
     // What was measured (docs/print-time.md), with a margin: at equal real
-    // time the time budget is at most 2.9 % worse than the layer budget
-    // (testModel) and 4.6 % better on Benchy.
+    // time the time budget is at most 2.6 % worse than the layer budget
+    // (testModel) and 4.2 % better on Benchy.
     for (q, t, l) in &rows {
         assert!(t <= &(l * 1.06), "{}: {t} against {l}", q.mesh);
         if q.mesh == "benchy" {
