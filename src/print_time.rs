@@ -862,10 +862,13 @@ impl TimeProfile {
         // the bed. The section window below measures thickness, so thin
         // layers over a thick first layer would escape it. The layers between
         // this one and the first are counted as layers of this one's height,
-        // rounded to the nearest.
+        // rounded down: exact for layers of one height, and a thin layer over
+        // a thicker second one (0.15 mm over 0.25 mm, which the time budget
+        // chose on the cone) stays the solid third layer it is, where
+        // rounding to the nearest took it for a fourth.
         let over_bed = !first
             && m.bottom_solid_layers >= 1.0
-            && bottom - self.first_layer < (m.bottom_solid_layers - 1.5) * h - 1e-9;
+            && bottom - self.first_layer < (m.bottom_solid_layers - 1.0) * h - 1e-6;
         let solid = if over_bed {
             a_in
         } else {
@@ -1063,7 +1066,7 @@ mod tests {
     #[test]
     fn bottom_shells_count_layers_over_a_thick_first_layer() {
         // Over a 0.2 mm first layer, the next two layers are solid however
-        // thin (three bottom layers), the third is not.
+        // thin or thick (three bottom layers), the third is not.
         let p = TimeProfile::new(
             &shapes::cuboid(20.0, 20.0, 20.0),
             PrintModel::default(),
@@ -1073,6 +1076,11 @@ mod tests {
         assert!(p.layer_time(0.2, 0.27) > 2.0 * sparse);
         assert!(p.layer_time(0.27, 0.34) > 2.0 * sparse);
         assert!(p.layer_time(0.34, 0.41) < 1.01 * sparse);
+        // A thin third layer over a thick second one is still the third.
+        assert!(p.layer_time(0.45, 0.6) > 2.0 * p.layer_time(10.0, 10.15));
+        // Layers of one height: the fourth is sparse.
+        assert!(p.layer_time(0.6, 0.8) < 1.01 * p.layer_time(10.0, 10.2));
+        assert!(p.layer_time(0.4, 0.6) > 2.0 * p.layer_time(10.0, 10.2));
     }
 
     #[test]
