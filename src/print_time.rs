@@ -984,12 +984,14 @@ impl TimeProfile {
     }
 }
 
-/// `1 h 02 min`, `41 min`, `55 s`: a duration for people.
+/// `1 h 02 min`, `41 min`, `2 min 48 s`, `55 s`: a duration for people,
+/// to the second below ten minutes (where a minute is a large share).
 pub fn format_duration(seconds: f64) -> String {
     let s = seconds.max(0.0).round() as u64;
     match s {
         0..=59 => format!("{s} s"),
-        60..=3599 => format!("{} min", (s + 30) / 60),
+        60..=599 => format!("{} min {:02} s", s / 60, s % 60),
+        600..=3599 => format!("{} min", (s + 30) / 60),
         _ => {
             let m = (s + 30) / 60;
             format!("{} h {:02} min", m / 60, m % 60)
@@ -1104,6 +1106,8 @@ mod tests {
     #[test]
     fn durations_read_like_a_slicer() {
         assert_eq!(format_duration(42.4), "42 s");
+        assert_eq!(format_duration(168.4), "2 min 48 s");
+        assert_eq!(format_duration(605.0), "10 min");
         assert_eq!(format_duration(41.0 * 60.0 + 10.0), "41 min");
         assert_eq!(format_duration(3720.0), "1 h 02 min");
     }

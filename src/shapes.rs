@@ -56,13 +56,13 @@ pub fn revolve(profile: &[(f64, f64)], segments: usize) -> Mesh {
         for k in 0..segments {
             let (a0, a1) = (ring(r0, z0, k), ring(r0, z0, k + 1));
             let (b0, b1) = (ring(r1, z1, k), ring(r1, z1, k + 1));
+            // A quad between two rings; where a ring is the axis (an apex)
+            // the quad is one triangle.
             if r0 > 0.0 {
                 triangles.push([a0, a1, b1]);
             }
             if r1 > 0.0 {
                 triangles.push([a0, b1, b0]);
-            } else {
-                triangles.push([a0, a1, b0]);
             }
         }
     }
@@ -156,4 +156,41 @@ pub fn subdivide(mesh: &Mesh, levels: u32) -> Mesh {
 /// A 10 mm cube (12 facets), the smallest closed fixture.
 pub fn cube_for_tests() -> Mesh {
     cuboid(10.0, 10.0, 10.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    /// Every directed edge once and its reverse once: a closed, consistently
+    /// oriented surface with no facet twice.
+    fn assert_closed(mesh: &Mesh, what: &str) {
+        let key = |p: DVec3| (p * 1e9).round().to_array().map(|c| c as i64);
+        let mut edges: HashMap<_, usize> = HashMap::new();
+        for t in &mesh.triangles {
+            for i in 0..3 {
+                *edges.entry((key(t[i]), key(t[(i + 1) % 3]))).or_default() += 1;
+            }
+        }
+        for (&(a, b), &n) in &edges {
+            assert_eq!(n, 1, "{what}: edge {a:?}→{b:?} used {n} times");
+            assert_eq!(
+                edges.get(&(b, a)),
+                Some(&1),
+                "{what}: edge {a:?}→{b:?} unpaired"
+            );
+        }
+    }
+
+    #[test]
+    fn solids_of_revolution_are_closed_with_no_facet_twice() {
+        assert_closed(&cone(30.0, 20.0, 48), "cone");
+        assert_closed(&sphere(10.0, 24, 48), "sphere");
+        assert_closed(&prism(5.0, 10.0, 48), "prism");
+        assert_closed(
+            &revolve(&[(0.0, 0.0), (4.0, 3.0), (0.0, 6.0)], 32),
+            "double cone",
+        );
+    }
 }
