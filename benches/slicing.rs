@@ -68,6 +68,13 @@ fn benchy_sweep_only(b: Bencher) {
     b.bench(|| adaptive_stack(divan::black_box(&s), &Q, &P).len());
 }
 
+/// The sweep alone on the 10M-facet sphere (its surface made once).
+#[divan::bench(sample_count = 5)]
+fn sphere_10m_sweep_only(b: Bencher) {
+    let s = Surface::new(&M10);
+    b.bench(|| adaptive_stack(divan::black_box(&s), &Q, &P).len());
+}
+
 #[divan::bench(sample_count = 10)]
 fn sphere_1m(b: Bencher) {
     let m = &*M1;

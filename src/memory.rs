@@ -2,12 +2,13 @@
 //! pages where the kernel offers them on request (`madvise` mode, the common
 //! default): a 7 MB array is then a handful of page faults instead of ~1,800.
 
-/// An empty vector with room for `n` items; when that is at least one huge
-/// page, the kernel is asked to back it with huge pages before it is touched.
+/// An empty vector with room for `n` items; when that is one huge page to
+/// [`LARGEST`], the kernel is asked to back it with huge pages before it is
+/// touched.
 pub(crate) fn with_capacity<T>(n: usize) -> Vec<T> {
     let size = std::mem::size_of::<T>().max(1);
     let bytes = n * size;
-    if bytes < HUGE {
+    if !(HUGE..=LARGEST).contains(&bytes) {
         return Vec::with_capacity(n);
     }
     let v = Vec::with_capacity(n);
@@ -17,6 +18,12 @@ pub(crate) fn with_capacity<T>(n: usize) -> Vec<T> {
 
 /// One huge page (x86-64 and arm64 with 4 KiB pages).
 const HUGE: usize = 2 << 20;
+
+/// The largest array advised (64 MiB). With the 320 MB sorted array of a
+/// 10M-facet surface advised too, 7 of 18 stacks took 620–645 ms instead of
+/// 325–375 ms (`cargo bench --bench slicing sphere_10m`, same session),
+/// with no compaction stall counted; unadvised they never did.
+const LARGEST: usize = 64 << 20;
 
 /// Asks for huge pages over the 4 KiB pages that `[addr, addr + len)` touches.
 /// Only advice: where the kernel says no, nothing changes.

@@ -109,41 +109,34 @@ fn sweep(
         .filter(|&t| t > params.first_layer && t < height)
         .chain([height])
         .collect();
-    let job = Job {
-        height,
-        facets,
-        allowed,
-        params,
-    };
-    let mut low = Sweep::at(params.first_layer);
+    let runs = |from: f64, ends: &[f64]| sweep_runs(height, facets, allowed, params, from, ends);
     // A run that ends at its target leaves the next run nothing but that
-    // target (see `Sweep`): the runs above a target in the middle are swept
-    // on a second thread from there, and kept if the runs below do end
-    // there (else they are swept again after them, as on one thread).
+    // target (see `sweep_runs`): the runs above a target in the middle are
+    // swept on a second thread from there, and kept if the runs below do
+    // end there (else they are swept again after them, as on one thread).
     let split = (facets.len() > crate::stack::PARALLEL_FACETS && SPLIT_SWEEP.get())
         .then(|| middle_end(facets, &ends))
         .flatten();
-    if let Some(k) = split {
-        let (below, above) = ends.split_at(k + 1);
-        let at = ends[k];
-        let high = std::thread::scope(|sc| {
-            let h = sc.spawn(|| {
-                let mut high = Sweep::at(at);
-                high.runs(&job, above);
-                high
-            });
-            low.runs(&job, below);
-            h.join().expect("sweep thread")
-        });
-        if low.z == at && low.tops.last() == Some(&at) {
-            low.tops.extend_from_slice(&high.tops[1..]);
-        } else {
-            low.runs(&job, above);
-        }
+    let Some(k) = split else {
+        return LayerStack::from_tops(runs(params.first_layer, &ends).0);
+    };
+    let (below, above) = ends.split_at(k + 1);
+    let at = ends[k];
+    let ((mut tops, z), (high, _)) = std::thread::scope(|sc| {
+        let h = sc.spawn(|| runs(at, above));
+        let low = runs(params.first_layer, below);
+        (low, h.join().expect("sweep thread"))
+    });
+    if z == at && tops.last() == Some(&at) {
+        tops.extend_from_slice(&high[1..]);
     } else {
-        low.runs(&job, &ends);
+        // Sweep on from where the lower runs stopped: the tops so far stay.
+        let last = tops.len() - 1;
+        let (rest, _) = runs(tops[last], above);
+        tops.truncate(last);
+        tops.extend(rest);
     }
-    LayerStack::from_tops(low.tops)
+    LayerStack::from_tops(tops)
 }
 
 thread_local! {
@@ -160,127 +153,104 @@ fn middle_end(facets: &[Facet], ends: &[f64]) -> Option<usize> {
     (0..inner.len()).min_by(|&i, &j| (inner[i] - mid).abs().total_cmp(&(inner[j] - mid).abs()))
 }
 
-/// What every run of a sweep shares.
-struct Job<'a, A> {
+/// Sweeps the runs ending at `ends` (ascending, the last the object's
+/// `height` or a target) from a stack whose last top is `from`, with no facet
+/// seen yet: the first layer pushes every facet crossing `from` into the
+/// active list. Returns the tops from `from` on and where the sweep ended.
+///
+/// After a run that ends at its target `t` the rest of the sweep goes as
+/// from `t` with no facet seen: the next layer's first pass leaves exactly
+/// the facets crossing `t` active either way (a set: only their least
+/// allowed height is read), and the layers above read nothing else of what
+/// came before.
+fn sweep_runs(
     height: f64,
-    facets: &'a [Facet],
-    allowed: A,
-    params: &'a SliceParams,
-}
-
-/// A sweep's state between runs. After a run that ends at its target `t`
-/// the rest of the sweep goes as from `Sweep::at(t)`: the next layer's
-/// first pass leaves exactly the facets crossing `t` active either way (a
-/// set: only their least allowed height is read), and the layers above read
-/// nothing else of what came before.
-struct Sweep {
-    tops: Vec<f64>,
-    z: f64,
-    /// Each active facet as (z_max, allowed height): its allowed height is
-    /// worked out once, when it enters, and the passes over the list read
-    /// these pairs instead of facet records scattered in memory.
-    active: Vec<(f64, f64)>,
-    /// The first facet not yet seen.
-    next: usize,
-}
-
-impl Sweep {
-    /// A sweep whose last top is `z`, with no facet seen yet: the first
-    /// layer of the next run pushes every facet crossing `z` into the
-    /// active list.
-    fn at(z: f64) -> Sweep {
-        Sweep {
-            tops: vec![z],
-            z,
-            active: Vec::new(),
-            next: 0,
-        }
-    }
-
-    /// Sweeps the runs ending at `ends`, in order.
-    fn runs<A: Allowed>(&mut self, job: &Job<'_, A>, ends: &[f64]) {
-        let Job {
-            height,
-            facets,
-            allowed,
-            params,
-        } = *job;
-        let HeightLimits {
-            min: h_min,
-            max: h_max,
-        } = params.limits;
-        for &end in ends {
-            // The run [anchor, end]: its first top is never moved.
-            let anchor = self.tops.len() - 1;
-            let mut finished = false;
-            while end - self.z > TOUCH_EPS {
-                // Pass 1: facets crossing the layer bottom.
-                while self.next < facets.len() && facets[self.next].z_min <= self.z {
-                    let f = &facets[self.next];
-                    if f.z_max > self.z + TOUCH_EPS {
-                        self.active.push((f.z_max, allowed(f)));
-                    }
-                    self.next += 1;
+    facets: &[Facet],
+    allowed: impl Allowed,
+    params: &SliceParams,
+    from: f64,
+    ends: &[f64],
+) -> (Vec<f64>, f64) {
+    let HeightLimits {
+        min: h_min,
+        max: h_max,
+    } = params.limits;
+    let mut tops = vec![from];
+    let mut z = from;
+    let mut active: Vec<usize> = Vec::new();
+    let mut next = 0;
+    for &end in ends {
+        // The run [anchor, end]: its first top is never moved.
+        let anchor = tops.len() - 1;
+        let mut finished = false;
+        while end - z > TOUCH_EPS {
+            // Pass 1: facets crossing the layer bottom.
+            while next < facets.len() && facets[next].z_min <= z {
+                let f = &facets[next];
+                if f.z_max > z + TOUCH_EPS {
+                    active.push(next);
                 }
-                self.active.retain(|&(z_max, _)| z_max > self.z + TOUCH_EPS);
-                let mut h = h_max;
-                for &(_, a) in &self.active {
-                    h = h.min(a);
+                next += 1;
+            }
+            active.retain(|&k| facets[k].z_max > z + TOUCH_EPS);
+            let mut h = h_max;
+            for &k in &active {
+                h = h.min(allowed(&facets[k]));
+            }
+            // Pass 2: facets starting inside the candidate layer (Fig. 6).
+            let mut j = next;
+            while j < facets.len() && facets[j].z_min < z + h - TOUCH_EPS {
+                let c = allowed(&facets[j]);
+                if c < h {
+                    h = c.max(facets[j].z_min - z);
                 }
-                // Pass 2: facets starting inside the candidate layer (Fig. 6).
-                let mut j = self.next;
-                while j < facets.len() && facets[j].z_min < self.z + h - TOUCH_EPS {
-                    let c = allowed(&facets[j]);
-                    if c < h {
-                        h = c.max(facets[j].z_min - self.z);
-                    }
-                    j += 1;
-                }
-                h = h.max(h_min);
+                j += 1;
+            }
+            h = h.max(h_min);
 
-                let remaining = end - self.z;
-                if remaining <= h + 1e-9 {
-                    if remaining < h_min - TOUCH_EPS {
-                        break;
-                    }
-                    self.tops.push(end);
-                    finished = true;
+            let remaining = end - z;
+            if remaining <= h + 1e-9 {
+                if remaining < h_min - TOUCH_EPS {
                     break;
                 }
-                if remaining - h < h_min - TOUCH_EPS {
-                    // Leave a printable remainder: a thinner layer never breaks the bound.
-                    let shorter = remaining - h_min;
-                    if shorter >= h_min - TOUCH_EPS {
-                        h = shorter;
-                    } else {
-                        break;
-                    }
-                }
-                self.z += h;
-                self.tops.push(self.z);
+                tops.push(end);
+                finished = true;
+                break;
             }
-            if !finished && end - self.z > TOUCH_EPS {
-                // Only facets starting below the run's end can meet its layers.
-                let upto = facets.partition_point(|f| f.z_min < end);
-                let run = self.tops.split_off(anchor);
-                let last_run = end >= height;
-                match finish_at_top(run.clone(), end, &facets[..upto], allowed, params, last_run) {
-                    Some(fitted) => self.tops.extend(fitted.tops),
-                    None => {
-                        // No run of printable layers that keeps the bound ends at
-                        // this flat: leave it inside a layer and sweep on.
-                        self.tops.extend(run);
-                        continue;
-                    }
+            if remaining - h < h_min - TOUCH_EPS {
+                // Leave a printable remainder: a thinner layer never breaks the bound.
+                let shorter = remaining - h_min;
+                if shorter >= h_min - TOUCH_EPS {
+                    h = shorter;
+                } else {
+                    break;
                 }
             }
-            // The loop stops within 10 nm of the run's end; the run ends exactly there.
-            if let Some(last) = self.tops.last_mut() {
-                *last = end;
-            }
-            self.z = end;
+            z += h;
+            tops.push(z);
         }
+        if !finished && end - z > TOUCH_EPS {
+            // Only facets starting below the run's end can meet its layers.
+            let upto = facets.partition_point(|f| f.z_min < end);
+            let run = tops.split_off(anchor);
+            let last_run = end >= height;
+            match finish_at_top(run.clone(), end, &facets[..upto], allowed, params, last_run) {
+                Some(fitted) => tops.extend(fitted.tops),
+                None => {
+                    // No run of printable layers that keeps the bound ends at
+                    // this flat: leave it inside a layer and sweep on.
+                    tops.extend(run);
+                    continue;
+                }
+            }
+        }
+        // The loop stops within 10 nm of the run's end; the run ends exactly there.
+        if let Some(last) = tops.last_mut() {
+            *last = end;
+        }
+        z = end;
     }
+    (tops, z)
 }
 
 /// Ends a stack whose uncovered remainder `[z, top]` (z = the last top) is not
