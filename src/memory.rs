@@ -1,6 +1,8 @@
 //! Fresh memory for the few big per-facet arrays, backed by transparent huge
 //! pages where the kernel offers them on request (`madvise` mode, the common
-//! default): a 7 MB array is then a handful of page faults instead of ~1,800.
+//! default): a 7 MB array then takes about 500 page faults instead of ~1,800
+//! (its first 2 MB stay small pages: the allocator writes its header there
+//! before the advice). Benchy's `layers`: 4,807 → 3,291 faults.
 
 /// An empty vector with room for `n` items; when that is one huge page to
 /// [`LARGEST`], the kernel is asked to back it with huge pages before it is
