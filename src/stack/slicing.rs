@@ -118,21 +118,23 @@ fn sweep(
         .then(|| middle_end(facets, &ends))
         .flatten();
     let Some(k) = split else {
-        return LayerStack::from_tops(runs(params.first_layer, &ends).0);
+        return LayerStack::from_tops(runs(params.first_layer, &ends));
     };
     let (below, above) = ends.split_at(k + 1);
     let at = ends[k];
-    let ((mut tops, z), (high, _)) = std::thread::scope(|sc| {
+    let (mut tops, high) = std::thread::scope(|sc| {
         let h = sc.spawn(|| runs(at, above));
         let low = runs(params.first_layer, below);
         (low, h.join().expect("sweep thread"))
     });
-    if z == at && tops.last() == Some(&at) {
+    // The last top is where the lower runs stopped: `at` unless the run
+    // ending there could not end there.
+    if tops.last() == Some(&at) {
         tops.extend_from_slice(&high[1..]);
     } else {
         // Sweep on from where the lower runs stopped: the tops so far stay.
         let last = tops.len() - 1;
-        let (rest, _) = runs(tops[last], above);
+        let rest = runs(tops[last], above);
         tops.truncate(last);
         tops.extend(rest);
     }
@@ -156,7 +158,8 @@ fn middle_end(facets: &[Facet], ends: &[f64]) -> Option<usize> {
 /// Sweeps the runs ending at `ends` (ascending, the last the object's
 /// `height` or a target) from a stack whose last top is `from`, with no facet
 /// seen yet: the first layer pushes every facet crossing `from` into the
-/// active list. Returns the tops from `from` on and where the sweep ended.
+/// active list. Returns the tops from `from` on; the last is where the
+/// sweep stopped (the last end, unless a run could not end at its target).
 ///
 /// After a run that ends at its target `t` the rest of the sweep goes as
 /// from `t` with no facet seen: the next layer's first pass leaves exactly
@@ -170,7 +173,7 @@ fn sweep_runs(
     params: &SliceParams,
     from: f64,
     ends: &[f64],
-) -> (Vec<f64>, f64) {
+) -> Vec<f64> {
     let HeightLimits {
         min: h_min,
         max: h_max,
@@ -250,7 +253,7 @@ fn sweep_runs(
         }
         z = end;
     }
-    (tops, z)
+    tops
 }
 
 /// Ends a stack whose uncovered remainder `[z, top]` (z = the last top) is not
