@@ -456,11 +456,8 @@ fn parse_ascii_stl(bytes: &[u8]) -> ParseResult {
         let pieces = crate::cores::in_order(cuts.len() - 1, |k| {
             ascii_stl_triangles(&text[cuts[k]..cuts[k + 1]])
         });
-        if pieces.iter().all(|p| p.is_ok()) {
-            let triangles = pieces
-                .into_iter()
-                .flat_map(|p| p.unwrap().triangles)
-                .collect();
+        if let Ok(meshes) = pieces.into_iter().collect::<Result<Vec<Mesh>, _>>() {
+            let triangles = meshes.into_iter().flat_map(|m| m.triangles).collect();
             return Ok(Mesh { triangles });
         }
     }

@@ -515,12 +515,9 @@ pub fn read_bgcode(bytes: &[u8]) -> Result<BgCode, BgcodeError> {
             }
         }
     }
-    let read: Vec<Result<Block, BgcodeError>> =
-        crate::cores::in_order(spans.len(), |i| read_block(bytes, &spans[i], i, crc_len));
-    let mut blocks = Vec::with_capacity(read.len());
-    for b in read {
-        blocks.push(b?);
-    }
+    let blocks = crate::cores::in_order(spans.len(), |i| read_block(bytes, &spans[i], i, crc_len))
+        .into_iter()
+        .collect::<Result<Vec<Block>, _>>()?;
     if let Some(e) = header_error {
         return Err(e);
     }
