@@ -820,6 +820,17 @@ mod tests {
         }
     }
 
+    /// `text` with each line's content (without its `\n`) replaced by what
+    /// `f` gives, and kept where it gives `None`.
+    fn map_lines(text: &str, f: impl Fn(&str) -> Option<String>) -> String {
+        text.split_inclusive('\n')
+            .map(|l| {
+                let (c, end) = l.split_at(l.trim_end_matches('\n').len());
+                f(c).map_or_else(|| l.to_string(), |new| new + end)
+            })
+            .collect()
+    }
+
     /// Pass two's loop over plain lines (and inert commands) must write what
     /// the lexer's path writes: the same file with a comment on every `G1`
     /// line and its M/T commands in lower case takes the lexer everywhere.
@@ -827,19 +838,15 @@ mod tests {
     fn pass_two_fast_paths_match_the_lexer() {
         for seed in 0..12 {
             let g = String::from_utf8(varied(seed, false)).unwrap();
-            let slow: String = g
-                .split_inclusive('\n')
-                .map(|l| {
-                    let (c, end) = l.split_at(l.trim_end_matches('\n').len());
-                    if c.starts_with("G1 ") {
-                        format!("{c} ;c{end}")
-                    } else if c.starts_with('M') || c.starts_with('T') {
-                        format!("{}{end}", c.to_ascii_lowercase())
-                    } else {
-                        l.to_string()
-                    }
-                })
-                .collect();
+            let slow = map_lines(&g, |c| {
+                if c.starts_with("G1 ") {
+                    Some(format!("{c} ;c"))
+                } else if c.starts_with('M') || c.starts_with('T') {
+                    Some(c.to_ascii_lowercase())
+                } else {
+                    None
+                }
+            });
             let o = RegradeOptions {
                 relative_e: (seed % 5 == 0).then_some(true),
                 ..opts(0.04)
@@ -847,20 +854,15 @@ mod tests {
             let seq = Parallelism::sequential();
             let (a, sa) = regrade_bytes_with(g.as_bytes(), &o, seq).unwrap();
             let (b, sb) = regrade_bytes_with(slow.as_bytes(), &o, seq).unwrap();
-            let back: String = String::from_utf8(b)
-                .unwrap()
-                .split_inclusive('\n')
-                .map(|l| {
-                    let (c, end) = l.split_at(l.trim_end_matches('\n').len());
-                    if let Some(c) = c.strip_suffix(" ;c") {
-                        format!("{c}{end}")
-                    } else if c.starts_with('m') || c.starts_with('t') {
-                        format!("{}{end}", c.to_ascii_uppercase())
-                    } else {
-                        l.to_string()
-                    }
-                })
-                .collect();
+            let back = map_lines(&String::from_utf8(b).unwrap(), |c| {
+                if let Some(c) = c.strip_suffix(" ;c") {
+                    Some(c.to_string())
+                } else if c.starts_with('m') || c.starts_with('t') {
+                    Some(c.to_ascii_uppercase())
+                } else {
+                    None
+                }
+            });
             assert_eq!(String::from_utf8(a).unwrap(), back, "seed {seed}");
             assert_eq!(
                 (sa.moves_scaled, sa.moves_kept, sa.lines_changed),
