@@ -63,8 +63,8 @@ pub fn find_flats(surface: &Surface) -> Vec<Flat> {
     let facets = &surface.facets;
     let mut levels = if facets.len() > crate::stack::PARALLEL_FACETS {
         let (lo, hi) = facets.split_at(facets.len() / 2);
-        let parts = crate::cores::in_order(2, |k| level_of(if k == 0 { lo } else { hi }));
-        parts.concat()
+        let halves = [lo, hi];
+        crate::cores::in_order(2, |k| level_of(halves[k])).concat()
     } else {
         level_of(facets)
     };
