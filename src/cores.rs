@@ -1,5 +1,124 @@
-//! Work split over the machine's cores in contiguous runs, results in order:
-//! the same output as one core, sooner.
+//! Work split over the machine's cores, results in order: the same output
+//! as one core, sooner.
+//!
+//! The work runs on a pool of threads started once per process, not on
+//! threads spawned per split. On the 2-core virtual machines this project
+//! is measured on, a thread spawned while the spawner keeps working waits
+//! in the spawner's run queue until the scheduler's load balancing moves it
+//! to the idle core: 0.9 ms median, 4.9 ms at the 90th percentile, while
+//! waking a pooled thread that sleeps on a channel takes 10 µs (both
+//! measured here, same minute). A short split (Benchy's sort digits:
+//! 1 ms) then ran its two halves one after the other. Under a real-time
+//! policy (`chrt -f 50`) the kernel pushes a new thread to the idle core at
+//! once, which is why the figures differed with and without it.
+
+use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, sync_channel, Receiver, Sender};
+use std::sync::{Mutex, OnceLock};
+
+/// A job for a pooled thread, its borrows erased (see [`join`]).
+type Job = Box<dyn FnOnce() + Send + 'static>;
+
+/// One pooled thread: free to take a job when `idle`.
+struct Worker {
+    idle: AtomicBool,
+    jobs: Mutex<Sender<Job>>,
+}
+
+/// The pool: one thread per core beyond the caller's.
+fn pool() -> &'static [Worker] {
+    static POOL: OnceLock<Vec<Worker>> = OnceLock::new();
+    POOL.get_or_init(|| {
+        let extra = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
+        let workers: Vec<Worker> = (0..extra)
+            .filter_map(|k| {
+                let (tx, rx) = channel::<Job>();
+                std::thread::Builder::new()
+                    .name(format!("varilayer-core-{}", k + 1))
+                    .spawn(move || serve(rx))
+                    .ok()?;
+                Some(Worker {
+                    idle: AtomicBool::new(true),
+                    jobs: Mutex::new(tx),
+                })
+            })
+            .collect();
+        // Let each new thread run up to its first wait on this core, so the
+        // first job wakes a sleeping thread (placed on an idle core) rather
+        // than one still queued behind this thread.
+        std::thread::yield_now();
+        workers
+    })
+}
+
+/// A pooled thread's loop. It sleeps between jobs: spinning for the next
+/// one (3 ms after each job, with or without yielding the core) made
+/// Benchy's `layers` 1–2 ms slower, not faster (medians of 150 interleaved
+/// runs: 19.0 ms sleeping, 19.8 yielding, 21.3 spinning).
+fn serve(rx: Receiver<Job>) {
+    for job in rx {
+        job();
+    }
+}
+
+/// An idle pooled thread, marked busy; `None` when every one is busy
+/// (then the caller does the work itself, so nested splits never wait on
+/// each other).
+fn claim() -> Option<&'static Worker> {
+    pool().iter().find(|w| {
+        w.idle
+            .compare_exchange(true, false, Ordering::Acquire, Ordering::Relaxed)
+            .is_ok()
+    })
+}
+
+/// `(a(), b())`, `b` on a pooled thread while `a` runs here (on one core,
+/// or with every pooled thread busy, both here, `a` first). A panic in
+/// either is resumed here once both have finished.
+pub(crate) fn join<RA, RB: Send>(
+    a: impl FnOnce() -> RA,
+    b: impl FnOnce() -> RB + Send,
+) -> (RA, RB) {
+    let Some(worker) = claim() else {
+        let ra = a();
+        return (ra, b());
+    };
+    let (tx, rx) = sync_channel::<std::thread::Result<RB>>(1);
+    let job: Box<dyn FnOnce() + Send + '_> = Box::new(move || {
+        let rb = catch_unwind(AssertUnwindSafe(b));
+        // Free before the result is out, so a join right after this one
+        // finds the thread idle.
+        worker.idle.store(true, Ordering::Release);
+        let _ = tx.send(rb);
+    });
+    // SAFETY: the job borrows from this call's caller (`b`'s captures and
+    // the result type's lifetimes), which the 'static bound hides from the
+    // compiler. It is sound because this function returns (or unwinds)
+    // only after `rx.recv()` below has returned, and that happens only once
+    // the job has sent its result or has been dropped (the sender inside it
+    // gone): after either, the job touches nothing borrowed again (what is
+    // left is dropping its own sender). `a`'s panic is caught so it cannot
+    // unwind past the wait.
+    let job: Job = unsafe { std::mem::transmute::<Box<dyn FnOnce() + Send + '_>, Job>(job) };
+    let sent = worker
+        .jobs
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .send(job);
+    if let Err(unsent) = sent {
+        // The pooled thread is gone (it never is in practice): run it here.
+        worker.idle.store(true, Ordering::Release);
+        (unsent.0)();
+    }
+    let ra = catch_unwind(AssertUnwindSafe(a));
+    let rb = rx.recv();
+    match (ra, rb) {
+        (Ok(ra), Ok(Ok(rb))) => (ra, rb),
+        (Err(p), _) | (_, Ok(Err(p))) => resume_unwind(p),
+        (Ok(_), Err(_)) => panic!("a pooled thread dropped its job unrun"),
+    }
+}
 
 /// `f(0), f(1), …, f(n − 1)`, computed in contiguous runs on every core.
 pub(crate) fn in_order<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
@@ -15,25 +134,105 @@ pub(crate) fn in_order_with<S, T: Send>(
     let threads = std::thread::available_parallelism()
         .map_or(1, |t| t.get())
         .min(n.max(1));
-    if threads <= 1 {
+    let per = n.div_ceil(threads.max(1)).max(1);
+    let run = |from: usize| -> Vec<T> {
         let mut state = init();
-        return (0..n).map(|i| f(&mut state, i)).collect();
-    }
-    let per = n.div_ceil(threads);
-    std::thread::scope(|s| {
-        let runs: Vec<_> = (0..threads)
-            .map(|t| {
-                let (f, init) = (&f, &init);
-                s.spawn(move || {
-                    let mut state = init();
-                    (t * per..((t + 1) * per).min(n))
-                        .map(|i| f(&mut state, i))
-                        .collect::<Vec<T>>()
-                })
-            })
-            .collect();
-        runs.into_iter()
-            .flat_map(|h| h.join().expect("a worker thread panicked"))
+        (from..(from + per).min(n))
+            .map(|i| f(&mut state, i))
             .collect()
-    })
+    };
+    let mut out = Vec::with_capacity(n);
+    runs(&run, 0, threads, per, &mut out);
+    out
+}
+
+/// Runs `run(k · per)` for k in `first..first + count`, halving the range
+/// over [`join`], and appends the results in order.
+fn runs<T: Send>(
+    run: &(impl Fn(usize) -> Vec<T> + Sync),
+    first: usize,
+    count: usize,
+    per: usize,
+    out: &mut Vec<T>,
+) {
+    if count <= 1 {
+        if count == 1 {
+            out.extend(run(first * per));
+        }
+        return;
+    }
+    let half = count / 2;
+    let (mut lo, hi) = join(
+        || {
+            let mut v = Vec::new();
+            runs(run, first, half, per, &mut v);
+            v
+        },
+        || {
+            let mut v = Vec::new();
+            runs(run, first + half, count - half, per, &mut v);
+            v
+        },
+    );
+    out.append(&mut lo);
+    out.extend(hi);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn join_returns_both_in_place_and_nests() {
+        let data: Vec<u64> = (0..10_000).collect();
+        let (lo, hi) = data.split_at(5_000);
+        let (a, (b, c)) = join(
+            || lo.iter().sum::<u64>(),
+            || {
+                join(
+                    || hi[..10].iter().sum::<u64>(),
+                    || hi[10..].iter().sum::<u64>(),
+                )
+            },
+        );
+        assert_eq!(a + b + c, data.iter().sum::<u64>());
+        // Many joins in a row: each finds the pooled thread free again or
+        // runs inline; either way every result is there.
+        for k in 0..1000u64 {
+            assert_eq!(join(|| k, || k + 1), (k, k + 1));
+        }
+    }
+
+    #[test]
+    fn a_panic_on_either_side_reaches_the_caller_after_both_ran() {
+        let flag = AtomicBool::new(false);
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            join(
+                || panic!("here"),
+                || {
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                    flag.store(true, Ordering::SeqCst);
+                },
+            )
+        }));
+        assert!(r.is_err());
+        assert!(
+            flag.load(Ordering::SeqCst),
+            "b finished before the panic left join"
+        );
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            join(|| 1, || -> u8 { panic!("there") })
+        }));
+        assert!(r.is_err());
+        // The pool still works after both.
+        assert_eq!(join(|| 2, || 3), (2, 3));
+    }
+
+    #[test]
+    fn in_order_equals_a_serial_map() {
+        for n in [0, 1, 2, 3, 7, 100, 1001] {
+            let want: Vec<usize> = (0..n).map(|i| i * i).collect();
+            assert_eq!(in_order(n, |i| i * i), want, "n {n}");
+        }
+    }
 }

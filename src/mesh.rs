@@ -376,11 +376,7 @@ pub fn read_surface(path: &Path) -> Result<Surface, MeshError> {
         };
     let parts = if n > 2 * STL_CHUNK {
         let half = n / 2;
-        let (a, b) = std::thread::scope(|sc| {
-            let h = sc.spawn(|| read(None, half, n));
-            let a = read(Some(file), 0, half);
-            (a, h.join().expect("STL reader thread"))
-        });
+        let (a, b) = crate::cores::join(|| read(Some(file), 0, half), || read(None, half, n));
         vec![a?, b?]
     } else {
         vec![read(Some(file), 0, n)?]

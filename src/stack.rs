@@ -138,11 +138,10 @@ pub fn violations(
         return facet_violations(facets, &layers, metric, limits);
     }
     let (lo, hi) = facets.split_at(facets.len() / 2);
-    let (a, b) = std::thread::scope(|sc| {
-        let h = sc.spawn(|| facet_violations(hi, &layers, metric, limits));
-        let a = facet_violations(lo, &layers, metric, limits);
-        (a, h.join().expect("bound check thread"))
-    });
+    let (a, b) = crate::cores::join(
+        || facet_violations(lo, &layers, metric, limits),
+        || facet_violations(hi, &layers, metric, limits),
+    );
     Violations {
         pairs: a.pairs + b.pairs,
         worst_ratio: a.worst_ratio.max(b.worst_ratio),

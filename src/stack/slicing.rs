@@ -122,11 +122,8 @@ fn sweep(
     };
     let (below, above) = ends.split_at(k + 1);
     let at = ends[k];
-    let (mut tops, high) = std::thread::scope(|sc| {
-        let h = sc.spawn(|| runs(at, above));
-        let low = runs(params.first_layer, below);
-        (low, h.join().expect("sweep thread"))
-    });
+    let (mut tops, high) =
+        crate::cores::join(|| runs(params.first_layer, below), || runs(at, above));
     // The last top is where the lower runs stopped: `at` unless the run
     // ending there could not end there.
     if tops.last() == Some(&at) {

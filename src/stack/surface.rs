@@ -49,12 +49,8 @@ impl Surface {
         }
         if tris.len() <= KEYS_FIRST {
             let (a, b) = tris.split_at(tris.len() / 2);
-            let parts = std::thread::scope(|sc| {
-                let h = sc.spawn(|| analyse(b));
-                let ra = analyse(a);
-                vec![ra, h.join().expect("analysis thread")]
-            });
-            return Surface::from_parts(parts);
+            let (ra, rb) = crate::cores::join(|| analyse(a), || analyse(b));
+            return Surface::from_parts(vec![ra, rb]);
         }
         Surface::by_keys(tris)
     }
@@ -63,10 +59,7 @@ impl Surface {
     /// the sorted slots (two threads for each).
     fn by_keys(tris: &[[DVec3; 3]]) -> Surface {
         let (a, b) = tris.split_at(tris.len() / 2);
-        let (mut ka, mut kb) = std::thread::scope(|sc| {
-            let h = sc.spawn(|| sort_keys(b));
-            (sort_keys(a), h.join().expect("analysis thread"))
-        });
+        let (mut ka, mut kb) = crate::cores::join(|| sort_keys(a), || sort_keys(b));
         let (bottom, top) = (ka.bottom.min(kb.bottom), ka.top.max(kb.top));
         let degenerate = ka.degenerate + kb.degenerate;
         if !bottom.is_finite() {
@@ -88,10 +81,10 @@ impl Surface {
                 *k = (((f32::from_bits(*k) as f64 - bottom) * scale) as u32) >> (32 - bits);
             }
         };
-        std::thread::scope(|sc| {
-            sc.spawn(|| kb.keys.iter_mut().for_each(digit));
-            ka.keys.iter_mut().for_each(digit);
-        });
+        crate::cores::join(
+            || ka.keys.iter_mut().for_each(digit),
+            || kb.keys.iter_mut().for_each(digit),
+        );
         let perm = counting_perm(ka.keys.iter().chain(&kb.keys).copied(), bits, n, |d| {
             d != DEGENERATE
         });
@@ -283,14 +276,18 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     let bits = bucket_bits(n);
     let digit = |f: &Facet| (((f.z_min - bottom) * scale) as u32) >> (32 - bits);
     let digits: Vec<u32> = if n > PARALLEL {
-        std::thread::scope(|sc| {
-            let (first, rest) = lists.split_at(1);
-            let h = sc.spawn(|| first[0].iter().map(digit).collect::<Vec<u32>>());
-            let tail: Vec<u32> = rest.iter().flat_map(|l| l.iter()).map(digit).collect();
-            let mut d = h.join().expect("digit thread");
-            d.extend_from_slice(&tail);
-            d
-        })
+        let (first, rest) = lists.split_at(1);
+        let (mut d, tail) = crate::cores::join(
+            || first[0].iter().map(digit).collect::<Vec<u32>>(),
+            || {
+                rest.iter()
+                    .flat_map(|l| l.iter())
+                    .map(digit)
+                    .collect::<Vec<u32>>()
+            },
+        );
+        d.extend_from_slice(&tail);
+        d
     } else {
         lists.iter().flat_map(|l| l.iter()).map(digit).collect()
     };
@@ -378,11 +375,8 @@ fn gather_sorted(perm: &[u32], at: impl Fn(u32) -> Facet + Sync) -> Vec<Facet> {
     let sorted = if n > PARALLEL {
         let (lo, hi) = spare.split_at_mut(n / 2);
         let (plo, phi) = perm.split_at(n / 2);
-        std::thread::scope(|sc| {
-            let h = sc.spawn(|| fill(hi, phi));
-            let a = fill(lo, plo);
-            a & h.join().expect("gather thread")
-        })
+        let (a, b) = crate::cores::join(|| fill(lo, plo), || fill(hi, phi));
+        a & b
     } else {
         fill(spare, perm)
     };

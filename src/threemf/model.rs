@@ -350,10 +350,8 @@ fn bulk_run<T: Send>(
         .map(|i| half + i);
     match split {
         Some(mid) if end > BULK_PARALLEL => {
-            let ((mut a, used_a, whole_a), (b, used_b, _)) = std::thread::scope(|sc| {
-                let h = sc.spawn(|| scan(mid, end));
-                (scan(0, mid), h.join().expect("model reader thread"))
-            });
+            let ((mut a, used_a, whole_a), (b, used_b, _)) =
+                crate::cores::join(|| scan(0, mid), || scan(mid, end));
             if !whole_a {
                 return (a, used_a);
             }
