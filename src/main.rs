@@ -7,6 +7,10 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
+/// Big blocks in whole huge pages (see `cli::alloc`).
+#[global_allocator]
+static ALLOCATOR: cli::alloc::HugeBlocks = cli::alloc::HugeBlocks;
+
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     match cli::run(args) {

@@ -10,6 +10,7 @@ macro_rules! note {
     };
 }
 
+pub mod alloc;
 mod apply;
 mod batch;
 mod budget_args;
