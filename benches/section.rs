@@ -4,7 +4,7 @@
 
 use std::sync::OnceLock;
 
-use varilayer::budget::{budget_stack, time_budget_stack, Lattice};
+use varilayer::budget::{budget_stack, time_budget_stack_checked, Lattice, StackTimes};
 use varilayer::print_time::{PrintModel, TimeProfile};
 use varilayer::report::{uniform_with_count, ErrorSurface};
 use varilayer::section::stack_sections;
@@ -29,11 +29,14 @@ fn main() {
         let profile = TimeProfile::new(mesh, PrintModel::default(), PARAMS.first_layer);
         let b = budget_stack(&es, &PARAMS, 257, Lattice::default(), None, &[]).unwrap();
         let limit = profile.stack_time(&b);
-        let t = time_budget_stack(
+        let t = time_budget_stack_checked(
             &es,
             &PARAMS,
             limit,
-            &|lo, hi| profile.layer_time(lo, hi),
+            StackTimes {
+                layer_time: &|lo, hi| profile.layer_time(lo, hi),
+                stack_time: &|s| profile.stack_time(s),
+            },
             Lattice::default(),
             None,
             &[],
@@ -72,7 +75,8 @@ fn time_profile_benchy(bencher: divan::Bencher) {
 }
 
 /// The time-budget DP, facets analysed and the time table made: the edge
-/// times, the multiplier search and the paths.
+/// times, the multiplier search and the paths, and each candidate stack's
+/// time with its own shells (the limit's check).
 #[divan::bench]
 fn time_budget_benchy_solve(bencher: divan::Bencher) {
     let Some(mesh) = benchy() else { return };
@@ -81,11 +85,14 @@ fn time_budget_benchy_solve(bencher: divan::Bencher) {
     let b = budget_stack(&es, &PARAMS, 257, Lattice::default(), None, &[]).unwrap();
     let limit = profile.stack_time(&b);
     bencher.bench(|| {
-        time_budget_stack(
+        time_budget_stack_checked(
             &es,
             &PARAMS,
             limit,
-            &|lo, hi| profile.layer_time(lo, hi),
+            StackTimes {
+                layer_time: &|lo, hi| profile.layer_time(lo, hi),
+                stack_time: &|s| profile.stack_time(s),
+            },
             Lattice::default(),
             None,
             &[],

@@ -617,6 +617,9 @@ pub struct TimeProfile {
     contours: Vec<ContourSample>,
     /// Infill, solid, top and bottom areas every [`shells::STEP`] mm.
     shells: Vec<shells::ShellAreas>,
+    /// The sections every [`shells::STEP`] mm on the shell grid, for the
+    /// shells of a given stack ([`TimeProfile::stack_parts`]).
+    rasters: std::sync::Arc<shells::Rasters>,
     /// Gaps the section sweep closed.
     pub closed_gaps: usize,
 }
@@ -713,10 +716,10 @@ impl TimeProfile {
             |(lo, hi), v| (lo.min(v.truncate()), hi.max(v.truncate())),
         );
         let grid = shells::Grid::new(lo, hi, GRID_CELLS);
-        let shells = shells::shell_table(
-            &grid,
+        let rasters = shells::Rasters::new(
+            grid,
             &all,
-            &shells::ShellSettings {
+            shells::ShellSettings {
                 band: model.perimeters * model.extrusion_width,
                 top_layers: model.top_solid_layers,
                 bottom_layers: model.bottom_solid_layers,
@@ -728,6 +731,7 @@ impl TimeProfile {
                     .clamp(1, shells::MAX_STEPS),
             },
         );
+        let shells = rasters.table();
         TimeProfile {
             model,
             height,
@@ -736,6 +740,7 @@ impl TimeProfile {
             mins,
             contours,
             shells,
+            rasters: std::sync::Arc::new(rasters),
             closed_gaps: s.closed_gaps,
         }
     }
@@ -830,8 +835,49 @@ impl TimeProfile {
         self.layer_parts(bottom, top).total()
     }
 
-    /// Estimated time of the layer `[bottom, top]` by feature.
+    /// Estimated time of the layer `[bottom, top]` by feature, its shells
+    /// judged from the mesh's sections alone (a function of its bottom and
+    /// top: what the time-budget DP optimises).
     pub fn layer_parts(&self, bottom: f64, top: f64) -> LayerParts {
+        let z = 0.5 * (bottom + top);
+        self.parts_with(bottom, top, self.shell_areas(z, top - bottom), false)
+    }
+
+    /// The sample of the shell table nearest to `z`.
+    fn shell_sample(&self, z: f64) -> usize {
+        ((z / shells::STEP).round() as usize).min(self.shells.len().saturating_sub(1))
+    }
+
+    /// Each layer's time by feature, its shells judged from the stack's own
+    /// neighbouring layers, counted in layers as a slicer counts them: solid
+    /// where one of the next `top_solid_layers` layers above (or
+    /// `bottom_solid_layers` below) does not cover it, whatever their
+    /// heights (`shells::Rasters::stack_areas`).
+    pub fn stack_parts(&self, stack: &LayerStack) -> Vec<LayerParts> {
+        let bounds: Vec<(f64, f64)> = stack.layers().collect();
+        let samples: Vec<usize> = bounds
+            .iter()
+            .map(|&(b, t)| self.shell_sample(0.5 * (b + t)))
+            .collect();
+        let areas = self.rasters.stack_areas(&samples, &bounds);
+        bounds
+            .iter()
+            .zip(areas)
+            .map(|(&(b, t), a)| {
+                let shell = ShellAt {
+                    fill: a.fill,
+                    top: a.top,
+                    bottom: a.bottom,
+                    solid: a.solid,
+                };
+                self.parts_with(b, t, shell, true)
+            })
+            .collect()
+    }
+
+    /// The layer `[bottom, top]` by feature with the infill areas `shell`;
+    /// `counted`: the shells over the bed are already counted in `shell`.
+    fn parts_with(&self, bottom: f64, top: f64, shell: ShellAt, counted: bool) -> LayerParts {
         let m = &self.model;
         let h = top - bottom;
         let z = 0.5 * (bottom + top);
@@ -854,7 +900,6 @@ impl TimeProfile {
         let perim_area = (m.perimeters * w * l).min(a);
         let perim_len = perim_area / w;
         let outer_len = l.min(perim_len);
-        let shell = self.shell_areas(z, h);
         // The grid's infill region: thin walls and islands told apart.
         let a_in = shell.fill;
         // A slicer counts bottom shells in layers: the first layer (whatever
@@ -866,7 +911,8 @@ impl TimeProfile {
         // a thicker second one (0.15 mm over 0.25 mm, which the time budget
         // chose on the cone) stays the solid third layer it is, where
         // rounding to the nearest took it for a fourth.
-        let over_bed = !first
+        let over_bed = !counted
+            && !first
             && m.bottom_solid_layers >= 1.0
             && bottom - self.first_layer < (m.bottom_solid_layers - 1.0) * h - 1e-6;
         let solid = if over_bed {
@@ -973,14 +1019,26 @@ impl TimeProfile {
         parts
     }
 
-    /// The time of each layer of a stack, s.
+    /// The time of each layer of a stack, s, its shells judged from the
+    /// stack's own layers ([`TimeProfile::stack_parts`]).
     pub fn layer_times(&self, stack: &LayerStack) -> Vec<f64> {
-        stack.layers().map(|(b, t)| self.layer_time(b, t)).collect()
+        self.stack_parts(stack)
+            .iter()
+            .map(LayerParts::total)
+            .collect()
     }
 
-    /// The estimated print time of a stack, s.
+    /// The estimated print time of a stack, s: what `report` prints, the
+    /// shells judged from the stack's own layers.
     pub fn stack_time(&self, stack: &LayerStack) -> f64 {
         self.layer_times(stack).iter().sum()
+    }
+
+    /// The stack's time as the sum of [`TimeProfile::layer_time`], s: each
+    /// layer's shells judged from the mesh's sections alone, the time the
+    /// time-budget DP optimises.
+    pub fn additive_time(&self, stack: &LayerStack) -> f64 {
+        stack.layers().map(|(b, t)| self.layer_time(b, t)).sum()
     }
 }
 
@@ -1083,6 +1141,42 @@ mod tests {
         // Layers of one height: the fourth is sparse.
         assert!(p.layer_time(0.6, 0.8) < 1.01 * p.layer_time(10.0, 10.2));
         assert!(p.layer_time(0.4, 0.6) > 2.0 * p.layer_time(10.0, 10.2));
+    }
+
+    #[test]
+    fn stack_shells_count_the_stack_layers() {
+        // A 20 mm cube: 0.2 mm layers to 9.4 mm, three thin ones, and a
+        // 0.28 mm layer at the top. A slicer prints the top layer and the
+        // two under it solid whatever their heights, the next one sparse.
+        let p = TimeProfile::new(
+            &shapes::cuboid(20.0, 20.0, 10.0),
+            PrintModel::default(),
+            0.2,
+        );
+        let mut tops: Vec<f64> = (1..=47).map(|k| k as f64 * 0.2).collect();
+        tops.extend([9.5, 9.6, 9.72, 10.0]);
+        let stack = LayerStack::from_tops(tops);
+        let parts = p.stack_parts(&stack);
+        let n = parts.len();
+        let solid = |l: &LayerParts| l.solid_length * p.model.extrusion_width / l.infill_area;
+        for (i, l) in parts.iter().enumerate() {
+            let want = if i < 3 || i >= n - 3 { 1.0 } else { 0.0 };
+            assert!((solid(l) - want).abs() < 0.02, "layer {i}: {}", solid(l));
+        }
+        assert!(parts[n - 1].top_solid_infill > 0.0 && parts[n - 2].top_solid_infill == 0.0);
+        // Alone, the thin layers under the top take a share of a band of
+        // 0.2 mm layers: less than two solid layers between them.
+        let alone: f64 = stack
+            .layers()
+            .skip(n - 3)
+            .take(2)
+            .map(|(b, t)| solid(&p.layer_parts(b, t)))
+            .sum();
+        assert!(alone < 1.9, "{alone}");
+        // Uniform layers: the same as layer by layer, to a few per mille.
+        let u = crate::stack::uniform_stack(10.0, 0.2, &crate::stack::SliceParams::default());
+        let (a, b) = (p.additive_time(&u), p.stack_time(&u));
+        assert!((a - b).abs() < 0.005 * a, "{a} vs {b}");
     }
 
     #[test]

@@ -293,11 +293,14 @@ pub fn build_stack_for_mesh(
             let bound = recipe.keep_bound.then_some(metric);
             let profile =
                 crate::print_time::TimeProfile::new(mesh, model, recipe.params.first_layer);
-            crate::budget::time_budget_stack(
+            crate::budget::time_budget_stack_checked(
                 &errors,
                 &recipe.params,
                 seconds,
-                &|b, t| profile.layer_time(b, t),
+                crate::budget::StackTimes {
+                    layer_time: &|b, t| profile.layer_time(b, t),
+                    stack_time: &|s| profile.stack_time(s),
+                },
                 lattice,
                 bound,
                 &fixed,
@@ -396,7 +399,22 @@ mod tests {
             let k = t / 0.02;
             assert!((k - k.round()).abs() < 1e-6, "{t}");
         }
+        // The DP is exact over the additive time: at the paper stack's
+        // additive time it has no more error. (Checked by the time with the
+        // stack's own shells, its stacks may cost more than the paper's: the
+        // limit holds, the error need not be smaller.)
         let es = crate::report::ErrorSurface::new(&mesh);
-        assert!(es.mean_error(&timed).unwrap() <= es.mean_error(&paper).unwrap() + 1e-12);
+        let additive = crate::budget::time_budget_stack(
+            &es,
+            &base.params,
+            profile.additive_time(&paper),
+            &|b, t| profile.layer_time(b, t),
+            crate::budget::Lattice::from_z_step(base.z_step),
+            None,
+            &crate::budget::fixed_runs(&paper, &[(2.0, 3.0)]),
+        )
+        .unwrap();
+        assert!(profile.additive_time(&additive) <= profile.additive_time(&paper) + 1e-6);
+        assert!(es.mean_error(&additive).unwrap() <= es.mean_error(&paper).unwrap() + 1e-12);
     }
 }

@@ -503,8 +503,7 @@ fn model_parts_by_feature() {
         let p = varilayer::print_time::TimeProfile::new(&mesh, model, 0.2);
         let mut sum = varilayer::print_time::LayerParts::default();
         let mut rows = String::new();
-        for (b, t) in stack.layers() {
-            let l = p.layer_parts(b, t);
+        for ((b, t), l) in stack.layers().zip(p.stack_parts(&stack)) {
             rows += &format!(
                 "{t:.3} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.1} {:.1} {:.1} {:.2} {:.2} {} {} {:.2} {:.2}\n",
                 l.external_perimeter,

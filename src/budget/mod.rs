@@ -447,40 +447,197 @@ pub fn time_budget_stack(
         return Ok(LayerStack::from_tops(vec![g.pos(1)]));
     }
     let et = g.edge_times(layer_time);
-    let limit = seconds - first;
-    let mut p = g
-        .solve_timed(&et, 1.0, 0.0)
-        .ok_or_else(|| g.no_stack(lattice.step))?;
-    if p.time <= limit {
-        return Ok(g.stack(&p.path));
-    }
-    let mut q = g
-        .solve_timed(&et, 0.0, 1.0)
-        .ok_or_else(|| g.no_stack(lattice.step))?;
-    if q.time > limit * (1.0 + 1e-12) {
-        return Err(BudgetError::Time {
+    let mut hull = Hull::new(&g, &et, lattice.step)?;
+    match hull.within(seconds - first) {
+        Some(p) => Ok(g.stack(&p.path)),
+        None => Err(BudgetError::Time {
             wanted: seconds,
-            fastest: q.time + first,
-        });
+            fastest: hull.fastest().time + first,
+        }),
     }
-    for _ in 0..200 {
-        let lambda = (q.path.cost - p.path.cost) / (p.time - q.time);
-        if !(lambda.is_finite() && lambda > 0.0) {
+}
+
+/// The two times of [`time_budget_stack_checked`].
+#[derive(Clone, Copy)]
+pub struct StackTimes<'a> {
+    /// A layer's time from its bottom and top alone: what the DP optimises.
+    pub layer_time: &'a (dyn Fn(f64, f64) -> f64 + Sync),
+    /// A whole stack's time: what the limit is checked against.
+    pub stack_time: &'a dyn Fn(&LayerStack) -> f64,
+}
+
+/// [`time_budget_stack`] with the limit checked by `stack_time`, a stack's
+/// time that need not be additive over its layers (the print-time model's
+/// shells judged from the stack's own layers,
+/// [`crate::print_time::TimeProfile::stack_time`]). The DP stays exact over
+/// the additive `layer_time`; the limit it is given is searched (secant
+/// steps, then halving the bracket) for the slowest of its stacks whose
+/// `stack_time` is at most `seconds`, so the limit holds under
+/// `stack_time`, the model `report` prints.
+pub fn time_budget_stack_checked(
+    surface: &ErrorSurface,
+    params: &SliceParams,
+    seconds: f64,
+    times: StackTimes<'_>,
+    lattice: Lattice,
+    keep_bound: Option<Metric>,
+    fixed: &[FixedRun],
+) -> Result<LayerStack, BudgetError> {
+    let StackTimes {
+        layer_time,
+        stack_time,
+    } = times;
+    let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
+    if g.nodes.len() == 2 {
+        return Ok(LayerStack::from_tops(vec![g.pos(1)]));
+    }
+    let first = layer_time(0.0, g.pos(1));
+    let et = g.edge_times(layer_time);
+    let mut hull = Hull::new(&g, &et, lattice.step)?;
+    // The additive limits tried: the largest whose stack is within
+    // `seconds` (with that stack), the least whose stack is over.
+    let mut within: Option<(f64, LayerStack)> = None;
+    let mut over: Option<f64> = None;
+    // (additive limit, checked time) of each try, and each path's checked time.
+    let mut tries: Vec<(f64, f64)> = Vec::new();
+    let mut timed: Vec<(f64, f64)> = Vec::new();
+    let mut limit = seconds - first;
+    for _ in 0..MAX_CHECKS {
+        let Some(p) = hull.within(limit) else {
             break;
+        };
+        let stack = g.stack(&p.path);
+        let t = match timed.iter().find(|x| x.0 == p.time) {
+            Some(&(_, t)) => t,
+            None => {
+                let t = stack_time(&stack);
+                timed.push((p.time, t));
+                t
+            }
+        };
+        tries.push((limit, t));
+        let least_error = p.time >= hull.slowest().time;
+        if t <= seconds {
+            if within.as_ref().is_none_or(|w| limit > w.0) {
+                within = Some((limit, stack));
+            }
+            if least_error {
+                break;
+            }
+        } else if over.is_none_or(|o| limit < o) {
+            over = Some(limit);
         }
-        let r = g.solve_timed(&et, 1.0, lambda).expect("feasible above");
-        let line = p.path.cost + lambda * p.time;
-        let value = r.path.cost + lambda * r.time;
-        if value >= line - 1e-12 * line.abs().max(1.0) {
-            break;
+        // Secant steps on the checked time against the additive limit
+        // (slope 1 at first: the two models differ by about an offset),
+        // kept inside the bracket, else its middle.
+        let slope = match tries.as_slice() {
+            [.., (a1, t1), (a2, t2)] if (a2 - a1).abs() > 1e-9 => ((t2 - t1) / (a2 - a1)).max(0.1),
+            _ => 1.0,
+        };
+        let mut next = limit + (seconds - t) / slope;
+        if let (Some(a), Some(b)) = (within.as_ref().map(|w| w.0), over) {
+            if b - a < CHECK_TOLERANCE * seconds {
+                break;
+            }
+            if !(next > a && next < b) {
+                next = 0.5 * (a + b);
+            }
         }
-        if r.time <= limit {
-            q = r;
-        } else {
-            p = r;
+        limit = next;
+    }
+    match within {
+        Some((_, stack)) => Ok(stack),
+        None => {
+            let fastest = g.stack(&hull.fastest().path);
+            match stack_time(&fastest) {
+                t if t <= seconds => Ok(fastest),
+                t => Err(BudgetError::Time {
+                    wanted: seconds,
+                    fastest: t,
+                }),
+            }
         }
     }
-    Ok(g.stack(&q.path))
+}
+
+/// How close, as a share of the limit, the additive limits of a stack within
+/// the checked limit and one over it get before [`time_budget_stack_checked`] stops.
+const CHECK_TOLERANCE: f64 = 1e-4;
+
+/// The checks of [`time_budget_stack_checked`]: each a stack of the DP
+/// timed by the non-additive model.
+const MAX_CHECKS: usize = 12;
+
+/// The paths optimal for some multiplier λ on time found so far (points of
+/// the lower convex hull of (time, cost)), in order of time; each search
+/// for a limit starts from the two found nearest to it.
+struct Hull<'a> {
+    g: &'a Graph,
+    et: &'a EdgeTimes,
+    points: Vec<TimedPath>,
+}
+
+impl<'a> Hull<'a> {
+    fn new(g: &'a Graph, et: &'a EdgeTimes, step: f64) -> Result<Hull<'a>, BudgetError> {
+        let least_error = g
+            .solve_timed(et, 1.0, 0.0)
+            .ok_or_else(|| g.no_stack(step))?;
+        let fastest = g
+            .solve_timed(et, 0.0, 1.0)
+            .ok_or_else(|| g.no_stack(step))?;
+        let mut points = vec![fastest, least_error];
+        points.sort_by(|a, b| a.time.total_cmp(&b.time));
+        Ok(Hull { g, et, points })
+    }
+
+    fn fastest(&self) -> &TimedPath {
+        &self.points[0]
+    }
+
+    fn slowest(&self) -> &TimedPath {
+        self.points.last().expect("two points at least")
+    }
+
+    /// The slowest hull path within `limit` (the Eisner–Severance search
+    /// between the known points around it); `None` if even the fastest is over.
+    fn within(&mut self, limit: f64) -> Option<TimedPath> {
+        let last = self.points.last()?;
+        if last.time <= limit {
+            return Some(last.clone());
+        }
+        if self.points[0].time > limit * (1.0 + 1e-12) {
+            return None;
+        }
+        // The known points around the limit: q within it, p over it.
+        let at = self.points.partition_point(|p| p.time <= limit);
+        let (mut q, mut p) = (
+            self.points[at.max(1) - 1].clone(),
+            self.points[at.min(self.points.len() - 1)].clone(),
+        );
+        for _ in 0..200 {
+            let lambda = (q.path.cost - p.path.cost) / (p.time - q.time);
+            if !(lambda.is_finite() && lambda > 0.0) {
+                break;
+            }
+            let r = self
+                .g
+                .solve_timed(self.et, 1.0, lambda)
+                .expect("feasible above");
+            let line = p.path.cost + lambda * p.time;
+            let value = r.path.cost + lambda * r.time;
+            if value >= line - 1e-12 * line.abs().max(1.0) {
+                break;
+            }
+            let i = self.points.partition_point(|x| x.time < r.time);
+            self.points.insert(i, r.clone());
+            if r.time <= limit {
+                q = r;
+            } else {
+                p = r;
+            }
+        }
+        Some(q)
+    }
 }
 
 /// The layer count of `--budget R`: `R` times the layer count of the uniform

@@ -41,6 +41,7 @@ pub struct ShellAreas {
 }
 
 /// The grid the sections are drawn on.
+#[derive(Clone)]
 pub struct Grid {
     origin: DVec2,
     px: f64,
@@ -359,141 +360,277 @@ pub struct ShellSettings {
     pub reference: usize,
 }
 
+/// Every sample's section and infill region drawn on the grid, kept so that
+/// a given stack's shells can be judged from its own layers
+/// ([`Rasters::stack_areas`]) as well as tabulated ([`Rasters::table`]).
+pub struct Rasters {
+    grid: Grid,
+    settings: ShellSettings,
+    /// The section at each sample.
+    sections: Vec<Raster>,
+    /// Its infill region (the section eroded by the perimeters' band).
+    fills: Vec<Raster>,
+}
+
+impl std::fmt::Debug for Rasters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Rasters")
+            .field("samples", &self.sections.len())
+            .field("cells", &(self.grid.nx * self.grid.ny))
+            .finish()
+    }
+}
+
+/// A layer's infill areas judged from the stack's own layers, mm².
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StackAreas {
+    /// The infill region.
+    pub fill: f64,
+    /// Not covered by the next layer up: top solid infill.
+    pub top: f64,
+    /// Not covered by the next layer down: bridge infill (none on the bed).
+    pub bottom: f64,
+    /// Solid in all: shells both ways and small islands.
+    pub solid: f64,
+}
+
 /// The table: one [`ShellAreas`] per sample `k·STEP` (sections given at those heights).
+#[cfg(test)]
 pub fn shell_table(grid: &Grid, sections: &[Vec<Contour>], s: &ShellSettings) -> Vec<ShellAreas> {
-    let n = sections.len();
-    let cell = grid.px * grid.px;
-    // Each section's raster and its erosion are independent: on every core.
-    let (solid_raster, fills): (Vec<Raster>, Vec<Raster>) = crate::cores::in_order(n, |k| {
-        let r = grid.fill(&sections[k]);
-        let e = grid.erode(&r, s.band);
-        (r, e)
-    })
-    .into_iter()
-    .unzip();
-    let small_cells = (s.small_area / cell).ceil() as usize;
-    let (words, rw) = (grid.row_words * grid.ny, grid.row_words);
-    let reach = |layers: f64, min: f64, j: usize| -> usize {
-        ((layers * j as f64).round() as usize).max((min / STEP).round() as usize)
-    };
-    let deepest = (1..=MAX_STEPS)
-        .map(|j| {
-            reach(s.top_layers, s.top_min, j)
-                .max(reach(s.bottom_layers, s.bottom_min, j))
-                .max(j)
+    Rasters::new(grid.clone(), sections, *s).table()
+}
+
+impl Rasters {
+    /// The sections (one per sample `k·STEP`) drawn on `grid`.
+    pub fn new(grid: Grid, sections: &[Vec<Contour>], settings: ShellSettings) -> Rasters {
+        // Each section's raster and its erosion are independent: on every core.
+        let (sections, fills): (Vec<Raster>, Vec<Raster>) =
+            crate::cores::in_order(sections.len(), |k| {
+                let r = grid.fill(&sections[k]);
+                let e = grid.erode(&r, settings.band);
+                (r, e)
+            })
+            .into_iter()
+            .unzip();
+        Rasters {
+            grid,
+            settings,
+            sections,
+            fills,
+        }
+    }
+
+    /// The shells of a stack's layers judged from its own layers, counted
+    /// in layers as a slicer counts them: layer `i` (section at sample
+    /// `samples[i]`, spanning `bounds[i]`) is solid where one of the next
+    /// `top_layers` layers above, or of the `bottom_layers` below, does not
+    /// cover it (more while they are thinner than the least thickness;
+    /// nothing past the stack's ends covers, so the first layers over the
+    /// bed and the last ones are solid), grown by the margin; its top is what
+    /// the next layer does not cover, its bridge what the layer below does
+    /// not (none on the bed).
+    pub fn stack_areas(&self, samples: &[usize], bounds: &[(f64, f64)]) -> Vec<StackAreas> {
+        let n = samples.len().min(bounds.len());
+        let s = &self.settings;
+        let grid = &self.grid;
+        let cell = grid.px * grid.px;
+        let small_cells = (s.small_area / cell).ceil() as usize;
+        let rw = grid.row_words;
+        let last = self.sections.len().saturating_sub(1);
+        crate::cores::in_order(n, |i| {
+            let mut a = StackAreas::default();
+            let all = &self.fills[samples[i].min(last)].words;
+            let (Some(first), Some(end)) = (
+                all.iter().position(|&w| w != 0),
+                all.iter().rposition(|&w| w != 0),
+            ) else {
+                return a;
+            };
+            let span = (first / rw) * rw..(end / rw + 1) * rw;
+            let m = span.len();
+            let fill = &all[span.clone()];
+            let small = grid.small_parts(fill, small_cells);
+            let section = |l: usize| &self.sections[samples[l].min(last)].words[span.clone()];
+            // Cells covered by every layer `i + dir·j` for j = 1, 2, … while
+            // j is within `layers` or the layers so far are thinner than `min`.
+            let covered = |dir: isize, layers: f64, min: f64| -> Vec<u64> {
+                let mut acc = vec![u64::MAX; m];
+                let mut j = 1usize;
+                loop {
+                    let thick = match dir {
+                        1 => bounds[(i + j - 1).min(n - 1)].1 - bounds[i].1,
+                        _ => bounds[i].0 - bounds[i.saturating_sub(j - 1)].0,
+                    };
+                    if j as f64 > layers + 1e-9 && thick >= min - 1e-9 {
+                        return acc;
+                    }
+                    let l = i as isize + dir * j as isize;
+                    if l < 0 || l >= n as isize {
+                        return vec![0; m];
+                    }
+                    let r = section(l as usize);
+                    acc.iter_mut().zip(r).for_each(|(w, r)| *w &= r);
+                    j += 1;
+                }
+            };
+            let up = covered(1, s.top_layers, s.top_min);
+            let down = covered(-1, s.bottom_layers, s.bottom_min);
+            let shell: Vec<u64> = (0..m)
+                .map(|w| fill[w] & !(up[w] & down[w]) & !small[w])
+                .collect();
+            let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
+            a.fill = count(fill.iter().copied()) * cell;
+            a.solid = (grown(grid, fill, &opened(grid, &shell), s.margin) + small_area).min(a.fill);
+            let exposed = |l: Option<usize>| -> Vec<u64> {
+                match l {
+                    Some(l) => {
+                        let r = section(l);
+                        (0..m).map(|w| fill[w] & !r[w]).collect()
+                    }
+                    None => fill.to_vec(),
+                }
+            };
+            let top = exposed((i + 1 < n).then_some(i + 1));
+            a.top = grown(grid, fill, &opened(grid, &top), s.margin);
+            if i > 0 {
+                let bottom = exposed(Some(i - 1));
+                a.bottom = grown(grid, fill, &opened(grid, &bottom), s.margin);
+            }
+            a
         })
-        .max()
-        .unwrap_or(1);
-    // Each section's areas depend only on the rasters: on every core, each
-    // run with its own running intersections `up` and `down`.
-    let scratch = || {
-        (
-            vec![vec![0u64; words]; deepest + 1],
-            vec![vec![0u64; words]; deepest + 1],
-        )
-    };
-    crate::cores::in_order_with(n, scratch, |(up, down), k| {
-        let mut a = ShellAreas::default();
-        // Everything below lies inside the infill region: only its rows count
-        // (rows past them are empty to `opened`, `grown` and `small_parts`).
-        let all = &fills[k].words;
-        let rows = |r: &[u64]| {
-            let first = r.iter().position(|&w| w != 0).map(|i| i / rw);
-            let last = r.iter().rposition(|&w| w != 0).map(|i| i / rw);
-            first.zip(last)
+    }
+
+    /// One [`ShellAreas`] per sample: the shells of each layer height from
+    /// the sections alone (a layer's figures a function of its bottom and top).
+    pub fn table(&self) -> Vec<ShellAreas> {
+        let (grid, s) = (&self.grid, &self.settings);
+        let (solid_raster, fills) = (&self.sections, &self.fills);
+        let n = solid_raster.len();
+        let cell = grid.px * grid.px;
+        let small_cells = (s.small_area / cell).ceil() as usize;
+        let (words, rw) = (grid.row_words * grid.ny, grid.row_words);
+        let reach = |layers: f64, min: f64, j: usize| -> usize {
+            ((layers * j as f64).round() as usize).max((min / STEP).round() as usize)
         };
-        let Some((r0, r1)) = rows(all) else {
-            return a;
+        let deepest = (1..=MAX_STEPS)
+            .map(|j| {
+                reach(s.top_layers, s.top_min, j)
+                    .max(reach(s.bottom_layers, s.bottom_min, j))
+                    .max(j)
+            })
+            .max()
+            .unwrap_or(1);
+        // Each section's areas depend only on the rasters: on every core, each
+        // run with its own running intersections `up` and `down`.
+        let scratch = || {
+            (
+                vec![vec![0u64; words]; deepest + 1],
+                vec![vec![0u64; words]; deepest + 1],
+            )
         };
-        let span = r0 * rw..(r1 + 1) * rw;
-        let m = span.len();
-        let fill = &all[span.clone()];
-        let small = grid.small_parts(fill, small_cells);
-        // up[j] = cells covered by every section in k+1..=k+j (none past the top).
-        for (dir, acc) in [(1isize, &mut *up), (-1isize, &mut *down)] {
-            acc[0][..m].iter_mut().for_each(|w| *w = u64::MAX);
-            for j in 1..=deepest {
-                let i = k as isize + dir * j as isize;
-                let (prev, next) = acc.split_at_mut(j);
-                let (prev, next) = (&prev[j - 1][..m], &mut next[0][..m]);
-                if i < 0 || i >= n as isize {
-                    next.iter_mut().for_each(|w| *w = 0);
-                } else {
-                    let r = &solid_raster[i as usize].words[span.clone()];
-                    for w in 0..m {
-                        next[w] = prev[w] & r[w];
+        crate::cores::in_order_with(n, scratch, |(up, down), k| {
+            let mut a = ShellAreas::default();
+            // Everything below lies inside the infill region: only its rows count
+            // (rows past them are empty to `opened`, `grown` and `small_parts`).
+            let all = &fills[k].words;
+            let rows = |r: &[u64]| {
+                let first = r.iter().position(|&w| w != 0).map(|i| i / rw);
+                let last = r.iter().rposition(|&w| w != 0).map(|i| i / rw);
+                first.zip(last)
+            };
+            let Some((r0, r1)) = rows(all) else {
+                return a;
+            };
+            let span = r0 * rw..(r1 + 1) * rw;
+            let m = span.len();
+            let fill = &all[span.clone()];
+            let small = grid.small_parts(fill, small_cells);
+            // up[j] = cells covered by every section in k+1..=k+j (none past the top).
+            for (dir, acc) in [(1isize, &mut *up), (-1isize, &mut *down)] {
+                acc[0][..m].iter_mut().for_each(|w| *w = u64::MAX);
+                for j in 1..=deepest {
+                    let i = k as isize + dir * j as isize;
+                    let (prev, next) = acc.split_at_mut(j);
+                    let (prev, next) = (&prev[j - 1][..m], &mut next[0][..m]);
+                    if i < 0 || i >= n as isize {
+                        next.iter_mut().for_each(|w| *w = 0);
+                    } else {
+                        let r = &solid_raster[i as usize].words[span.clone()];
+                        for w in 0..m {
+                            next[w] = prev[w] & r[w];
+                        }
                     }
                 }
             }
-        }
-        a.fill = count(fill.iter().copied()) * cell;
-        let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
-        // Layers thinner than the reference height: a slicer counts shells in
-        // layers, so such a layer under thicker ones is solid farther from the
-        // surface than `layers` of its own heights. It gets the share
-        // `h / reference` of the cells within `layers` reference heights of
-        // a surface: the thin layers over a cell column then share `layers`
-        // solid layers whatever their heights (their shares add up to the
-        // band's depth), and a layer's time stays a function of its bottom
-        // and top. Where the part is thinner than the band both ways (a deck,
-        // a roof) the own-height window decides, as for thicker layers. The
-        // bed is no surface here: the layers over it are counted in layers
-        // where the layer's time is made.
-        let (tt, tb) = (
-            reach(s.top_layers, s.top_min, s.reference),
-            reach(s.bottom_layers, s.bottom_min, s.reference),
-        );
-        let exposed_up: Vec<u64> = (0..m)
-            .map(|w| if tt > 0 { fill[w] & !up[tt][w] } else { 0 })
-            .collect();
-        let below = tb.min(k);
-        let exposed_down: Vec<u64> = (0..m)
-            .map(|w| {
-                if below > 0 {
-                    fill[w] & !down[below][w]
-                } else {
-                    0
-                }
-            })
-            .collect();
-        let slab: Vec<u64> = (0..m).map(|w| exposed_up[w] & exposed_down[w]).collect();
-        let band = |e: &[u64]| -> f64 {
-            let only: Vec<u64> = (0..m).map(|w| e[w] & !slab[w] & !small[w]).collect();
-            count(opened(grid, &only).into_iter()) * cell
-        };
-        let (band_top, band_bottom) = (band(&exposed_up), band(&exposed_down));
-        for j in 1..=MAX_STEPS {
-            let (jt, jb) = (
-                reach(s.top_layers, s.top_min, j),
-                reach(s.bottom_layers, s.bottom_min, j),
+            a.fill = count(fill.iter().copied()) * cell;
+            let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
+            // Layers thinner than the reference height: a slicer counts shells in
+            // layers, so such a layer under thicker ones is solid farther from the
+            // surface than `layers` of its own heights. It gets the share
+            // `h / reference` of the cells within `layers` reference heights of
+            // a surface: the thin layers over a cell column then share `layers`
+            // solid layers whatever their heights (their shares add up to the
+            // band's depth), and a layer's time stays a function of its bottom
+            // and top. Where the part is thinner than the band both ways (a deck,
+            // a roof) the own-height window decides, as for thicker layers. The
+            // bed is no surface here: the layers over it are counted in layers
+            // where the layer's time is made.
+            let (tt, tb) = (
+                reach(s.top_layers, s.top_min, s.reference),
+                reach(s.bottom_layers, s.bottom_min, s.reference),
             );
-            let top: Vec<u64> = (0..m).map(|w| fill[w] & !up[j][w]).collect();
-            let bottom: Vec<u64> = (0..m).map(|w| fill[w] & !down[j][w]).collect();
-            a.top[j - 1] = grown(grid, fill, &opened(grid, &top), s.margin);
-            a.bottom[j - 1] = grown(grid, fill, &opened(grid, &bottom), s.margin);
-            let shell: Vec<u64> = (0..m)
+            let exposed_up: Vec<u64> = (0..m)
+                .map(|w| if tt > 0 { fill[w] & !up[tt][w] } else { 0 })
+                .collect();
+            let below = tb.min(k);
+            let exposed_down: Vec<u64> = (0..m)
                 .map(|w| {
-                    let t = if jt > 0 { !up[jt][w] } else { 0 };
-                    let b = if jb > 0 { !down[jb][w] } else { 0 };
-                    fill[w] & (t | b) & !small[w]
+                    if below > 0 {
+                        fill[w] & !down[below][w]
+                    } else {
+                        0
+                    }
                 })
                 .collect();
-            let own = opened(grid, &shell);
-            let own_area = grown(grid, fill, &own, s.margin);
-            a.solid[j - 1] = if j >= s.reference {
-                own_area + small_area
-            } else {
-                // The own window's cells in a slab and its growth into the
-                // rest, and the layer's share of the bands.
-                let in_slab = count((0..m).map(|w| own[w] & slab[w])) * cell;
-                let growth = own_area - count(own.iter().copied()) * cell;
-                let share = |r: usize, t: usize| if t > 0 { r as f64 / t as f64 } else { 0.0 };
-                let banded = share(jt, tt) * band_top + share(jb, tb) * band_bottom;
-                (in_slab + growth + banded + small_area).min(a.fill)
+            let slab: Vec<u64> = (0..m).map(|w| exposed_up[w] & exposed_down[w]).collect();
+            let band = |e: &[u64]| -> f64 {
+                let only: Vec<u64> = (0..m).map(|w| e[w] & !slab[w] & !small[w]).collect();
+                count(opened(grid, &only).into_iter()) * cell
             };
-        }
-        a
-    })
+            let (band_top, band_bottom) = (band(&exposed_up), band(&exposed_down));
+            for j in 1..=MAX_STEPS {
+                let (jt, jb) = (
+                    reach(s.top_layers, s.top_min, j),
+                    reach(s.bottom_layers, s.bottom_min, j),
+                );
+                let top: Vec<u64> = (0..m).map(|w| fill[w] & !up[j][w]).collect();
+                let bottom: Vec<u64> = (0..m).map(|w| fill[w] & !down[j][w]).collect();
+                a.top[j - 1] = grown(grid, fill, &opened(grid, &top), s.margin);
+                a.bottom[j - 1] = grown(grid, fill, &opened(grid, &bottom), s.margin);
+                let shell: Vec<u64> = (0..m)
+                    .map(|w| {
+                        let t = if jt > 0 { !up[jt][w] } else { 0 };
+                        let b = if jb > 0 { !down[jb][w] } else { 0 };
+                        fill[w] & (t | b) & !small[w]
+                    })
+                    .collect();
+                let own = opened(grid, &shell);
+                let own_area = grown(grid, fill, &own, s.margin);
+                a.solid[j - 1] = if j >= s.reference {
+                    own_area + small_area
+                } else {
+                    // The own window's cells in a slab and its growth into the
+                    // rest, and the layer's share of the bands.
+                    let in_slab = count((0..m).map(|w| own[w] & slab[w])) * cell;
+                    let growth = own_area - count(own.iter().copied()) * cell;
+                    let share = |r: usize, t: usize| if t > 0 { r as f64 / t as f64 } else { 0.0 };
+                    let banded = share(jt, tt) * band_top + share(jb, tb) * band_bottom;
+                    (in_slab + growth + banded + small_area).min(a.fill)
+                };
+            }
+            a
+        })
+    }
 }
 
 #[cfg(test)]
