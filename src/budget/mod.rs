@@ -521,7 +521,8 @@ pub fn time_budget_stack_checked(
             if within.as_ref().is_none_or(|w| limit > w.0) {
                 within = Some((limit, stack));
             }
-            if least_error {
+            // The least-error stack, or one close enough under the limit.
+            if least_error || t >= seconds * (1.0 - CHECK_TOLERANCE) {
                 break;
             }
         } else if over.is_none_or(|o| limit < o) {
@@ -534,7 +535,9 @@ pub fn time_budget_stack_checked(
             [.., (a1, t1), (a2, t2)] if (a2 - a1).abs() > 1e-9 => ((t2 - t1) / (a2 - a1)).max(0.1),
             _ => 1.0,
         };
-        let mut next = limit + (seconds - t) / slope;
+        // Aimed inside the tolerance under the limit, where the search stops.
+        let aim = seconds * (1.0 - 0.5 * CHECK_TOLERANCE);
+        let mut next = limit + (aim - t) / slope;
         if let (Some(a), Some(b)) = (within.as_ref().map(|w| w.0), over) {
             if b - a < CHECK_TOLERANCE * seconds {
                 break;
@@ -560,9 +563,12 @@ pub fn time_budget_stack_checked(
     }
 }
 
-/// How close, as a share of the limit, the additive limits of a stack within
-/// the checked limit and one over it get before [`time_budget_stack_checked`] stops.
-const CHECK_TOLERANCE: f64 = 1e-4;
+/// How close, as a share of the limit, [`time_budget_stack_checked`] gets:
+/// it stops at a stack within the limit by less than this, or when the
+/// additive limits of a stack within it and one over it are this close (a
+/// tenth of the model's own error against a slicer, well over its
+/// second-to-second spread).
+const CHECK_TOLERANCE: f64 = 1e-3;
 
 /// The checks of [`time_budget_stack_checked`]: each a stack of the DP
 /// timed by the non-additive model.

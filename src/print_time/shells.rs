@@ -370,6 +370,9 @@ pub struct Rasters {
     sections: Vec<Raster>,
     /// Its infill region (the section eroded by the perimeters' band).
     fills: Vec<Raster>,
+    /// Each infill region's rows (word range) and its small islands there,
+    /// made when a stack first needs them.
+    smalls: Vec<std::sync::OnceLock<Option<(std::ops::Range<usize>, Vec<u64>)>>>,
 }
 
 impl std::fmt::Debug for Rasters {
@@ -412,11 +415,13 @@ impl Rasters {
             })
             .into_iter()
             .unzip();
+        let smalls = (0..sections.len()).map(|_| Default::default()).collect();
         Rasters {
             grid,
             settings,
             sections,
             fills,
+            smalls,
         }
     }
 
@@ -439,17 +444,19 @@ impl Rasters {
         let last = self.sections.len().saturating_sub(1);
         crate::cores::in_order(n, |i| {
             let mut a = StackAreas::default();
-            let all = &self.fills[samples[i].min(last)].words;
-            let (Some(first), Some(end)) = (
-                all.iter().position(|&w| w != 0),
-                all.iter().rposition(|&w| w != 0),
-            ) else {
+            let k = samples[i].min(last);
+            let all = &self.fills[k].words;
+            let Some((span, small)) = self.smalls[k].get_or_init(|| {
+                let first = all.iter().position(|&w| w != 0)?;
+                let end = all.iter().rposition(|&w| w != 0)?;
+                let span = (first / rw) * rw..(end / rw + 1) * rw;
+                let small = grid.small_parts(&all[span.clone()], small_cells);
+                Some((span, small))
+            }) else {
                 return a;
             };
-            let span = (first / rw) * rw..(end / rw + 1) * rw;
             let m = span.len();
             let fill = &all[span.clone()];
-            let small = grid.small_parts(fill, small_cells);
             let section = |l: usize| &self.sections[samples[l].min(last)].words[span.clone()];
             // Cells covered by every layer `i + dir·j` for j = 1, 2, … while
             // j is within `layers` or the layers so far are thinner than `min`.
