@@ -478,7 +478,8 @@ fn write_benchy_stl() {
 /// Development aid, not a check: the model's time by feature for each model
 /// in `$VARILAYER_PARTS` (paths separated by `:`; a project's stored recipe,
 /// a mesh at uniform 0.2 mm), with the shared settings, to set beside a
-/// G-code's feature sums. Writes each layer's figures to `PATH.parts`.
+/// G-code's feature sums. Writes each layer's figures to `PATH.parts`, and
+/// its time with the stack's own shells and alone to `PATH.alone`.
 #[test]
 #[ignore]
 fn model_parts_by_feature() {
@@ -539,6 +540,14 @@ fn model_parts_by_feature() {
             sum.sparse_length += l.sparse_length;
         }
         std::fs::write(format!("{path}.parts"), rows).unwrap();
+        // Each layer's time with its shells from its own stack and alone
+        // (what the time-budget DP optimises), side by side.
+        let alone: String = stack
+            .layers()
+            .zip(p.layer_times(&stack))
+            .map(|((b, t), own)| format!("{b:.3} {t:.3} {own:.2} {:.2}\n", p.layer_time(b, t)))
+            .collect();
+        std::fs::write(format!("{path}.alone"), alone).unwrap();
         eprintln!(
             "{path}: {} layers, total {:.1} min\n  {sum:.0?}",
             stack.len(),
