@@ -40,13 +40,20 @@
 //! - a layer faster than the minimum layer time is slowed to it (not below
 //!   the minimum print speed).
 //!
-//! The time of a layer depends only on its bottom and top, so the time of a
-//! stack is additive over its layers: [`crate::budget`]'s time-budget mode
-//! relies on that. What that costs: the shells are judged from the sections
-//! of the mesh over the shell thickness, not from the stack's own
-//! neighbouring layers (the same for a smooth stack), and the corner times
-//! are taken at [`LOOP_STEP`] spacing at a 0.2 mm reference height. Lengths
-//! and areas come from a table sampled every [`PROFILE_STEP`] mm and
+//! A stack's time ([`TimeProfile::stack_time`], what `report` prints) judges
+//! each layer's shells from the stack's own layers, counted in layers as
+//! PrusaSlicer counts them ([`TimeProfile::stack_parts`]): solid where one
+//! of the next `top_solid_layers` layers above, or `bottom_solid_layers`
+//! below, does not cover it, whatever their heights, so thin layers under a
+//! thick top are solid as in the slicer's G-code. A layer's time alone
+//! ([`TimeProfile::layer_time`]) judges them from the mesh's sections over
+//! the shell thickness instead (the rule of the list above): it depends
+//! only on the layer's bottom and top, so its sum
+//! ([`TimeProfile::additive_time`]) is what [`crate::budget`]'s time-budget
+//! DP optimises exactly; the DP's stacks are then checked against the limit
+//! by the stack's own time. The two agree on a smooth stack. The corner
+//! times are taken at [`LOOP_STEP`] spacing at a 0.2 mm reference height.
+//! Lengths and areas come from a table sampled every [`PROFILE_STEP`] mm and
 //! interpolated linearly; the shells every 0.05 mm.
 //!
 //! ```

@@ -493,18 +493,77 @@ pub fn time_budget_stack_checked(
     }
     let first = layer_time(0.0, g.pos(1));
     let et = g.edge_times(layer_time);
-    let mut hull = Hull::new(&g, &et, lattice.step)?;
-    // The additive limits tried: the largest whose stack is within
-    // `seconds` (with that stack), the least whose stack is over.
-    let mut within: Option<(f64, LayerStack)> = None;
+    let timed = checked_within(&g, &et, seconds - first, seconds, stack_time, lattice.step)?;
+    // The layer budget's stacks (every layer costs 1) checked the same way,
+    // from the count of the time budget's stack: the DP's layer time cannot
+    // see what the stack's own shells cost, and where it errs the least
+    // error for a count may be the better stack within the limit.
+    let ones = EdgeTimes {
+        offsets: et.offsets.clone(),
+        times: vec![1.0; et.times.len()],
+    };
+    let count = match &timed.0 {
+        Some((s, _)) => s.len(),
+        None => timed.1.len(),
+    };
+    let counted = checked_within(
+        &g,
+        &ones,
+        count.saturating_sub(1) as f64,
+        seconds,
+        stack_time,
+        lattice.step,
+    )?;
+    let best = [timed.0, counted.0]
+        .into_iter()
+        .flatten()
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    match best {
+        Some((stack, _)) => Ok(stack),
+        None => {
+            let fastest = timed.1;
+            match stack_time(&fastest) {
+                t if t <= seconds => Ok(fastest),
+                t => Err(BudgetError::Time {
+                    wanted: seconds,
+                    fastest: t,
+                }),
+            }
+        }
+    }
+}
+
+/// The slowest path of the DP over the edge times `et` found within the
+/// limit under `stack_time` (with its error cost), starting from the
+/// limit `start` on the edge times, and the path fastest in `et`. The limit
+/// on `et` is searched by secant steps on the checked time (proportional at
+/// first), kept inside the bracket of the limits tried, else halving it.
+fn checked_within(
+    g: &Graph,
+    et: &EdgeTimes,
+    start: f64,
+    seconds: f64,
+    stack_time: &dyn Fn(&LayerStack) -> f64,
+    step: f64,
+) -> Result<(Option<(LayerStack, f64)>, LayerStack), BudgetError> {
+    let mut hull = Hull::new(g, et, step)?;
+    // The limits tried: the largest whose stack is within `seconds` (with
+    // that stack and its cost), the least whose stack is over.
+    let mut within: Option<(f64, LayerStack, f64)> = None;
     let mut over: Option<f64> = None;
-    // (additive limit, checked time) of each try, and each path's checked time.
+    // (limit, checked time) of each try, and each path's checked time.
     let mut tries: Vec<(f64, f64)> = Vec::new();
     let mut timed: Vec<(f64, f64)> = Vec::new();
-    let mut limit = seconds - first;
+    let mut limit = start;
     for _ in 0..MAX_CHECKS {
         let Some(p) = hull.within(limit) else {
-            break;
+            // Below the fastest path: try that one, once.
+            let fastest = hull.fastest().time;
+            if tries.iter().any(|&(l, _)| l == fastest) {
+                break;
+            }
+            limit = fastest;
+            continue;
         };
         let stack = g.stack(&p.path);
         let t = match timed.iter().find(|x| x.0 == p.time) {
@@ -519,7 +578,7 @@ pub fn time_budget_stack_checked(
         let least_error = p.time >= hull.slowest().time;
         if t <= seconds {
             if within.as_ref().is_none_or(|w| limit > w.0) {
-                within = Some((limit, stack));
+                within = Some((limit, stack, p.path.cost));
             }
             // The least-error stack, or one close enough under the limit.
             if least_error || t >= seconds * (1.0 - CHECK_TOLERANCE) {
@@ -528,18 +587,17 @@ pub fn time_budget_stack_checked(
         } else if over.is_none_or(|o| limit < o) {
             over = Some(limit);
         }
-        // Secant steps on the checked time against the additive limit
-        // (slope 1 at first: the two models differ by about an offset),
-        // kept inside the bracket, else its middle.
         let slope = match tries.as_slice() {
-            [.., (a1, t1), (a2, t2)] if (a2 - a1).abs() > 1e-9 => ((t2 - t1) / (a2 - a1)).max(0.1),
-            _ => 1.0,
+            [.., (a1, t1), (a2, t2)] if (a2 - a1).abs() > 1e-9 && t2 != t1 => {
+                ((t2 - t1) / (a2 - a1)).max(1e-3 * t2 / a2.abs().max(1e-9))
+            }
+            _ => t / limit.abs().max(1e-9),
         };
         // Aimed inside the tolerance under the limit, where the search stops.
         let aim = seconds * (1.0 - 0.5 * CHECK_TOLERANCE);
         let mut next = limit + (aim - t) / slope;
         if let (Some(a), Some(b)) = (within.as_ref().map(|w| w.0), over) {
-            if b - a < CHECK_TOLERANCE * seconds {
+            if b - a < CHECK_TOLERANCE * a.abs().max(1e-9) {
                 break;
             }
             if !(next > a && next < b) {
@@ -548,19 +606,8 @@ pub fn time_budget_stack_checked(
         }
         limit = next;
     }
-    match within {
-        Some((_, stack)) => Ok(stack),
-        None => {
-            let fastest = g.stack(&hull.fastest().path);
-            match stack_time(&fastest) {
-                t if t <= seconds => Ok(fastest),
-                t => Err(BudgetError::Time {
-                    wanted: seconds,
-                    fastest: t,
-                }),
-            }
-        }
-    }
+    let fastest = g.stack(&hull.fastest().path);
+    Ok((within.map(|(_, s, c)| (s, c)), fastest))
 }
 
 /// How close, as a share of the limit, [`time_budget_stack_checked`] gets:
@@ -1006,6 +1053,68 @@ mod tests {
             }
             let none = time_budget_stack(&es, &PARAMS, fastest * 0.99, &toy_time, LAT, None, &[]);
             assert!(matches!(none, Err(BudgetError::Time { .. })));
+        }
+    }
+
+    #[test]
+    fn a_checked_time_budget_keeps_the_checked_limit() {
+        // A stack's time that is not additive: each layer thinner than half
+        // the one above it costs 2 s more (as thin layers under a thick top
+        // are solid in a slicer's G-code).
+        let checked = |s: &LayerStack| -> f64 {
+            let layers: Vec<(f64, f64)> = s.layers().collect();
+            let extra = layers
+                .windows(2)
+                .filter(|w| w[0].1 - w[0].0 < 0.5 * (w[1].1 - w[1].0))
+                .count();
+            layers.iter().map(|&(b, t)| toy_time(b, t)).sum::<f64>() + 2.0 * extra as f64
+        };
+        let additive = |s: &LayerStack| s.layers().map(|(b, t)| toy_time(b, t)).sum::<f64>();
+        for mesh in meshes() {
+            let es = ErrorSurface::new(&mesh);
+            let Err(BudgetError::Time { fastest, .. }) =
+                time_budget_stack(&es, &PARAMS, 0.0, &toy_time, LAT, None, &[])
+            else {
+                panic!("no stack prints in no time");
+            };
+            let mut kept = 0;
+            for limit in [1.1, 1.5, 3.0].map(|f| f * fastest) {
+                let times = StackTimes {
+                    layer_time: &toy_time,
+                    stack_time: &checked,
+                };
+                let Ok(s) = time_budget_stack_checked(&es, &PARAMS, limit, times, LAT, None, &[])
+                else {
+                    continue;
+                };
+                assert!(checked(&s) <= limit + 1e-9, "{} > {limit}", checked(&s));
+                kept += 1;
+                // Checked by the additive time itself, it is the plain time budget.
+                let same = StackTimes {
+                    layer_time: &toy_time,
+                    stack_time: &additive,
+                };
+                let a =
+                    time_budget_stack_checked(&es, &PARAMS, limit, same, LAT, None, &[]).unwrap();
+                let b = time_budget_stack(&es, &PARAMS, limit, &toy_time, LAT, None, &[]).unwrap();
+                // Within the search's tolerance of the limit, and with no
+                // more error than the plain time budget's (or no more than
+                // the hull's step to it).
+                let (ea, eb) = (es.mean_error(&a).unwrap(), es.mean_error(&b).unwrap());
+                assert!(additive(&a) <= limit + 1e-9);
+                assert!(
+                    ea <= eb + 1e-12 || additive(&a) >= limit * (1.0 - CHECK_TOLERANCE),
+                    "{ea} > {eb}"
+                );
+            }
+            assert!(kept >= 2, "{kept} limits kept");
+            // Below the fastest stack's checked time: an error, not a stack.
+            let times = StackTimes {
+                layer_time: &toy_time,
+                stack_time: &checked,
+            };
+            let none = time_budget_stack_checked(&es, &PARAMS, 0.5, times, LAT, None, &[]);
+            assert!(matches!(none, Err(BudgetError::Time { .. })), "{none:?}");
         }
     }
 

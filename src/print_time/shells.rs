@@ -372,8 +372,12 @@ pub struct Rasters {
     fills: Vec<Raster>,
     /// Each infill region's rows (word range) and its small islands there,
     /// made when a stack first needs them.
-    smalls: Vec<std::sync::OnceLock<Option<(std::ops::Range<usize>, Vec<u64>)>>>,
+    smalls: Vec<std::sync::OnceLock<SmallIslands>>,
 }
+
+/// A sample's infill rows (a word range of the raster) and its small
+/// islands there; none where the sample has no infill.
+type SmallIslands = Option<(std::ops::Range<usize>, Vec<u64>)>;
 
 impl std::fmt::Debug for Rasters {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
