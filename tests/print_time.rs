@@ -396,12 +396,12 @@ fn time_budget_at_equal_real_time() {
         );
     }
     // What was measured (docs/print-time.md), with a margin: at equal real
-    // time the time budget is at most 2.6 % worse than the layer budget
-    // (testModel) and 4.2 % better on Benchy.
+    // time the time budget is at most 0.1 % worse than the layer budget
+    // (the cone) and 4.4 % better on Benchy.
     for (q, t, l) in &rows {
-        assert!(t <= &(l * 1.06), "{}: {t} against {l}", q.mesh);
+        assert!(t <= &(l * 1.02), "{}: {t} against {l}", q.mesh);
         if q.mesh == "benchy" {
-            assert!(t < l, "benchy: {t} against {l}");
+            assert!(t < &(l * 0.98), "benchy: {t} against {l}");
         }
     }
 }

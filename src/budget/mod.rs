@@ -493,7 +493,15 @@ pub fn time_budget_stack_checked(
     }
     let first = layer_time(0.0, g.pos(1));
     let et = g.edge_times(layer_time);
-    let timed = checked_within(&g, &et, seconds - first, seconds, stack_time, lattice.step)?;
+    let timed = checked_within(
+        &g,
+        &et,
+        seconds - first,
+        seconds,
+        stack_time,
+        lattice.step,
+        CHECK_TOLERANCE * seconds,
+    )?;
     // The layer budget's stacks (every layer costs 1) checked the same way,
     // from the count of the time budget's stack: the DP's layer time cannot
     // see what the stack's own shells cost, and where it errs the least
@@ -506,14 +514,8 @@ pub fn time_budget_stack_checked(
         Some((s, _)) => s.len(),
         None => timed.1.len(),
     };
-    let counted = checked_within(
-        &g,
-        &ones,
-        count.saturating_sub(1) as f64,
-        seconds,
-        stack_time,
-        lattice.step,
-    )?;
+    let start = count.saturating_sub(1) as f64;
+    let counted = checked_within(&g, &ones, start, seconds, stack_time, lattice.step, 1.0)?;
     let best = [timed.0, counted.0]
         .into_iter()
         .flatten()
@@ -535,7 +537,8 @@ pub fn time_budget_stack_checked(
 
 /// The slowest path of the DP over the edge times `et` found within the
 /// limit under `stack_time` (with its error cost), starting from the
-/// limit `start` on the edge times, and the path fastest in `et`. The limit
+/// limit `start` on the edge times and stopping when a limit within and
+/// one over are `resolution` apart, and the path fastest in `et`. The limit
 /// on `et` is searched by secant steps on the checked time (proportional at
 /// first), kept inside the bracket of the limits tried, else halving it.
 fn checked_within(
@@ -545,6 +548,7 @@ fn checked_within(
     seconds: f64,
     stack_time: &dyn Fn(&LayerStack) -> f64,
     step: f64,
+    resolution: f64,
 ) -> Result<(Option<(LayerStack, f64)>, LayerStack), BudgetError> {
     let mut hull = Hull::new(g, et, step)?;
     // The limits tried: the largest whose stack is within `seconds` (with
@@ -597,7 +601,7 @@ fn checked_within(
         let aim = seconds * (1.0 - 0.5 * CHECK_TOLERANCE);
         let mut next = limit + (aim - t) / slope;
         if let (Some(a), Some(b)) = (within.as_ref().map(|w| w.0), over) {
-            if b - a < CHECK_TOLERANCE * a.abs().max(1e-9) {
+            if b - a <= resolution {
                 break;
             }
             if !(next > a && next < b) {
