@@ -473,7 +473,11 @@ pub struct StackTimes<'a> {
 /// the additive `layer_time`; the limit it is given is searched (secant
 /// steps, then halving the bracket) for the slowest of its stacks whose
 /// `stack_time` is at most `seconds`, so the limit holds under
-/// `stack_time`, the model `report` prints.
+/// `stack_time`, the model `report` prints. The layer budget's stacks (least
+/// error for a count, [`budget_stack`]'s) are searched the same way from the
+/// count of that stack, and the one with less error is returned: where the
+/// additive time errs, the DP's stacks are the ones it errs on. An error
+/// if even the fastest stack is over `seconds` under `stack_time`.
 pub fn time_budget_stack_checked(
     surface: &ErrorSurface,
     params: &SliceParams,
