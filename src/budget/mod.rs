@@ -447,40 +447,258 @@ pub fn time_budget_stack(
         return Ok(LayerStack::from_tops(vec![g.pos(1)]));
     }
     let et = g.edge_times(layer_time);
-    let limit = seconds - first;
-    let mut p = g
-        .solve_timed(&et, 1.0, 0.0)
-        .ok_or_else(|| g.no_stack(lattice.step))?;
-    if p.time <= limit {
-        return Ok(g.stack(&p.path));
-    }
-    let mut q = g
-        .solve_timed(&et, 0.0, 1.0)
-        .ok_or_else(|| g.no_stack(lattice.step))?;
-    if q.time > limit * (1.0 + 1e-12) {
-        return Err(BudgetError::Time {
+    let mut hull = Hull::new(&g, &et, lattice.step)?;
+    match hull.within(seconds - first) {
+        Some(p) => Ok(g.stack(&p.path)),
+        None => Err(BudgetError::Time {
             wanted: seconds,
-            fastest: q.time + first,
-        });
+            fastest: hull.fastest().time + first,
+        }),
     }
-    for _ in 0..200 {
-        let lambda = (q.path.cost - p.path.cost) / (p.time - q.time);
-        if !(lambda.is_finite() && lambda > 0.0) {
-            break;
-        }
-        let r = g.solve_timed(&et, 1.0, lambda).expect("feasible above");
-        let line = p.path.cost + lambda * p.time;
-        let value = r.path.cost + lambda * r.time;
-        if value >= line - 1e-12 * line.abs().max(1.0) {
-            break;
-        }
-        if r.time <= limit {
-            q = r;
-        } else {
-            p = r;
+}
+
+/// The two times of [`time_budget_stack_checked`].
+#[derive(Clone, Copy)]
+pub struct StackTimes<'a> {
+    /// A layer's time from its bottom and top alone: what the DP optimises.
+    pub layer_time: &'a (dyn Fn(f64, f64) -> f64 + Sync),
+    /// A whole stack's time: what the limit is checked against.
+    pub stack_time: &'a dyn Fn(&LayerStack) -> f64,
+}
+
+/// [`time_budget_stack`] with the limit checked by `stack_time`, a stack's
+/// time that need not be additive over its layers (the print-time model's
+/// shells judged from the stack's own layers,
+/// [`crate::print_time::TimeProfile::stack_time`]). The DP stays exact over
+/// the additive `layer_time`; the limit it is given is searched (secant
+/// steps, then halving the bracket) for the slowest of its stacks whose
+/// `stack_time` is at most `seconds`, so the limit holds under
+/// `stack_time`, the model `report` prints. The layer budget's stacks (least
+/// error for a count, [`budget_stack`]'s) are searched the same way from the
+/// count of that stack, and the one with less error is returned: where the
+/// additive time errs, the DP's stacks are the ones it errs on. An error
+/// if even the fastest stack is over `seconds` under `stack_time`.
+pub fn time_budget_stack_checked(
+    surface: &ErrorSurface,
+    params: &SliceParams,
+    seconds: f64,
+    times: StackTimes<'_>,
+    lattice: Lattice,
+    keep_bound: Option<Metric>,
+    fixed: &[FixedRun],
+) -> Result<LayerStack, BudgetError> {
+    let StackTimes {
+        layer_time,
+        stack_time,
+    } = times;
+    let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
+    if g.nodes.len() == 2 {
+        return Ok(LayerStack::from_tops(vec![g.pos(1)]));
+    }
+    let first = layer_time(0.0, g.pos(1));
+    let et = g.edge_times(layer_time);
+    let timed = checked_within(
+        &g,
+        &et,
+        seconds - first,
+        seconds,
+        stack_time,
+        lattice.step,
+        CHECK_TOLERANCE * seconds,
+    )?;
+    // The layer budget's stacks (every layer costs 1) checked the same way,
+    // from the count of the time budget's stack: the DP's layer time cannot
+    // see what the stack's own shells cost, and where it errs the least
+    // error for a count may be the better stack within the limit.
+    let ones = EdgeTimes {
+        offsets: et.offsets.clone(),
+        times: vec![1.0; et.times.len()],
+    };
+    let count = match &timed.0 {
+        Some((s, _)) => s.len(),
+        None => timed.1.len(),
+    };
+    let start = count.saturating_sub(1) as f64;
+    let counted = checked_within(&g, &ones, start, seconds, stack_time, lattice.step, 1.0)?;
+    let best = [timed.0, counted.0]
+        .into_iter()
+        .flatten()
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    match best {
+        Some((stack, _)) => Ok(stack),
+        None => {
+            let fastest = timed.1;
+            match stack_time(&fastest) {
+                t if t <= seconds => Ok(fastest),
+                t => Err(BudgetError::Time {
+                    wanted: seconds,
+                    fastest: t,
+                }),
+            }
         }
     }
-    Ok(g.stack(&q.path))
+}
+
+/// The slowest path of the DP over the edge times `et` found within the
+/// limit under `stack_time` (with its error cost), starting from the
+/// limit `start` on the edge times and stopping when a limit within and
+/// one over are `resolution` apart, and the path fastest in `et`. The limit
+/// on `et` is searched by secant steps on the checked time (proportional at
+/// first), kept inside the bracket of the limits tried, else halving it.
+fn checked_within(
+    g: &Graph,
+    et: &EdgeTimes,
+    start: f64,
+    seconds: f64,
+    stack_time: &dyn Fn(&LayerStack) -> f64,
+    step: f64,
+    resolution: f64,
+) -> Result<(Option<(LayerStack, f64)>, LayerStack), BudgetError> {
+    let mut hull = Hull::new(g, et, step)?;
+    // The limits tried: the largest whose stack is within `seconds` (with
+    // that stack and its cost), the least whose stack is over.
+    let mut within: Option<(f64, LayerStack, f64)> = None;
+    let mut over: Option<f64> = None;
+    // (limit, checked time) of each try, and each path's checked time.
+    let mut tries: Vec<(f64, f64)> = Vec::new();
+    let mut timed: Vec<(f64, f64)> = Vec::new();
+    let mut limit = start;
+    for _ in 0..MAX_CHECKS {
+        let Some(p) = hull.within(limit) else {
+            // Below the fastest path: try that one, once.
+            let fastest = hull.fastest().time;
+            if tries.iter().any(|&(l, _)| l == fastest) {
+                break;
+            }
+            limit = fastest;
+            continue;
+        };
+        let stack = g.stack(&p.path);
+        let t = match timed.iter().find(|x| x.0 == p.time) {
+            Some(&(_, t)) => t,
+            None => {
+                let t = stack_time(&stack);
+                timed.push((p.time, t));
+                t
+            }
+        };
+        tries.push((limit, t));
+        let least_error = p.time >= hull.slowest().time;
+        if t <= seconds {
+            if within.as_ref().is_none_or(|w| limit > w.0) {
+                within = Some((limit, stack, p.path.cost));
+            }
+            // The least-error stack, or one close enough under the limit.
+            if least_error || t >= seconds * (1.0 - CHECK_TOLERANCE) {
+                break;
+            }
+        } else if over.is_none_or(|o| limit < o) {
+            over = Some(limit);
+        }
+        let slope = match tries.as_slice() {
+            [.., (a1, t1), (a2, t2)] if (a2 - a1).abs() > 1e-9 && t2 != t1 => {
+                ((t2 - t1) / (a2 - a1)).max(1e-3 * t2 / a2.abs().max(1e-9))
+            }
+            _ => t / limit.abs().max(1e-9),
+        };
+        // Aimed inside the tolerance under the limit, where the search stops.
+        let aim = seconds * (1.0 - 0.5 * CHECK_TOLERANCE);
+        let mut next = limit + (aim - t) / slope;
+        if let (Some(a), Some(b)) = (within.as_ref().map(|w| w.0), over) {
+            if b - a <= resolution {
+                break;
+            }
+            if !(next > a && next < b) {
+                next = 0.5 * (a + b);
+            }
+        }
+        limit = next;
+    }
+    let fastest = g.stack(&hull.fastest().path);
+    Ok((within.map(|(_, s, c)| (s, c)), fastest))
+}
+
+/// How close, as a share of the limit, [`time_budget_stack_checked`] gets:
+/// it stops at a stack within the limit by less than this, or when the
+/// additive limits of a stack within it and one over it are this close (a
+/// tenth of the model's own error against a slicer, well over its
+/// second-to-second spread).
+const CHECK_TOLERANCE: f64 = 1e-3;
+
+/// The checks of [`time_budget_stack_checked`]: each a stack of the DP
+/// timed by the non-additive model.
+const MAX_CHECKS: usize = 12;
+
+/// The paths optimal for some multiplier λ on time found so far (points of
+/// the lower convex hull of (time, cost)), in order of time; each search
+/// for a limit starts from the two found nearest to it.
+struct Hull<'a> {
+    g: &'a Graph,
+    et: &'a EdgeTimes,
+    points: Vec<TimedPath>,
+}
+
+impl<'a> Hull<'a> {
+    fn new(g: &'a Graph, et: &'a EdgeTimes, step: f64) -> Result<Hull<'a>, BudgetError> {
+        let least_error = g
+            .solve_timed(et, 1.0, 0.0)
+            .ok_or_else(|| g.no_stack(step))?;
+        let fastest = g
+            .solve_timed(et, 0.0, 1.0)
+            .ok_or_else(|| g.no_stack(step))?;
+        let mut points = vec![fastest, least_error];
+        points.sort_by(|a, b| a.time.total_cmp(&b.time));
+        Ok(Hull { g, et, points })
+    }
+
+    fn fastest(&self) -> &TimedPath {
+        &self.points[0]
+    }
+
+    fn slowest(&self) -> &TimedPath {
+        self.points.last().expect("two points at least")
+    }
+
+    /// The slowest hull path within `limit` (the Eisner–Severance search
+    /// between the known points around it); `None` if even the fastest is over.
+    fn within(&mut self, limit: f64) -> Option<TimedPath> {
+        let last = self.points.last()?;
+        if last.time <= limit {
+            return Some(last.clone());
+        }
+        if self.points[0].time > limit * (1.0 + 1e-12) {
+            return None;
+        }
+        // The known points around the limit: q within it, p over it.
+        let at = self.points.partition_point(|p| p.time <= limit);
+        let (mut q, mut p) = (
+            self.points[at.max(1) - 1].clone(),
+            self.points[at.min(self.points.len() - 1)].clone(),
+        );
+        for _ in 0..200 {
+            let lambda = (q.path.cost - p.path.cost) / (p.time - q.time);
+            if !(lambda.is_finite() && lambda > 0.0) {
+                break;
+            }
+            let r = self
+                .g
+                .solve_timed(self.et, 1.0, lambda)
+                .expect("feasible above");
+            let line = p.path.cost + lambda * p.time;
+            let value = r.path.cost + lambda * r.time;
+            if value >= line - 1e-12 * line.abs().max(1.0) {
+                break;
+            }
+            let i = self.points.partition_point(|x| x.time < r.time);
+            self.points.insert(i, r.clone());
+            if r.time <= limit {
+                q = r;
+            } else {
+                p = r;
+            }
+        }
+        Some(q)
+    }
 }
 
 /// The layer count of `--budget R`: `R` times the layer count of the uniform
@@ -843,6 +1061,68 @@ mod tests {
             }
             let none = time_budget_stack(&es, &PARAMS, fastest * 0.99, &toy_time, LAT, None, &[]);
             assert!(matches!(none, Err(BudgetError::Time { .. })));
+        }
+    }
+
+    #[test]
+    fn a_checked_time_budget_keeps_the_checked_limit() {
+        // A stack's time that is not additive: each layer thinner than half
+        // the one above it costs 2 s more (as thin layers under a thick top
+        // are solid in a slicer's G-code).
+        let checked = |s: &LayerStack| -> f64 {
+            let layers: Vec<(f64, f64)> = s.layers().collect();
+            let extra = layers
+                .windows(2)
+                .filter(|w| w[0].1 - w[0].0 < 0.5 * (w[1].1 - w[1].0))
+                .count();
+            layers.iter().map(|&(b, t)| toy_time(b, t)).sum::<f64>() + 2.0 * extra as f64
+        };
+        let additive = |s: &LayerStack| s.layers().map(|(b, t)| toy_time(b, t)).sum::<f64>();
+        for mesh in meshes() {
+            let es = ErrorSurface::new(&mesh);
+            let Err(BudgetError::Time { fastest, .. }) =
+                time_budget_stack(&es, &PARAMS, 0.0, &toy_time, LAT, None, &[])
+            else {
+                panic!("no stack prints in no time");
+            };
+            let mut kept = 0;
+            for limit in [1.1, 1.5, 3.0].map(|f| f * fastest) {
+                let times = StackTimes {
+                    layer_time: &toy_time,
+                    stack_time: &checked,
+                };
+                let Ok(s) = time_budget_stack_checked(&es, &PARAMS, limit, times, LAT, None, &[])
+                else {
+                    continue;
+                };
+                assert!(checked(&s) <= limit + 1e-9, "{} > {limit}", checked(&s));
+                kept += 1;
+                // Checked by the additive time itself, it is the plain time budget.
+                let same = StackTimes {
+                    layer_time: &toy_time,
+                    stack_time: &additive,
+                };
+                let a =
+                    time_budget_stack_checked(&es, &PARAMS, limit, same, LAT, None, &[]).unwrap();
+                let b = time_budget_stack(&es, &PARAMS, limit, &toy_time, LAT, None, &[]).unwrap();
+                // Within the search's tolerance of the limit, and with no
+                // more error than the plain time budget's (or no more than
+                // the hull's step to it).
+                let (ea, eb) = (es.mean_error(&a).unwrap(), es.mean_error(&b).unwrap());
+                assert!(additive(&a) <= limit + 1e-9);
+                assert!(
+                    ea <= eb + 1e-12 || additive(&a) >= limit * (1.0 - CHECK_TOLERANCE),
+                    "{ea} > {eb}"
+                );
+            }
+            assert!(kept >= 2, "{kept} limits kept");
+            // Below the fastest stack's checked time: an error, not a stack.
+            let times = StackTimes {
+                layer_time: &toy_time,
+                stack_time: &checked,
+            };
+            let none = time_budget_stack_checked(&es, &PARAMS, 0.5, times, LAT, None, &[]);
+            assert!(matches!(none, Err(BudgetError::Time { .. })), "{none:?}");
         }
     }
 
