@@ -74,8 +74,9 @@ fn claim() -> Option<&'static Worker> {
 }
 
 /// `(a(), b())`, `b` on a pooled thread while `a` runs here (on one core,
-/// or with every pooled thread busy, both here, `a` first). A panic in
-/// either is resumed here once both have finished.
+/// or with every pooled thread busy, both here, `a` first, and a panic in
+/// `a` skips `b`). A panic in either is resumed here once both have
+/// finished.
 pub(crate) fn join<RA, RB: Send>(
     a: impl FnOnce() -> RA,
     b: impl FnOnce() -> RB + Send,
@@ -205,20 +206,24 @@ mod tests {
 
     #[test]
     fn a_panic_on_either_side_reaches_the_caller_after_both_ran() {
-        let flag = AtomicBool::new(false);
+        // `b` borrows `started` and `done`: the panic must not leave `join`
+        // while `b` runs on the pooled thread (inline, after `a` panicked,
+        // `b` never starts).
+        let (started, done) = (AtomicBool::new(false), AtomicBool::new(false));
         let r = catch_unwind(AssertUnwindSafe(|| {
             join(
                 || panic!("here"),
                 || {
+                    started.store(true, Ordering::SeqCst);
                     std::thread::sleep(std::time::Duration::from_millis(20));
-                    flag.store(true, Ordering::SeqCst);
+                    done.store(true, Ordering::SeqCst);
                 },
             )
         }));
         assert!(r.is_err());
         assert!(
-            flag.load(Ordering::SeqCst),
-            "b finished before the panic left join"
+            !started.load(Ordering::SeqCst) || done.load(Ordering::SeqCst),
+            "b was still running when the panic left join"
         );
         let r = catch_unwind(AssertUnwindSafe(|| {
             join(|| 1, || -> u8 { panic!("there") })

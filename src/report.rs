@@ -146,29 +146,54 @@ impl ErrorSurface {
     pub fn profile(&self, positions: Vec<f64>) -> AreaProfile {
         let m = positions.len();
         let find = Locator::new(&positions);
-        // `below`/`through` differ only by horizontal facets lying on a position.
-        let mut below = vec![0.0; m + 1];
-        let mut through = vec![0.0; m + 1];
-        let mut partial = vec![0.0; m];
-        for f in &self.facets {
-            let w = f.weight();
-            if f.is_horizontal() {
-                let z = f.level();
-                let mass = w * f.area;
-                below[find.first_above(z + HORIZONTAL_EPS)] += mass;
-                through[find.first_at_or_above(z - HORIZONTAL_EPS)] += mass;
-                continue;
+        // `below`/`through` differ only by horizontal facets lying on a
+        // position. Above `PARALLEL_FACETS` each half of the facets is
+        // summed on its own (on two cores where there are two) and the
+        // halves added, on one core too, so the sums depend on the mesh,
+        // never on the machine.
+        let tally = |facets: &[ErrorFacet]| {
+            let mut below = vec![0.0; m + 1];
+            let mut through = vec![0.0; m + 1];
+            let mut partial = vec![0.0; m];
+            for f in facets {
+                let w = f.weight();
+                if f.is_horizontal() {
+                    let z = f.level();
+                    let mass = w * f.area;
+                    below[find.first_above(z + HORIZONTAL_EPS)] += mass;
+                    through[find.first_at_or_above(z - HORIZONTAL_EPS)] += mass;
+                    continue;
+                }
+                let first = find.first_above(f.z[0]);
+                let mut k = first;
+                while k < m && positions[k] < f.z[2] {
+                    partial[k] += w * f.area_below(positions[k]);
+                    k += 1;
+                }
+                // From the first position at or above the facet's top it is all below.
+                below[k] += w * f.area;
+                through[k] += w * f.area;
             }
-            let first = find.first_above(f.z[0]);
-            let mut k = first;
-            while k < m && positions[k] < f.z[2] {
-                partial[k] += w * f.area_below(positions[k]);
-                k += 1;
-            }
-            // From the first position at or above the facet's top it is all below.
-            below[k] += w * f.area;
-            through[k] += w * f.area;
-        }
+            (below, through, partial)
+        };
+        let (mut below, mut through, partial) =
+            if self.facets.len() <= crate::stack::PARALLEL_FACETS {
+                tally(&self.facets)
+            } else {
+                let (lo, hi) = self.facets.split_at(self.facets.len() / 2);
+                let ((mut b, mut t, mut p), (b2, t2, p2)) =
+                    crate::cores::join(|| tally(lo), || tally(hi));
+                for (x, y) in b.iter_mut().zip(&b2) {
+                    *x += y;
+                }
+                for (x, y) in t.iter_mut().zip(&t2) {
+                    *x += y;
+                }
+                for (x, y) in p.iter_mut().zip(&p2) {
+                    *x += y;
+                }
+                (b, t, p)
+            };
         let (mut acc_b, mut acc_t) = (0.0, 0.0);
         for k in 0..m {
             acc_b += below[k];

@@ -463,7 +463,7 @@ pub struct StackTimes<'a> {
     /// A layer's time from its bottom and top alone: what the DP optimises.
     pub layer_time: &'a (dyn Fn(f64, f64) -> f64 + Sync),
     /// A whole stack's time: what the limit is checked against.
-    pub stack_time: &'a dyn Fn(&LayerStack) -> f64,
+    pub stack_time: &'a (dyn Fn(&LayerStack) -> f64 + Sync),
 }
 
 /// [`time_budget_stack`] with the limit checked by `stack_time`, a stack's
@@ -497,29 +497,46 @@ pub fn time_budget_stack_checked(
     }
     let first = layer_time(0.0, g.pos(1));
     let et = g.edge_times(layer_time);
-    let timed = checked_within(
-        &g,
-        &et,
-        seconds - first,
-        seconds,
-        stack_time,
-        lattice.step,
-        CHECK_TOLERANCE * seconds,
-    )?;
-    // The layer budget's stacks (every layer costs 1) checked the same way,
-    // from the count of the time budget's stack: the DP's layer time cannot
-    // see what the stack's own shells cost, and where it errs the least
-    // error for a count may be the better stack within the limit.
+    // The layer budget's stacks (every layer costs 1) are checked the same
+    // way: the DP's layer time cannot see what the stack's own shells
+    // cost, and where it errs the least error for a count may be the
+    // better stack within the limit. The two searches are independent, so
+    // they run side by side; the count search starts from the least-error
+    // path's count scaled to the limit by its additive time.
     let ones = EdgeTimes {
         offsets: et.offsets.clone(),
         times: vec![1.0; et.times.len()],
     };
-    let count = match &timed.0 {
-        Some((s, _)) => s.len(),
-        None => timed.1.len(),
-    };
-    let start = count.saturating_sub(1) as f64;
-    let counted = checked_within(&g, &ones, start, seconds, stack_time, lattice.step, 1.0)?;
+    let least = g
+        .solve_timed(&et, 1.0, 0.0)
+        .ok_or_else(|| g.no_stack(lattice.step))?;
+    let layers = g.stack(&least.path).len().saturating_sub(1) as f64;
+    let start = (layers * (seconds - first) / least.time.max(1e-9)).clamp(1.0, layers);
+    let (timed, counted) = crate::cores::join(
+        || {
+            checked_within(
+                &g,
+                &et,
+                seconds - first,
+                seconds,
+                stack_time,
+                lattice.step,
+                CHECK_TOLERANCE * seconds,
+            )
+        },
+        || {
+            checked_within(
+                &g,
+                &ones,
+                start.round(),
+                seconds,
+                stack_time,
+                lattice.step,
+                1.0,
+            )
+        },
+    );
+    let (timed, counted) = (timed?, counted?);
     let best = [timed.0, counted.0]
         .into_iter()
         .flatten()
@@ -550,7 +567,7 @@ fn checked_within(
     et: &EdgeTimes,
     start: f64,
     seconds: f64,
-    stack_time: &dyn Fn(&LayerStack) -> f64,
+    stack_time: &(dyn Fn(&LayerStack) -> f64 + Sync),
     step: f64,
     resolution: f64,
 ) -> Result<(Option<(LayerStack, f64)>, LayerStack), BudgetError> {
