@@ -474,8 +474,9 @@ pub struct StackTimes<'a> {
 /// steps, then halving the bracket) for the slowest of its stacks whose
 /// `stack_time` is at most `seconds`, so the limit holds under
 /// `stack_time`, the model `report` prints. The layer budget's stacks (least
-/// error for a count, [`budget_stack`]'s) are searched the same way from the
-/// count of that stack, and the one with less error is returned: where the
+/// error for a count, [`budget_stack`]'s) are searched the same way, side by
+/// side, from the least-error stack's count scaled to the limit by its
+/// additive time, and the one with less error is returned: where the
 /// additive time errs, the DP's stacks are the ones it errs on. An error
 /// if even the fastest stack is over `seconds` under `stack_time`.
 pub fn time_budget_stack_checked(
@@ -514,26 +515,20 @@ pub fn time_budget_stack_checked(
     let start = (layers * (seconds - first) / least.time.max(1e-9)).clamp(1.0, layers);
     let (timed, counted) = crate::cores::join(
         || {
-            checked_within(
-                &g,
-                &et,
-                seconds - first,
-                seconds,
-                stack_time,
-                lattice.step,
-                CHECK_TOLERANCE * seconds,
-            )
+            Hull::with_least_error(&g, &et, least, lattice.step).map(|hull| {
+                checked_within(
+                    &g,
+                    hull,
+                    seconds - first,
+                    seconds,
+                    stack_time,
+                    CHECK_TOLERANCE * seconds,
+                )
+            })
         },
         || {
-            checked_within(
-                &g,
-                &ones,
-                start.round(),
-                seconds,
-                stack_time,
-                lattice.step,
-                1.0,
-            )
+            Hull::new(&g, &ones, lattice.step)
+                .map(|hull| checked_within(&g, hull, start.round(), seconds, stack_time, 1.0))
         },
     );
     let (timed, counted) = (timed?, counted?);
@@ -556,22 +551,20 @@ pub fn time_budget_stack_checked(
     }
 }
 
-/// The slowest path of the DP over the edge times `et` found within the
+/// The slowest path of the DP over the hull's edge times found within the
 /// limit under `stack_time` (with its error cost), starting from the
 /// limit `start` on the edge times and stopping when a limit within and
-/// one over are `resolution` apart, and the path fastest in `et`. The limit
-/// on `et` is searched by secant steps on the checked time (proportional at
+/// one over are `resolution` apart, and the path fastest in them. The limit
+/// on the edge times is searched by secant steps on the checked time (proportional at
 /// first), kept inside the bracket of the limits tried, else halving it.
 fn checked_within(
     g: &Graph,
-    et: &EdgeTimes,
+    mut hull: Hull<'_>,
     start: f64,
     seconds: f64,
     stack_time: &(dyn Fn(&LayerStack) -> f64 + Sync),
-    step: f64,
     resolution: f64,
-) -> Result<(Option<(LayerStack, f64)>, LayerStack), BudgetError> {
-    let mut hull = Hull::new(g, et, step)?;
+) -> (Option<(LayerStack, f64)>, LayerStack) {
     // The limits tried: the largest whose stack is within `seconds` (with
     // that stack and its cost), the least whose stack is over.
     let mut within: Option<(f64, LayerStack, f64)> = None;
@@ -632,7 +625,7 @@ fn checked_within(
         limit = next;
     }
     let fastest = g.stack(&hull.fastest().path);
-    Ok((within.map(|(_, s, c)| (s, c)), fastest))
+    (within.map(|(_, s, c)| (s, c)), fastest)
 }
 
 /// How close, as a share of the limit, [`time_budget_stack_checked`] gets:
@@ -660,6 +653,16 @@ impl<'a> Hull<'a> {
         let least_error = g
             .solve_timed(et, 1.0, 0.0)
             .ok_or_else(|| g.no_stack(step))?;
+        Hull::with_least_error(g, et, least_error, step)
+    }
+
+    /// [`Hull::new`] from the least-error path over `et`, already solved.
+    fn with_least_error(
+        g: &'a Graph,
+        et: &'a EdgeTimes,
+        least_error: TimedPath,
+        step: f64,
+    ) -> Result<Hull<'a>, BudgetError> {
         let fastest = g
             .solve_timed(et, 0.0, 1.0)
             .ok_or_else(|| g.no_stack(step))?;
