@@ -15,7 +15,7 @@
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, sync_channel, Receiver, Sender};
-use std::sync::{Mutex, OnceLock};
+use std::sync::OnceLock;
 
 /// A job for a pooled thread, its borrows erased (see [`join`]).
 type Job = Box<dyn FnOnce() + Send + 'static>;
@@ -23,7 +23,7 @@ type Job = Box<dyn FnOnce() + Send + 'static>;
 /// One pooled thread: free to take a job when `idle`.
 struct Worker {
     idle: AtomicBool,
-    jobs: Mutex<Sender<Job>>,
+    jobs: Sender<Job>,
 }
 
 /// The pool: one thread per core beyond the caller's.
@@ -40,7 +40,7 @@ fn pool() -> &'static [Worker] {
                     .ok()?;
                 Some(Worker {
                     idle: AtomicBool::new(true),
-                    jobs: Mutex::new(tx),
+                    jobs: tx,
                 })
             })
             .collect();
@@ -102,14 +102,9 @@ pub(crate) fn join<RA, RB: Send>(
     // left is dropping its own sender). `a`'s panic is caught so it cannot
     // unwind past the wait.
     let job: Job = unsafe { std::mem::transmute::<Box<dyn FnOnce() + Send + '_>, Job>(job) };
-    let sent = worker
-        .jobs
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .send(job);
-    if let Err(unsent) = sent {
-        // The pooled thread is gone (it never is in practice): run it here.
-        worker.idle.store(true, Ordering::Release);
+    if let Err(unsent) = worker.jobs.send(job) {
+        // The pooled thread is gone (it never is in practice): run the job
+        // here (it frees the worker and sends its result as on the thread).
         (unsent.0)();
     }
     let ra = catch_unwind(AssertUnwindSafe(a));

@@ -183,14 +183,8 @@ impl ErrorSurface {
                 let (lo, hi) = self.facets.split_at(self.facets.len() / 2);
                 let ((mut b, mut t, mut p), (b2, t2, p2)) =
                     crate::cores::join(|| tally(lo), || tally(hi));
-                for (x, y) in b.iter_mut().zip(&b2) {
-                    *x += y;
-                }
-                for (x, y) in t.iter_mut().zip(&t2) {
-                    *x += y;
-                }
-                for (x, y) in p.iter_mut().zip(&p2) {
-                    *x += y;
+                for (sum, half) in [(&mut b, b2), (&mut t, t2), (&mut p, p2)] {
+                    sum.iter_mut().zip(&half).for_each(|(x, y)| *x += y);
                 }
                 (b, t, p)
             };
