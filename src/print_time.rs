@@ -578,15 +578,6 @@ impl LayerParts {
     }
 }
 
-/// A layer's infill areas, mm².
-#[derive(Clone, Copy, Debug, Default)]
-struct ShellAt {
-    fill: f64,
-    top: f64,
-    bottom: f64,
-    solid: f64,
-}
-
 /// What the contours of one section add to its length and area.
 #[derive(Clone, Copy, Debug, Default)]
 struct ContourSample {
@@ -811,10 +802,9 @@ impl TimeProfile {
 
     /// The infill, solid, top and bottom areas of a layer at mid-height `z`,
     /// `h` thick (interpolated between the tabulated heights).
-    fn shell_areas(&self, z: f64, h: f64) -> ShellAt {
-        let k = ((z / shells::STEP).round() as usize).min(self.shells.len().saturating_sub(1));
-        let Some(s) = self.shells.get(k) else {
-            return ShellAt::default();
+    fn shell_areas(&self, z: f64, h: f64) -> shells::StackAreas {
+        let Some(s) = self.shells.get(self.shell_sample(z)) else {
+            return shells::StackAreas::default();
         };
         let at = |v: &[f64; shells::MAX_STEPS], reach: f64| {
             let x = (reach / shells::STEP).clamp(1.0, shells::MAX_STEPS as f64);
@@ -829,7 +819,7 @@ impl TimeProfile {
         // or a 0.3 mm layer over a 0.1 mm bridge layer would be taken for a
         // second bridge (testModel's time-budget stack).
         let next = h.min(0.5 * (h + REFERENCE_HEIGHT));
-        ShellAt {
+        shells::StackAreas {
             fill: s.fill,
             top: at(&s.top, next),
             bottom: at(&s.bottom, next),
@@ -870,21 +860,19 @@ impl TimeProfile {
         bounds
             .iter()
             .zip(areas)
-            .map(|(&(b, t), a)| {
-                let shell = ShellAt {
-                    fill: a.fill,
-                    top: a.top,
-                    bottom: a.bottom,
-                    solid: a.solid,
-                };
-                self.parts_with(b, t, shell, true)
-            })
+            .map(|(&(b, t), shell)| self.parts_with(b, t, shell, true))
             .collect()
     }
 
     /// The layer `[bottom, top]` by feature with the infill areas `shell`;
     /// `counted`: the shells over the bed are already counted in `shell`.
-    fn parts_with(&self, bottom: f64, top: f64, shell: ShellAt, counted: bool) -> LayerParts {
+    fn parts_with(
+        &self,
+        bottom: f64,
+        top: f64,
+        shell: shells::StackAreas,
+        counted: bool,
+    ) -> LayerParts {
         let m = &self.model;
         let h = top - bottom;
         let z = 0.5 * (bottom + top);

@@ -388,7 +388,8 @@ impl std::fmt::Debug for Rasters {
     }
 }
 
-/// A layer's infill areas judged from the stack's own layers, mm².
+/// A layer's infill areas, mm²: judged from the stack's own layers
+/// ([`Rasters::stack_areas`]) or, for a layer alone, from the table.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StackAreas {
     /// The infill region.
