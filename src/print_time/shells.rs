@@ -444,20 +444,12 @@ impl Rasters {
         let s = &self.settings;
         let grid = &self.grid;
         let cell = grid.px * grid.px;
-        let small_cells = (s.small_area / cell).ceil() as usize;
-        let rw = grid.row_words;
         let last = self.sections.len().saturating_sub(1);
         crate::cores::in_order(n, |i| {
             let mut a = StackAreas::default();
             let k = samples[i].min(last);
             let all = &self.fills[k].words;
-            let Some((span, small)) = self.smalls[k].get_or_init(|| {
-                let first = all.iter().position(|&w| w != 0)?;
-                let end = all.iter().rposition(|&w| w != 0)?;
-                let span = (first / rw) * rw..(end / rw + 1) * rw;
-                let small = grid.small_parts(&all[span.clone()], small_cells);
-                Some((span, small))
-            }) else {
+            let Some((span, small)) = self.islands(k) else {
                 return a;
             };
             let m = span.len();
@@ -512,6 +504,20 @@ impl Rasters {
         })
     }
 
+    /// Sample `k`'s infill rows (whole rows of words) and its small islands
+    /// there, found once and kept for every later stack.
+    fn islands(&self, k: usize) -> &SmallIslands {
+        self.smalls[k].get_or_init(|| {
+            let (rw, all) = (self.grid.row_words, &self.fills[k].words);
+            let first = all.iter().position(|&w| w != 0)?;
+            let end = all.iter().rposition(|&w| w != 0)?;
+            let span = (first / rw) * rw..(end / rw + 1) * rw;
+            let cells = (self.settings.small_area / (self.grid.px * self.grid.px)).ceil() as usize;
+            let small = self.grid.small_parts(&all[span.clone()], cells);
+            Some((span, small))
+        })
+    }
+
     /// One [`ShellAreas`] per sample: the shells of each layer height from
     /// the sections alone (a layer's figures a function of its bottom and top).
     pub fn table(&self) -> Vec<ShellAreas> {
@@ -519,8 +525,7 @@ impl Rasters {
         let (solid_raster, fills) = (&self.sections, &self.fills);
         let n = solid_raster.len();
         let cell = grid.px * grid.px;
-        let small_cells = (s.small_area / cell).ceil() as usize;
-        let (words, rw) = (grid.row_words * grid.ny, grid.row_words);
+        let words = grid.row_words * grid.ny;
         let reach = |layers: f64, min: f64, j: usize| -> usize {
             ((layers * j as f64).round() as usize).max((min / STEP).round() as usize)
         };
@@ -545,18 +550,11 @@ impl Rasters {
             // Everything below lies inside the infill region: only its rows count
             // (rows past them are empty to `opened`, `grown` and `small_parts`).
             let all = &fills[k].words;
-            let rows = |r: &[u64]| {
-                let first = r.iter().position(|&w| w != 0).map(|i| i / rw);
-                let last = r.iter().rposition(|&w| w != 0).map(|i| i / rw);
-                first.zip(last)
-            };
-            let Some((r0, r1)) = rows(all) else {
+            let Some((span, small)) = self.islands(k) else {
                 return a;
             };
-            let span = r0 * rw..(r1 + 1) * rw;
             let m = span.len();
             let fill = &all[span.clone()];
-            let small = grid.small_parts(fill, small_cells);
             // up[j] = cells covered by every section in k+1..=k+j (none past the top).
             for (dir, acc) in [(1isize, &mut *up), (-1isize, &mut *down)] {
                 acc[0][..m].iter_mut().for_each(|w| *w = u64::MAX);
