@@ -89,10 +89,38 @@ fn run(cmd: &mut Command) -> Output {
     o
 }
 
+/// The engine's command. Its temporary files (a `nommo_3mf_*` folder per
+/// project it loads, which it never removes) go to this process's own
+/// folder, not the system's.
 fn engine(script: &Path) -> Command {
     let mut c = Command::new("/usr/bin/python3");
-    c.arg(script);
+    c.arg(script).env("TMPDIR", process_dir("bambu-engine-tmp"));
     c
+}
+
+/// A folder of this test process's own under the target's temporary
+/// folder, made empty on first use; the folders of processes that have
+/// ended are removed then. Per process, because test runners that run each
+/// test in a process of its own (cargo-nextest) run several at once.
+fn process_dir(kind: &str) -> PathBuf {
+    static MADE: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join(kind);
+    let dir = root.join(std::process::id().to_string());
+    let mut made = MADE.lock().unwrap();
+    if !made.iter().any(|k| k == kind) {
+        if let Ok(entries) = std::fs::read_dir(&root) {
+            for e in entries.flatten() {
+                let pid = e.file_name().to_string_lossy().into_owned();
+                let alive = Path::new("/proc").join(&pid).exists();
+                if !alive || pid == std::process::id().to_string() {
+                    let _ = std::fs::remove_dir_all(e.path());
+                }
+            }
+        }
+        std::fs::create_dir_all(&dir).unwrap();
+        made.push(kind.to_string());
+    }
+    dir
 }
 
 /// What the engine sliced: each object's name and layer tops, and the
@@ -254,9 +282,7 @@ fn projects() -> Option<(PathBuf, &'static [PathBuf])> {
         .collect::<Option<_>>()?;
     static MADE: OnceLock<Vec<PathBuf>> = OnceLock::new();
     let made = MADE.get_or_init(|| {
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bambu-projects");
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = process_dir("bambu-projects");
         let outs: Vec<PathBuf> = MESHES
             .iter()
             .map(|m| dir.join(format!("{m}.3mf")))

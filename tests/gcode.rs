@@ -38,7 +38,7 @@ fn split_comment(line: &str) -> (&str, &str) {
 }
 
 fn parse_move(code_part: &str) -> Option<Mv> {
-    let mut it = code_part.split_whitespace();
+    let mut it = code_part.split_ascii_whitespace();
     let code = it.next()?.to_ascii_uppercase();
     if !matches!(
         code.as_str(),
@@ -66,10 +66,10 @@ fn word(m: &Mv, l: char) -> Option<f64> {
 const TAGS: [&str; 4] = [";Z:", ";HEIGHT:", "; Z_HEIGHT:", "; LAYER_HEIGHT:"];
 
 fn tag_of(line: &str) -> Option<(&'static str, f64)> {
-    let t = line.trim_start();
+    let t = line.trim_ascii_start();
     TAGS.iter()
         .find(|p| t.starts_with(**p))
-        .and_then(|p| t[p.len()..].trim().parse().ok().map(|v| (*p, v)))
+        .and_then(|p| t[p.len()..].trim_ascii().parse().ok().map(|v| (*p, v)))
 }
 
 #[derive(Default)]
@@ -84,7 +84,7 @@ impl Side {
     /// Returns (z, e delta, xy moved) for a motion line.
     fn apply(&mut self, line: &str) -> Option<(f64, Option<f64>, bool)> {
         let (code, comment) = split_comment(line);
-        if code.trim().is_empty() {
+        if code.trim_ascii().is_empty() {
             if let Some((t, v)) = tag_of(comment) {
                 if t.contains("HEIGHT") {
                     self.stated = Some(v);
@@ -93,7 +93,7 @@ impl Side {
             return None;
         }
         let first = code
-            .split_whitespace()
+            .split_ascii_whitespace()
             .next()
             .unwrap_or("")
             .to_ascii_uppercase();
@@ -137,7 +137,7 @@ impl Side {
 }
 
 fn strip_ze(code: &str) -> String {
-    code.split_whitespace()
+    code.split_ascii_whitespace()
         .filter(|w| !matches!(w.chars().next(), Some('Z' | 'z' | 'E' | 'e')))
         .collect::<Vec<_>>()
         .join(" ")
@@ -166,7 +166,7 @@ pub(crate) fn check(old: &str, new: &str, step: f64, origin: f64, continuous: bo
     let (mut a, mut b) = (Side::default(), Side::default());
     // Start G-code (before the first layer marker) is left alone: its moves keep ratio 1.
     let is_marker = |l: &str| {
-        let t = l.trim();
+        let t = l.trim_ascii();
         t == ";LAYER_CHANGE"
             || t == "; CHANGE_LAYER"
             || t.starts_with(";LAYER:")
@@ -180,10 +180,9 @@ pub(crate) fn check(old: &str, new: &str, step: f64, origin: f64, continuous: bo
     for (i, (o, n)) in ol.iter().zip(&nl).enumerate() {
         let (oc, ocm) = split_comment(o);
         let (nc, ncm) = split_comment(n);
-        assert_eq!(
-            strip_ze(oc),
-            strip_ze(nc),
-            "line {}: same command and same X/Y/I/J/R/F words",
+        assert!(
+            oc == nc || strip_ze(oc) == strip_ze(nc),
+            "line {}: same command and same X/Y/I/J/R/F words: {oc:?} -> {nc:?}",
             i + 1
         );
         if ocm != ncm {
