@@ -498,8 +498,9 @@ fn replay(points: &[(f64, f64)], height: f64) -> Vec<f64> {
 // The tests.
 
 /// Every matrix mesh × stack: `apply` on the client's project, the engine
-/// slices it (with G-code, for its time estimate): its layers are
-/// varilayer's, count and every top.
+/// slices it: its layers are varilayer's, count and every top. (Layers
+/// only: G-code made each slice four times as long, and the engine's
+/// G-code is checked in `regrade_puts_the_engine_gcode_on_the_lattice`.)
 #[test]
 fn engine_slices_varilayer_layers_for_every_mesh_and_stack() {
     let Some((script, projects)) = projects() else {
@@ -517,39 +518,25 @@ fn engine_slices_varilayer_layers_for_every_mesh_and_stack() {
         let args = stack_args(stack, height);
         apply(&p, &args);
         let ours = varilayer_tops(&p, &args);
-        let gcode = tmp.path().join(format!("{case}.gcode"));
         let t = Instant::now();
-        let sliced = slice(&script, &p, Some(&gcode));
+        let sliced = slice(&script, &p, None);
         let secs = t.elapsed().as_secs_f64();
         let engine = sliced.tops(&object_name(MESHES[m])).to_vec();
-        let _ = std::fs::remove_file(&gcode);
-        // varilayer's own estimate from the project's settings, beside the engine's.
-        let mut report_args = vec!["--reset"];
-        report_args.extend(args.iter().map(String::as_str));
-        let estimate = crate::util::report_json(&p, &report_args)["time"]["stack_seconds"]
-            .as_f64()
-            .unwrap_or(f64::NAN);
         (
             m,
             stack,
             ours.len(),
             engine.len(),
             worst(&engine, &ours),
-            format!(
-                "{} | varilayer {}m {:02}s",
-                sliced.time.unwrap_or_default(),
-                (estimate / 60.0).floor(),
-                (estimate % 60.0).round()
-            ),
             secs,
         )
     });
     println!(
-        "{:<30} {:<20} {:>6} {:>6} {:>10} {:>6}  engine time estimate | varilayer's",
+        "{:<30} {:<20} {:>6} {:>6} {:>10} {:>6}",
         "mesh", "stack", "ours", "engine", "worst mm", "slice s"
     );
     let mut failures = Vec::new();
-    for (m, stack, ours, engine, w, time, secs) in &rows {
+    for (m, stack, ours, engine, w, secs) in &rows {
         let shown = match w {
             Ok(w) => format!("{w:.1e}"),
             Err(e) => {
@@ -558,7 +545,7 @@ fn engine_slices_varilayer_layers_for_every_mesh_and_stack() {
             }
         };
         println!(
-            "{:<30} {:<20} {ours:>6} {engine:>6} {shown:>10} {secs:>6.1}  {time}",
+            "{:<30} {:<20} {ours:>6} {engine:>6} {shown:>10} {secs:>6.1}",
             MESHES[*m], stack
         );
     }
