@@ -270,9 +270,10 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     }
     let lists: Vec<&[Facet]> = parts.iter().map(|p| p.facets.as_slice()).collect();
     let scale = (u32::MAX as f64) / span;
-    // One counting pass on the key's top bits, about one bucket per facet;
-    // inside a bucket (a sub-micron band of z) facets stay in mesh order and
-    // the insertion pass below orders the rare distinct ones.
+    // One counting pass on the key's top bits, about one bucket per two to
+    // four facets; inside a bucket (a band of z under a micron on a 50 mm
+    // part) facets stay in mesh order and the insertion pass below orders
+    // the distinct ones.
     let bits = bucket_bits(n);
     let digit = |f: &Facet| (((f.z_min - bottom) * scale) as u32) >> (32 - bits);
     let digits: Vec<u32> = if n > PARALLEL {
@@ -312,13 +313,21 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     out
 }
 
-/// Bits of the bucket index: about one bucket per facet, at most 2²²
-/// (16 MB of counters). On 10M facets 2²⁴ buckets made the counting pass
-/// write 64 MB of counters at random: the 2²² cap took the stack from 388
-/// to 366 ms (median, same run; scrambled facet order 722 to 684 ms), the
-/// few more facets sharing a bucket costing less than the counters saved.
+/// Bits of the bucket index: about one bucket per two to four facets, at
+/// most 2²² (16 MB of counters). On 10M facets 2²⁴ buckets made the
+/// counting pass write 64 MB of counters at random: the 2²² cap took the
+/// stack from 388 to 366 ms (median, same run; scrambled facet order 722 to
+/// 684 ms), the few more facets sharing a bucket costing less than the
+/// counters saved. The same held on 3DBenchy (225k facets): 2¹⁶ buckets
+/// instead of 2¹⁸ (256 kB of counters instead of 1 MB, fresh pages that
+/// fit the second-level cache) took the counting pass from 2.24 to 1.53 ms
+/// and all of the sort from 6.4 to 5.0 ms (medians of 40 runs, timed
+/// inside `layers`), [`finish_sort`] ordering the facets that now share a
+/// bucket.
 fn bucket_bits(n: usize) -> u32 {
-    (usize::BITS - n.leading_zeros()).clamp(8, 22)
+    (usize::BITS - n.leading_zeros())
+        .saturating_sub(2)
+        .clamp(8, 22)
 }
 
 /// The stable counting sort of `n` kept items by their bucket `digits`
