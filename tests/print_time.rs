@@ -34,7 +34,7 @@ struct Case {
     mesh: String,
     stack: String,
     layers: usize,
-    /// PrusaSlicer's estimate, s.
+    /// PrusaSlicer's estimate, s (NaN where the stack was not sliced).
     real: f64,
     /// varilayer's, s.
     model: f64,
@@ -111,15 +111,17 @@ fn print_cases(title: &str, cases: &[Case]) {
     );
     eprintln!("|---|---|---|---|---|---|---|");
     for c in cases {
+        let (real, off) = if c.real.is_nan() {
+            ("—".to_string(), "—".to_string())
+        } else {
+            (
+                format!("{:.0}", c.real),
+                format!("{:+.1} %", 100.0 * (c.model / c.real - 1.0)),
+            )
+        };
         eprintln!(
-            "| {} | {} | {} | {:.0} | {:.0} | {:+.1} % | {:.5} |",
-            c.mesh,
-            c.stack,
-            c.layers,
-            c.real,
-            c.model,
-            100.0 * (c.model / c.real - 1.0),
-            c.error
+            "| {} | {} | {} | {real} | {:.0} | {off} | {:.5} |",
+            c.mesh, c.stack, c.layers, c.model, c.error
         );
     }
 }
@@ -235,33 +237,63 @@ fn equal_time_setup() -> Option<(PathBuf, PathBuf, tempfile::TempDir, Vec<PathBu
     Some((ps, ini, dir, meshes))
 }
 
+/// The model's figures of the stack `args` chooses, without a slice: the
+/// stack written into a project by `apply` and read back by `report` with
+/// the shared settings, as [`run_case`] does after slicing (`real` is NaN).
+fn model_case(ini: &Path, mesh: &Path, label: &str, args: &[&str]) -> Case {
+    let dir = tempdir();
+    let name = mesh.file_stem().unwrap().to_string_lossy().to_string();
+    let p = dir.path().join(format!("{name}.3mf"));
+    apply(mesh, &p, args);
+    let r = report_json(&p, &[OsStr::new("--print-settings"), ini.as_os_str()]);
+    Case {
+        mesh: name,
+        stack: label.to_string(),
+        layers: r["stack"]["layers"].as_u64().unwrap() as usize,
+        real: f64::NAN,
+        model: r["time"]["stack_seconds"].as_f64().unwrap(),
+        error: r["stack"]["mean_error"].as_f64().unwrap(),
+        height: r["object_height"].as_f64().unwrap(),
+    }
+}
+
 /// Benchy and 4 more meshes at the time of the paper's Q 0.5 stack: the
-/// time-budget stack against uniform, the Q stack and the layer budget, all
-/// sliced by PrusaSlicer. The time budget gets the model's time of the Q stack
-/// as its limit; where the layer budget's model time is no larger, the time
-/// budget's error must not be larger (the DP's optimality). The comparison at
+/// time-budget stack against uniform, the Q stack and the layer budget. The
+/// time budget gets the model's time of the Q stack as its limit; where the
+/// layer budget's model time is no larger, the time budget's error must not
+/// be larger (the DP's optimality). Those are the model's figures, so they
+/// come from `report` alone; PrusaSlicer slices only the time-budget stacks
+/// of the small meshes, to check end to end that it takes them and that the
+/// model's time of them is within the estimates' ±8 %. The comparison at
 /// equal real time (PrusaSlicer's) is [`time_budget_at_equal_real_time`].
 #[test]
 fn time_budget_at_equal_time() {
     let Some((ps, ini, _dir, meshes)) = equal_time_setup() else {
         return;
     };
+    let ini_s = ini.to_str().unwrap();
     let mut cases = Vec::new();
     for mesh in &meshes {
-        let q = run_case(&ps, &ini, mesh, "Q 0.5", &with_lo(&["-Q", "0.5"]));
+        let q = model_case(&ini, mesh, "Q 0.5", &with_lo(&["-Q", "0.5"]));
         let n = q.layers.to_string();
         let minutes = format!("{:.4}", q.model / 60.0);
         let uh = format!("{:.4}", (q.height - 0.2) / (q.layers - 1) as f64);
-        let u = run_case(&ps, &ini, mesh, "uniform", &["--uniform", &uh]);
-        let b = run_case(&ps, &ini, mesh, "layer budget", &with_lo(&["--layers", &n]));
-        let ini_s = ini.to_str().unwrap();
-        let t = run_case(
-            &ps,
-            &ini,
-            mesh,
-            "time budget",
-            &with_lo(&["-Q", "0.5", "--time", &minutes, "--print-settings", ini_s]),
-        );
+        let u = model_case(&ini, mesh, "uniform", &["--uniform", &uh]);
+        let b = model_case(&ini, mesh, "layer budget", &with_lo(&["--layers", &n]));
+        let t_args = with_lo(&["-Q", "0.5", "--time", &minutes, "--print-settings", ini_s]);
+        let t = if q.mesh == "benchy" {
+            model_case(&ini, mesh, "time budget", &t_args)
+        } else {
+            let t = run_case(&ps, &ini, mesh, "time budget", &t_args);
+            let d = t.model / t.real - 1.0;
+            assert!(
+                d.abs() <= 0.08,
+                "{}: the time budget's stack {:+.1} % off",
+                t.mesh,
+                100.0 * d
+            );
+            t
+        };
         assert!(t.model <= q.model + 0.5, "{}: the limit holds", t.mesh);
         if b.model <= t.model {
             assert!(
@@ -275,17 +307,17 @@ fn time_budget_at_equal_time() {
         cases.extend([u, q, b, t]);
     }
     print_cases(
-        "equal time (time budget at the model's time of Q 0.5)",
+        "equal time (time budget at the model's time of Q 0.5; PrusaSlicer's time where sliced)",
         &cases,
     );
-    eprintln!("\n| mesh | time budget vs layer budget: error | PrusaSlicer time |");
+    eprintln!("\n| mesh | time budget vs layer budget: error | model time |");
     eprintln!("|---|---|---|");
     for w in cases.chunks(4) {
         eprintln!(
             "| {} | {:+.1} % | {:+.1} % |",
             w[0].mesh,
             100.0 * (w[3].error / w[2].error - 1.0),
-            100.0 * (w[3].real / w[2].real - 1.0)
+            100.0 * (w[3].model / w[2].model - 1.0)
         );
     }
 }
