@@ -90,6 +90,10 @@ pub struct PrintModel {
     pub perimeters: f64,
     /// Extrusion width of perimeters and infill, mm.
     pub extrusion_width: f64,
+    /// Extrusion width of top solid infill (`top_infill_extrusion_width`,
+    /// Orca `top_surface_line_width`; PrusaSlicer's automatic width is the
+    /// nozzle's), mm.
+    pub top_infill_width: f64,
     /// Inner perimeters (`perimeter_speed`, Orca `inner_wall_speed`).
     pub perimeter_speed: f64,
     /// Outer perimeter (`external_perimeter_speed`, Orca `outer_wall_speed`).
@@ -189,6 +193,7 @@ impl Default for PrintModel {
         PrintModel {
             perimeters: 3.0,
             extrusion_width: 0.45,
+            top_infill_width: 0.4,
             perimeter_speed: 60.0,
             external_perimeter_speed: 30.0,
             infill_speed: 80.0,
@@ -354,6 +359,19 @@ impl PrintModel {
         .filter(|&w| w > 0.0)
         .or_else(|| rel(&["extrusion_width", "line_width"], nozzle).filter(|&w| w > 0.0))
         .unwrap_or(1.125 * nozzle);
+        // A slicer's automatic top-infill width is the nozzle's.
+        let top_infill_width = rel(
+            &[
+                "top_infill_extrusion_width",
+                "top_surface_line_width",
+                "extrusion_width",
+                "line_width",
+            ],
+            nozzle,
+        )
+        .filter(|&w| w > 0.0)
+        .or_else(|| rel(&["extrusion_width", "line_width"], nozzle).filter(|&w| w > 0.0))
+        .unwrap_or(nozzle);
         let perimeter_speed = num(&["perimeter_speed", "inner_wall_speed"])
             .filter(|&v| v > 0.0)
             .unwrap_or(d.perimeter_speed);
@@ -411,6 +429,7 @@ impl PrintModel {
                 .filter(|&p| p >= 0.0)
                 .unwrap_or(d.perimeters),
             extrusion_width: width,
+            top_infill_width,
             perimeter_speed,
             external_perimeter_speed: rel(
                 &["external_perimeter_speed", "outer_wall_speed"],
@@ -549,6 +568,8 @@ pub struct LayerParts {
     pub perimeter_length: f64,
     /// Solid infill path (top included), mm.
     pub solid_length: f64,
+    /// Solid infill area (top and bridge included), mm².
+    pub solid_area: f64,
     /// Sparse infill path, mm.
     pub sparse_length: f64,
     /// Contour loops of the layer's section (outlines and holes).
@@ -581,18 +602,29 @@ impl LayerParts {
 /// What the contours of one section add to its length and area.
 #[derive(Clone, Copy, Debug, Default)]
 struct ContourSample {
+    /// The contours' length, mm.
+    length: f64,
     /// Loops (outlines and holes).
     loops: f64,
     /// Outlines: each is an island with its own infill region.
     islands: f64,
-    /// Share of the contour length in loops shorter than [`SMALL_PERIMETER`].
-    small_share: f64,
+    /// The perimeter loops' lengths per mm of contour: the outer loops
+    /// longer and shorter than [`SMALL_PERIMETER`], and the same for one
+    /// pass of the inner loops (their mean over the inner perimeters). Each
+    /// loop lies inside its contour and is shorter than it round an outline,
+    /// longer round a hole ([`inset_rate`]), and a slicer slows each loop
+    /// under [`SMALL_PERIMETER`] on its own length.
+    outer: f64,
+    outer_small: f64,
+    inner: f64,
+    inner_small: f64,
     /// Seconds acceleration and corners add to one pass around the loops at
     /// the external, inner and small-perimeter speeds (the planner's time less
-    /// length / speed).
+    /// length / speed): the outer loops, then one pass of the inner ones.
     external_extra: f64,
+    outer_small_extra: f64,
     perimeter_extra: f64,
-    small_extra: f64,
+    inner_small_extra: f64,
     /// Infill area of islands whose infill region is under
     /// `solid_infill_below_area` (a slicer fills those solid), mm².
     small_island_infill: f64,
@@ -649,12 +681,56 @@ const RESOLUTION: f64 = 0.0125;
 /// which a layer shares the shells of a band of layers this high.
 const REFERENCE_HEIGHT: f64 = 0.2;
 
+/// How much shorter a closed contour's loop gets per mm it lies inside the
+/// contour (on the material's side, the left): `Σ 2·tan(θ/2)` over its
+/// corners' signed turns θ, as mitred offsets shorten at convex corners and
+/// lengthen at concave ones. `2π` for a round outline, 8 for a rectangle,
+/// `−2π` for a round hole. Points closer than [`RESOLUTION`] are merged
+/// and each corner's miter capped as a slicer's offsets cap it.
+fn inset_rate(c: &Contour) -> f64 {
+    // A miter up to 3 times the offset (Clipper's limit in a slicer's
+    // offsets): turns up to 2·acos(1/3).
+    const MAX_TAN: f64 = 2.828_427_124_746_19;
+    let mut pts: Vec<glam::DVec2> = Vec::with_capacity(c.points.len());
+    for &p in &c.points {
+        if pts
+            .last()
+            .is_none_or(|&q: &glam::DVec2| (p - q).length() >= RESOLUTION)
+        {
+            pts.push(p);
+        }
+    }
+    while pts.len() > 1 && (pts[0] - pts[pts.len() - 1]).length() < RESOLUTION {
+        pts.pop();
+    }
+    let n = pts.len();
+    if n < 3 {
+        return 0.0;
+    }
+    (0..n)
+        .map(|i| {
+            let d1 = pts[i] - pts[(i + n - 1) % n];
+            let d2 = pts[(i + 1) % n] - pts[i];
+            let turn = d1.perp_dot(d2).atan2(d1.dot(d2));
+            2.0 * (0.5 * turn).tan().clamp(-MAX_TAN, MAX_TAN)
+        })
+        .sum()
+}
+
 impl PrintModel {
     /// The bead's section at layer height `h`, mm² (PrusaSlicer's rounded
     /// rectangle `(w − h)·h + π·h²/4`).
     fn bead(&self, h: f64) -> f64 {
         let w = self.extrusion_width;
         (w - h).max(0.0) * h + std::f64::consts::PI * h * h / 4.0
+    }
+
+    /// The distance between neighbouring lines of solid infill `w` wide at
+    /// layer height `h`, mm: PrusaSlicer's flow spacing `w − h·(1 − π/4)`
+    /// (the beads' rounded sides overlap), so a thick layer lays more path
+    /// per mm² of solid infill than a thin one.
+    fn spacing(w: f64, h: f64) -> f64 {
+        (w - h * (1.0 - std::f64::consts::FRAC_PI_4)).max(0.5 * w)
     }
 
     /// The planner's limits for extruding at `v` and layer height `h`.
@@ -751,8 +827,13 @@ impl TimeProfile {
                 - c.length() / v
         };
         let mut out = ContourSample::default();
-        let (mut total, mut small) = (0.0, 0.0);
+        let mut total = 0.0;
         let band = m.perimeters * m.extrusion_width;
+        let w = m.extrusion_width;
+        // Loop k's centre lies half a width and k bead spacings inside.
+        let spacing = w - h * (1.0 - std::f64::consts::FRAC_PI_4);
+        let inner_loops = (m.perimeters.round() - 1.0).max(0.0) as usize;
+        let (mut outer, mut outer_small, mut inner, mut inner_small) = (0.0, 0.0, 0.0, 0.0);
         for c in contours {
             let len = c.length();
             if len <= 0.0 {
@@ -760,12 +841,32 @@ impl TimeProfile {
             }
             total += len;
             out.loops += 1.0;
-            if len <= SMALL_PERIMETER {
-                small += len;
-                out.small_extra += extra(c, m.small_perimeter_speed);
+            let rate = if c.closed { inset_rate(c) } else { 0.0 };
+            let loop_len = |k: usize| (len - rate * (0.5 * w + k as f64 * spacing)).max(0.0);
+            // The planner runs once per speed a contour's loops need.
+            let mut small_extra = None;
+            let mut small =
+                |c: &Contour| *small_extra.get_or_insert_with(|| extra(c, m.small_perimeter_speed));
+            let l0 = loop_len(0);
+            if l0 <= SMALL_PERIMETER {
+                outer_small += l0;
+                out.outer_small_extra += small(c);
             } else {
+                outer += l0;
                 out.external_extra += extra(c, m.external_perimeter_speed);
-                out.perimeter_extra += extra(c, m.perimeter_speed);
+            }
+            let mut inner_extra = None;
+            for k in 1..=inner_loops {
+                let share = 1.0 / inner_loops as f64;
+                let lk = loop_len(k);
+                if lk <= SMALL_PERIMETER {
+                    inner_small += share * lk;
+                    out.inner_small_extra += share * small(c);
+                } else {
+                    inner += share * lk;
+                    out.perimeter_extra +=
+                        share * *inner_extra.get_or_insert_with(|| extra(c, m.perimeter_speed));
+                }
             }
             let area = c.signed_area();
             if area > 0.0 {
@@ -776,7 +877,13 @@ impl TimeProfile {
                 }
             }
         }
-        out.small_share = if total > 0.0 { small / total } else { 0.0 };
+        out.length = total;
+        if total > 0.0 {
+            out.outer = outer / total;
+            out.outer_small = outer_small / total;
+            out.inner = inner / total;
+            out.inner_small = inner_small / total;
+        }
         out
     }
 
@@ -885,16 +992,37 @@ impl TimeProfile {
         if a <= 0.0 && l <= 0.0 {
             return parts;
         }
-        let k = ((z / LOOP_STEP).round() as usize).min(self.contours.len().saturating_sub(1));
+        // Of the two samples around the layer's middle, the one whose
+        // contours are as long as its section: across a flat face the
+        // nearer one may lie beyond it (a thin layer under a top took the
+        // small loops of the part above for its own).
+        let last = self.contours.len().saturating_sub(1);
+        let below = ((z / LOOP_STEP).floor().max(0.0) as usize).min(last);
+        let above = (below + 1).min(last);
+        let k = match (self.contours.get(below), self.contours.get(above)) {
+            (Some(lo), Some(hi)) => {
+                let (dl, dh) = ((lo.length - l).abs(), (hi.length - l).abs());
+                let nearer_above = z - below as f64 * LOOP_STEP > 0.5 * LOOP_STEP;
+                if dh < dl || (dh == dl && nearer_above) {
+                    above
+                } else {
+                    below
+                }
+            }
+            _ => below,
+        };
         let c = self.contours.get(k).copied().unwrap_or(ContourSample {
             loops: 1.0,
             islands: 1.0,
             ..ContourSample::default()
         });
         let w = m.extrusion_width;
-        let perim_area = (m.perimeters * w * l).min(a);
-        let perim_len = perim_area / w;
-        let outer_len = l.min(perim_len);
+        // The loops' length, or the section's area in beads where a thin
+        // wall is all perimeters.
+        let inner_passes = (m.perimeters.round() - 1.0).max(0.0);
+        let loops_len = l * (c.outer + c.outer_small + inner_passes * (c.inner + c.inner_small));
+        let perim_len = loops_len.min(a / w);
+        let outer_len = (l * (c.outer + c.outer_small)).min(perim_len);
         // The grid's infill region: thin walls and islands told apart.
         let a_in = shell.fill;
         // A slicer counts bottom shells in layers: the first layer (whatever
@@ -940,8 +1068,8 @@ impl TimeProfile {
         } else {
             0.0
         };
-        let solid_len = (solid - top_part - bridge_part) / w;
-        let top_len = top_part / w;
+        let solid_len = (solid - top_part - bridge_part) / PrintModel::spacing(w, h);
+        let top_len = top_part / PrintModel::spacing(m.top_infill_width, h);
         let path = |len: f64, v: f64, seg: f64| {
             if len <= 0.0 {
                 return 0.0;
@@ -953,22 +1081,37 @@ impl TimeProfile {
         };
         let inner_len = perim_len - outer_len;
         // Loops a thin wall leaves room for: the corner times scale with them.
-        let passes = if l > 0.0 { perim_len / l } else { 0.0 };
+        let passes = if loops_len > 0.0 {
+            (1.0 + inner_passes) * perim_len / loops_len
+        } else {
+            0.0
+        };
+        let share = |big: f64, small: f64| {
+            if big + small > 0.0 {
+                small / (big + small)
+            } else {
+                0.0
+            }
+        };
+        let (outer_small, inner_small) =
+            (share(c.outer, c.outer_small), share(c.inner, c.inner_small));
+        let (outer_pass, inner_pass) = (passes.min(1.0), (passes - 1.0).max(0.0));
         parts.external_perimeter = path(
-            outer_len * (1.0 - c.small_share),
+            outer_len * (1.0 - outer_small),
             m.external_perimeter_speed,
             f64::INFINITY,
-        ) + passes.min(1.0) * c.external_extra;
+        ) + outer_pass * c.external_extra;
         parts.perimeter = path(
-            inner_len * (1.0 - c.small_share),
+            inner_len * (1.0 - inner_small),
             m.perimeter_speed,
             f64::INFINITY,
-        ) + (passes - 1.0).max(0.0) * c.perimeter_extra;
+        ) + inner_pass * c.perimeter_extra;
         parts.small_perimeter = path(
-            perim_len * c.small_share,
+            outer_len * outer_small + inner_len * inner_small,
             m.small_perimeter_speed,
             f64::INFINITY,
-        ) + passes * c.small_extra;
+        ) + outer_pass * c.outer_small_extra
+            + inner_pass * c.inner_small_extra;
         parts.top_solid_infill = path(top_len, m.top_solid_infill_speed, chord);
         parts.solid_infill = path(solid_len, m.solid_infill_speed, chord);
         parts.bridge_infill = path(bridge_part / w, m.bridge_speed, chord);
@@ -1001,13 +1144,14 @@ impl TimeProfile {
         parts.islands = c.islands;
         parts.thin_length = thin;
         parts.infill_area = a_in;
-        parts.solid_length = solid / w;
+        parts.solid_length = solid_len + top_len + bridge_part / w;
+        parts.solid_area = solid;
         parts.sparse_length = sparse_len;
         let t = parts.total();
         if m.min_layer_time > 0.0 && t - LAYER_CHANGE < m.min_layer_time {
             // The slowdown stops at the minimum print speed.
-            let slowest =
-                (perim_len + solid / w + m.infill_density * sparse / w) / m.min_print_speed;
+            let slowest = (perim_len + parts.solid_length + m.infill_density * sparse / w)
+                / m.min_print_speed;
             let t = t - LAYER_CHANGE;
             parts.slowdown = m.min_layer_time.min(slowest.max(t)) - t;
         }
@@ -1086,6 +1230,33 @@ mod tests {
     }
 
     #[test]
+    fn loops_inside_a_contour_shorten_round_outlines_and_lengthen_round_holes() {
+        use glam::DVec2;
+        let circle = |r: f64, ccw: bool| Contour {
+            points: (0..360)
+                .map(|i| {
+                    let a = i as f64 / 360.0 * std::f64::consts::TAU;
+                    DVec2::new(r * a.cos(), if ccw { r } else { -r } * a.sin())
+                })
+                .collect(),
+            closed: true,
+        };
+        let tau = std::f64::consts::TAU;
+        assert!((inset_rate(&circle(10.0, true)) - tau).abs() < 1e-3);
+        assert!((inset_rate(&circle(10.0, false)) + tau).abs() < 1e-3);
+        let square = Contour {
+            points: vec![
+                DVec2::new(0.0, 0.0),
+                DVec2::new(20.0, 0.0),
+                DVec2::new(20.0, 20.0),
+                DVec2::new(0.0, 20.0),
+            ],
+            closed: true,
+        };
+        assert!((inset_rate(&square) - 8.0).abs() < 1e-9);
+    }
+
+    #[test]
     fn a_box_takes_what_its_paths_take() {
         // A 20 mm cube, no acceleration, no travel, no slowdown: the time of
         // a middle layer is its perimeters plus its sparse infill.
@@ -1098,11 +1269,17 @@ mod tests {
         };
         let p = TimeProfile::new(&shapes::cuboid(20.0, 20.0, 20.0), model, 0.2);
         let w = model.extrusion_width;
-        let perim = 80.0 * 3.0;
+        // Each loop lies half a width and k bead spacings inside the
+        // square's 80 mm, shorter by 8 mm per mm inside (its four corners).
+        let spacing = w - 0.2 * (1.0 - std::f64::consts::FRAC_PI_4);
+        let loop_len = |k: f64| 80.0 - 8.0 * (0.5 * w + k * spacing);
         // The infill region is the square offset inwards by the perimeters'
         // band, drawn on the shell grid (cells of about 0.08 mm here).
         let infill = (20.0 - 2.0 * 3.0 * w).powi(2);
-        let want = 80.0 / 30.0 + (perim - 80.0) / 60.0 + 0.2 * infill / w / 80.0 + LAYER_CHANGE;
+        let want = loop_len(0.0) / 30.0
+            + (loop_len(1.0) + loop_len(2.0)) / 60.0
+            + 0.2 * infill / w / 80.0
+            + LAYER_CHANGE;
         let got = p.layer_time(10.0, 10.2);
         assert!((got - want).abs() < 0.005 * want, "{got} vs {want}");
         // Near the top the layer is solid infill, slower.
@@ -1153,7 +1330,7 @@ mod tests {
         let stack = LayerStack::from_tops(tops);
         let parts = p.stack_parts(&stack);
         let n = parts.len();
-        let solid = |l: &LayerParts| l.solid_length * p.model.extrusion_width / l.infill_area;
+        let solid = |l: &LayerParts| l.solid_area / l.infill_area;
         for (i, l) in parts.iter().enumerate() {
             let want = if i < 3 || i >= n - 3 { 1.0 } else { 0.0 };
             assert!((solid(l) - want).abs() < 0.02, "layer {i}: {}", solid(l));

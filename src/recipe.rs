@@ -61,6 +61,9 @@ fn yes() -> bool {
 }
 
 /// Which budget-mode stack a recipe asks for.
+// A recipe holds one budget, so the time variant's print settings cost
+// nothing worth a box (which would lose `Copy`).
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Budget {
