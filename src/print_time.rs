@@ -8,10 +8,15 @@
 //! mid-height (contour length `L`, area `A`) and by the sections around it.
 //! With `P` perimeters of width `w`, each feature at its own speed as
 //! PrusaSlicer names it:
-//! - perimeters: `min(P·L, A/w)` mm of path (a thin wall is filled by its
-//!   perimeters), the outer loop at the external speed, the rest at the
-//!   perimeter speed, loops shorter than [`SMALL_PERIMETER`] at the
-//!   small-perimeter speed. Each contour is traced once by the motion
+//! - perimeters: `P` loops per contour, each inside it by half a width and
+//!   its bead spacings, so shorter round an outline and longer round a hole
+//!   (by `Σ 2·tan(θ/2)` over its corners' turns θ per mm inside), or `A/w`
+//!   mm of path where that is less (a thin wall is filled by its
+//!   perimeters); the outer loop at the external speed, the
+//!   rest at the perimeter speed, each loop shorter than [`SMALL_PERIMETER`]
+//!   at the small-perimeter speed (a slicer tests each loop's own length).
+//!   A layer takes the contours of the sample on either side of its middle
+//!   whose length is nearer its section's. Each contour is traced once by the motion
 //!   planner a slicer's estimate runs (`motion`: junction speeds capped by
 //!   the jerk per axis, acceleration, a backward and a forward pass), and
 //!   the time that adds over length/speed is added once per perimeter loop;
@@ -26,8 +31,10 @@
 //!   by the one below: bridge infill); over the bed the shells are counted
 //!   in layers (the first and the next `bottom_solid_layers − 1` are solid
 //!   however thin); islands whose infill region is under
-//!   `solid_infill_below_area` are solid. Solid infill is `A_solid/w` mm of
-//!   path in lines about `π·A/L` long that start and end at the corner speed;
+//!   `solid_infill_below_area` are solid. Solid infill is `A_solid/s` mm of
+//!   path, `s = w − h·(1 − π/4)` the flow spacing at the layer's height (the
+//!   top's with its own width), in lines about `π·A/L` long that start and
+//!   end at the corner speed;
 //!   sparse infill is `density · A_sparse / w` plus anchors, each line a
 //!   straight run and a short move through its anchors;
 //! - every speed is capped by the max volumetric speed: `v ≤ MVS / (w·h)`, so
