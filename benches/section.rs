@@ -85,13 +85,15 @@ fn time_budget_benchy_solve(bencher: divan::Bencher) {
     let b = budget_stack(&es, &PARAMS, 257, Lattice::default(), None, &[]).unwrap();
     let limit = profile.stack_time(&b);
     bencher.bench(|| {
+        // One search's kept shells, as `apply --time` makes them.
+        let kept = varilayer::print_time::ShellsKept::default();
         time_budget_stack_checked(
             &es,
             &PARAMS,
             limit,
             StackTimes {
                 layer_time: &|lo, hi| profile.layer_time(lo, hi),
-                stack_time: &|s| profile.stack_time(s),
+                stack_time: &|s| profile.stack_time_kept(s, &kept),
             },
             Lattice::default(),
             None,

@@ -637,6 +637,11 @@ struct ContourSample {
     small_island_infill: f64,
 }
 
+/// The layers' shells judged so far by [`TimeProfile::stack_time_kept`],
+/// for one profile: make one per search.
+#[derive(Debug, Default)]
+pub struct ShellsKept(shells::AreasKept);
+
 /// A mesh's sections tabulated for the time model: any layer's time in O(1).
 #[derive(Clone, Debug)]
 pub struct TimeProfile {
@@ -965,12 +970,28 @@ impl TimeProfile {
     /// `bottom_solid_layers` below) does not cover it, whatever their
     /// heights (`shells::Rasters::stack_areas`).
     pub fn stack_parts(&self, stack: &LayerStack) -> Vec<LayerParts> {
+        self.stack_parts_kept(stack, None)
+    }
+
+    /// [`TimeProfile::stack_time`], each layer's shells kept in `kept` for
+    /// the next stacks timed with it (a search's stacks share most of their
+    /// layers; the figures are the same).
+    pub fn stack_time_kept(&self, stack: &LayerStack, kept: &ShellsKept) -> f64 {
+        self.stack_parts_kept(stack, Some(kept))
+            .iter()
+            .map(LayerParts::total)
+            .sum()
+    }
+
+    fn stack_parts_kept(&self, stack: &LayerStack, kept: Option<&ShellsKept>) -> Vec<LayerParts> {
         let bounds: Vec<(f64, f64)> = stack.layers().collect();
         let samples: Vec<usize> = bounds
             .iter()
             .map(|&(b, t)| self.shell_sample(0.5 * (b + t)))
             .collect();
-        let areas = self.rasters.stack_areas(&samples, &bounds);
+        let areas = self
+            .rasters
+            .stack_areas(&samples, &bounds, kept.map(|k| &k.0));
         bounds
             .iter()
             .zip(areas)
@@ -1356,6 +1377,32 @@ mod tests {
         let u = crate::stack::uniform_stack(10.0, 0.2, &crate::stack::SliceParams::default());
         let (a, b) = (p.additive_time(&u), p.stack_time(&u));
         assert!((a - b).abs() < 0.005 * a, "{a} vs {b}");
+    }
+
+    #[test]
+    fn kept_shells_give_the_same_times() {
+        // Stacks that share layers, timed one after the other with one
+        // keep: each the same as timed afresh.
+        let p = TimeProfile::new(
+            &shapes::cuboid(20.0, 20.0, 10.0),
+            PrintModel::default(),
+            0.2,
+        );
+        let kept = ShellsKept::default();
+        let base: Vec<f64> = (1..=47).map(|k| k as f64 * 0.2).collect();
+        for tail in [
+            vec![9.5, 9.6, 9.72, 10.0],
+            vec![9.6, 10.0],
+            vec![9.5, 9.6, 9.72, 10.0],
+            vec![9.5, 9.75, 10.0],
+        ] {
+            let mut tops = base.clone();
+            tops.extend(tail);
+            let stack = LayerStack::from_tops(tops);
+            let (a, b) = (p.stack_time(&stack), p.stack_time_kept(&stack, &kept));
+            assert_eq!(a, b);
+        }
+        assert!(!kept.0.lock().unwrap().is_empty());
     }
 
     #[test]

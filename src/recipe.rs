@@ -296,13 +296,14 @@ pub fn build_stack_for_mesh(
             let bound = recipe.keep_bound.then_some(metric);
             let profile =
                 crate::print_time::TimeProfile::new(mesh, model, recipe.params.first_layer);
+            let kept = crate::print_time::ShellsKept::default();
             crate::budget::time_budget_stack_checked(
                 &errors,
                 &recipe.params,
                 seconds,
                 crate::budget::StackTimes {
                     layer_time: &|b, t| profile.layer_time(b, t),
-                    stack_time: &|s| profile.stack_time(s),
+                    stack_time: &|s| profile.stack_time_kept(s, &kept),
                 },
                 lattice,
                 bound,

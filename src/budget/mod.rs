@@ -512,7 +512,7 @@ pub fn time_budget_stack_checked(
         .solve_timed(&et, 1.0, 0.0)
         .ok_or_else(|| g.no_stack(lattice.step))?;
     let layers = g.stack(&least.path).len().saturating_sub(1) as f64;
-    let start = (layers * (seconds - first) / least.time.max(1e-9)).clamp(1.0, layers);
+    let least_time = least.time;
     let (timed, counted) = crate::cores::join(
         || {
             Hull::with_least_error(&g, &et, least, lattice.step).map(|hull| {
@@ -527,8 +527,26 @@ pub fn time_budget_stack_checked(
             })
         },
         || {
-            Hull::new(&g, &ones, lattice.step)
-                .map(|hull| checked_within(&g, hull, start.round(), seconds, stack_time, 1.0))
+            Hull::new(&g, &ones, lattice.step).map(|hull| {
+                // The count whose additive time is the limit, between the
+                // fewest layers' path and the least-error one (a stack's
+                // time is about linear in its count, not proportional).
+                let fewest = hull.fastest();
+                let n = fewest.time;
+                let t = g
+                    .stack(&fewest.path)
+                    .layers()
+                    .skip(1)
+                    .map(|(b, t)| layer_time(b, t))
+                    .sum::<f64>();
+                let start = if least_time > t + 1e-9 && layers > n {
+                    n + (layers - n) * (seconds - first - t) / (least_time - t)
+                } else {
+                    layers * (seconds - first) / least_time.max(1e-9)
+                };
+                let start = start.clamp(n.max(1.0), layers.max(1.0)).round();
+                checked_within(&g, hull, start, seconds, stack_time, 1.0)
+            })
         },
     );
     let (timed, counted) = (timed?, counted?);

@@ -375,6 +375,10 @@ pub struct Rasters {
     smalls: Vec<std::sync::OnceLock<SmallIslands>>,
 }
 
+/// Layers' areas already judged in one search, by what they depend on
+/// ([`Rasters::stack_areas`]).
+pub type AreasKept = std::sync::Mutex<std::collections::HashMap<Vec<u64>, StackAreas>>;
+
 /// A sample's infill rows (a word range of the raster) and its small
 /// islands there; none where the sample has no infill.
 type SmallIslands = Option<(std::ops::Range<usize>, Vec<u64>)>;
@@ -439,13 +443,80 @@ impl Rasters {
     /// bed and the last ones are solid), grown by the margin; its top is what
     /// the next layer does not cover, its bridge what the layer below does
     /// not (none on the bed).
-    pub fn stack_areas(&self, samples: &[usize], bounds: &[(f64, f64)]) -> Vec<StackAreas> {
+    ///
+    /// With `kept`, each layer's areas are kept there by what they depend
+    /// on (its sample and those of the layers its shells look at, with
+    /// their bounds): the stacks a time-budget search checks share most of
+    /// their layers.
+    pub fn stack_areas(
+        &self,
+        samples: &[usize],
+        bounds: &[(f64, f64)],
+        kept: Option<&AreasKept>,
+    ) -> Vec<StackAreas> {
+        let n = samples.len().min(bounds.len());
+        let s = &self.settings;
+        // The layers `i + dir·j` the shells of layer i look at (the loop
+        // of `covered` below, on the bounds alone): j up to this.
+        let reach = |i: usize, dir: isize, layers: f64, min: f64| -> usize {
+            let mut j = 1usize;
+            loop {
+                let thick = match dir {
+                    1 => bounds[(i + j - 1).min(n - 1)].1 - bounds[i].1,
+                    _ => bounds[i].0 - bounds[i.saturating_sub(j - 1)].0,
+                };
+                if j as f64 > layers + 1e-9 && thick >= min - 1e-9 {
+                    return j - 1;
+                }
+                let l = i as isize + dir * j as isize;
+                if l < 0 || l >= n as isize {
+                    return j;
+                }
+                j += 1;
+            }
+        };
+        let key = |i: usize| -> Vec<u64> {
+            let up = reach(i, 1, s.top_layers, s.top_min).max(1);
+            let down = reach(i, -1, s.bottom_layers, s.bottom_min).max(1);
+            let mut key = Vec::with_capacity(3 * (up + down + 1));
+            for l in i as isize - down as isize..=i as isize + up as isize {
+                if l < 0 || l >= n as isize {
+                    key.push(u64::MAX);
+                } else {
+                    let l = l as usize;
+                    key.extend([
+                        samples[l] as u64,
+                        bounds[l].0.to_bits(),
+                        bounds[l].1.to_bits(),
+                    ]);
+                }
+            }
+            key
+        };
+        crate::cores::in_order(n, |i| {
+            let Some(kept) = kept else {
+                return self.layer_areas(samples, bounds, i);
+            };
+            let k = key(i);
+            if let Some(a) = kept.lock().ok().and_then(|m| m.get(&k).copied()) {
+                return a;
+            }
+            let a = self.layer_areas(samples, bounds, i);
+            if let Ok(mut m) = kept.lock() {
+                m.insert(k, a);
+            }
+            a
+        })
+    }
+
+    /// Layer `i`'s areas of [`Rasters::stack_areas`].
+    fn layer_areas(&self, samples: &[usize], bounds: &[(f64, f64)], i: usize) -> StackAreas {
         let n = samples.len().min(bounds.len());
         let s = &self.settings;
         let grid = &self.grid;
         let cell = grid.px * grid.px;
         let last = self.sections.len().saturating_sub(1);
-        crate::cores::in_order(n, |i| {
+        {
             let mut a = StackAreas::default();
             let k = samples[i].min(last);
             let all = &self.fills[k].words;
@@ -501,7 +572,7 @@ impl Rasters {
                 a.bottom = grown(grid, fill, &opened(grid, &bottom), s.margin);
             }
             a
-        })
+        }
     }
 
     /// Sample `k`'s infill rows (whole rows of words) and its small islands
