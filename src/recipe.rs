@@ -61,6 +61,9 @@ fn yes() -> bool {
 }
 
 /// Which budget-mode stack a recipe asks for.
+// A recipe holds one budget, so the time variant's print settings cost
+// nothing worth a box (which would lose `Copy`).
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Budget {
@@ -293,13 +296,14 @@ pub fn build_stack_for_mesh(
             let bound = recipe.keep_bound.then_some(metric);
             let profile =
                 crate::print_time::TimeProfile::new(mesh, model, recipe.params.first_layer);
+            let kept = crate::print_time::ShellsKept::default();
             crate::budget::time_budget_stack_checked(
                 &errors,
                 &recipe.params,
                 seconds,
                 crate::budget::StackTimes {
                     layer_time: &|b, t| profile.layer_time(b, t),
-                    stack_time: &|s| profile.stack_time(s),
+                    stack_time: &|s| profile.stack_time_kept(s, &kept),
                 },
                 lattice,
                 bound,
