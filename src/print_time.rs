@@ -28,7 +28,9 @@
 //!   the cells within the shell thickness of 0.2 mm layers, so thin layers
 //!   under a thick one share the slicer's shell count);
 //!   the part not covered by the next layer is top solid infill (not covered
-//!   by the one below: bridge infill); over the bed the shells are counted
+//!   by the one below: bridge infill; with a stack's own layers, also the
+//!   solid infill over the layer below's sparse infill, which PrusaSlicer 2.5
+//!   prints as an internal bridge); over the bed the shells are counted
 //!   in layers (the first and the next `bottom_solid_layers − 1` are solid
 //!   however thin); islands whose infill region is under
 //!   `solid_infill_below_area` are solid. Solid infill is `A_solid/s` mm of
@@ -943,6 +945,7 @@ impl TimeProfile {
             top: at(&s.top, next),
             bottom: at(&s.bottom, next),
             solid: at(&s.solid, h),
+            internal_bridge: 0.0,
         }
     }
 
@@ -1072,10 +1075,17 @@ impl TimeProfile {
             shell.solid.min(a_in)
         };
         let top_part = shell.top.min(solid);
+        // Over air, and (PrusaSlicer 2.5, a stack's own shells) over the
+        // layer below's sparse infill: both at the bridge speed and flow.
+        let internal = if m.infill_density < 1.0 {
+            shell.internal_bridge
+        } else {
+            0.0
+        };
         let bridge_part = if first {
             0.0
         } else {
-            shell.bottom.min(solid - top_part)
+            (shell.bottom + internal).min(solid - top_part)
         };
         let sparse = a_in - solid;
         let sp = |v: f64| {
@@ -1373,10 +1383,57 @@ mod tests {
             .map(|(b, t)| solid(&p.layer_parts(b, t)))
             .sum();
         assert!(alone < 1.9, "{alone}");
-        // Uniform layers: the same as layer by layer, to a few per mille.
+        // Uniform layers: the same as layer by layer, to a few per mille,
+        // but for the internal bridge (below), which only a stack's own
+        // layers show.
         let u = crate::stack::uniform_stack(10.0, 0.2, &crate::stack::SliceParams::default());
-        let (a, b) = (p.additive_time(&u), p.stack_time(&u));
+        let own = p.stack_parts(&u);
+        let bridged = own.len() - 3;
+        let (a, b): (f64, f64) = u
+            .layers()
+            .zip(&own)
+            .enumerate()
+            .filter(|&(i, _)| i != bridged)
+            .map(|(_, ((b, t), l))| (p.layer_time(b, t), l.total()))
+            .fold((0.0, 0.0), |(x, y), (a, b)| (x + a, y + b));
         assert!((a - b).abs() < 0.005 * a, "{a} vs {b}");
+        let (b, t) = u.layers().nth(bridged).unwrap();
+        assert!(own[bridged].total() < p.layer_time(b, t) - 10.0);
+    }
+
+    #[test]
+    fn solid_over_sparse_infill_is_an_internal_bridge() {
+        // A 20 mm cube at 0.2 mm: the lowest of the three solid layers under
+        // its top lies over sparse infill, which PrusaSlicer bridges; the
+        // two over it and the solid layers over the bed lie over solid.
+        let p = TimeProfile::new(
+            &shapes::cuboid(20.0, 20.0, 10.0),
+            PrintModel::default(),
+            0.2,
+        );
+        let u = crate::stack::uniform_stack(10.0, 0.2, &crate::stack::SliceParams::default());
+        let parts = p.stack_parts(&u);
+        let n = parts.len();
+        for (i, l) in parts.iter().enumerate() {
+            assert_eq!(l.bridge_infill > 0.0, i == n - 3, "layer {i}: {l:?}");
+        }
+        // All of its infill at the bridge speed, faster than the solid layer
+        // over it.
+        let l = &parts[n - 3];
+        assert!(l.solid_infill < 0.02 * l.bridge_infill, "{l:?}");
+        assert!(l.bridge_infill < parts[n - 2].solid_infill, "{l:?}");
+        // A 45° cone's shells step in by a layer's height a layer: the ring
+        // over the sparse infill is narrower than three bridge lines.
+        let cone = TimeProfile::new(&shapes::cone(45.0, 15.0, 64), PrintModel::default(), 0.2);
+        let u = crate::stack::uniform_stack(15.0, 0.2, &crate::stack::SliceParams::default());
+        let bridged: Vec<usize> = cone
+            .stack_parts(&u)
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.bridge_infill > 0.0)
+            .map(|(i, _)| i)
+            .collect();
+        assert!(bridged.is_empty(), "{bridged:?}");
     }
 
     #[test]

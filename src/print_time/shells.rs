@@ -18,6 +18,10 @@ use crate::section::Contour;
 /// Vertical sample step of the shell table, mm.
 pub const STEP: f64 = 0.05;
 
+/// The width of PrusaSlicer's bridge flow for a 0.4 mm nozzle (its
+/// diameter), mm: internal bridges narrower than three of it stay solid.
+const BRIDGE_WIDTH: f64 = 0.4;
+
 /// Layer heights tabulated, in sample steps (up to `MAX_STEPS · STEP`).
 pub const MAX_STEPS: usize = 8;
 
@@ -404,6 +408,9 @@ pub struct StackAreas {
     pub bottom: f64,
     /// Solid in all: shells both ways and small islands.
     pub solid: f64,
+    /// Solid over the next layer down's sparse infill, which a slicer
+    /// prints as an internal bridge (judged from a stack's own layers only).
+    pub internal_bridge: f64,
 }
 
 /// The table: one [`ShellAreas`] per sample `k·STEP` (sections given at those heights).
@@ -476,8 +483,13 @@ impl Rasters {
             }
         };
         let key = |i: usize| -> Vec<u64> {
-            let up = reach(i, 1, s.top_layers, s.top_min).max(1);
-            let down = reach(i, -1, s.bottom_layers, s.bottom_min).max(1);
+            let mut up = reach(i, 1, s.top_layers, s.top_min).max(1);
+            let mut down = reach(i, -1, s.bottom_layers, s.bottom_min).max(1);
+            // The internal bridge looks at the next layer down's shells too.
+            if i > 0 {
+                up = up.max(reach(i - 1, 1, s.top_layers, s.top_min).saturating_sub(1));
+                down = down.max(reach(i - 1, -1, s.bottom_layers, s.bottom_min) + 1);
+            }
             let mut key = Vec::with_capacity(3 * (up + down + 1));
             for l in i as isize - down as isize..=i as isize + up as isize {
                 if l < 0 || l >= n as isize {
@@ -528,7 +540,7 @@ impl Rasters {
             let section = |l: usize| &self.sections[samples[l].min(last)].words[span.clone()];
             // Cells covered by every layer `i + dir·j` for j = 1, 2, … while
             // j is within `layers` or the layers so far are thinner than `min`.
-            let covered = |dir: isize, layers: f64, min: f64| -> Vec<u64> {
+            let covered = |i: usize, dir: isize, layers: f64, min: f64| -> Vec<u64> {
                 let mut acc = vec![u64::MAX; m];
                 let mut j = 1usize;
                 loop {
@@ -548,14 +560,24 @@ impl Rasters {
                     j += 1;
                 }
             };
-            let up = covered(1, s.top_layers, s.top_min);
-            let down = covered(-1, s.bottom_layers, s.bottom_min);
+            let up = covered(i, 1, s.top_layers, s.top_min);
+            let down = covered(i, -1, s.bottom_layers, s.bottom_min);
             let shell: Vec<u64> = (0..m)
                 .map(|w| fill[w] & !(up[w] & down[w]) & !small[w])
                 .collect();
             let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
             a.fill = count(fill.iter().copied()) * cell;
-            a.solid = (grown(grid, fill, &opened(grid, &shell), s.margin) + small_area).min(a.fill);
+            let shell = opened(grid, &shell);
+            a.solid = (grown(grid, fill, &shell, s.margin) + small_area).min(a.fill);
+            if i > 0 {
+                a.internal_bridge = self.internal_bridge(
+                    span,
+                    fill,
+                    samples[i - 1].min(last),
+                    &shell,
+                    |dir, layers, min| covered(i - 1, dir, layers, min),
+                );
+            }
             let exposed = |l: Option<usize>| -> Vec<u64> {
                 match l {
                     Some(l) => {
@@ -573,6 +595,56 @@ impl Rasters {
             }
             a
         }
+    }
+
+    /// The part of a layer's solid infill (its shells before the margin,
+    /// `shell`, on the rows `span` of `fill`) that PrusaSlicer 2.5 prints as
+    /// an internal bridge, mm²: the shells over the next layer down's sparse
+    /// infill (that layer at sample `below`, `covered_below` its windows as
+    /// in [`Rasters::stack_areas`]), less the parts narrower than three
+    /// bridge lines (the slicer's opening by three widths of the bridge flow:
+    /// a sloped top's ring a few cells wide stays solid infill), grown by the
+    /// margin into the rest of both layers' infill that the layer below does
+    /// not print solid.
+    fn internal_bridge(
+        &self,
+        span: &std::ops::Range<usize>,
+        fill: &[u64],
+        below: usize,
+        shell: &[u64],
+        covered_below: impl Fn(isize, f64, f64) -> Vec<u64>,
+    ) -> f64 {
+        let s = &self.settings;
+        let m = span.len();
+        let below_fill = &self.fills[below].words[span.clone()];
+        if (0..m).all(|w| shell[w] & below_fill[w] == 0) {
+            return 0.0;
+        }
+        let small = self.islands(below);
+        let small_at = |at: usize| match small {
+            Some((rows, small)) if rows.contains(&at) => small[at - rows.start],
+            _ => 0,
+        };
+        let up = covered_below(1, s.top_layers, s.top_min);
+        let down = covered_below(-1, s.bottom_layers, s.bottom_min);
+        // Both layers' infill where the layer below is sparse.
+        let sparse: Vec<u64> = (0..m)
+            .map(|w| fill[w] & below_fill[w] & up[w] & down[w] & !small_at(span.start + w))
+            .collect();
+        let mut candidate = self.grid.empty();
+        let mut any = false;
+        for w in 0..m {
+            let c = shell[w] & sparse[w];
+            candidate.words[span.start + w] = c;
+            any |= c != 0;
+        }
+        if !any {
+            return 0.0;
+        }
+        let half = 1.5 * BRIDGE_WIDTH;
+        let core = self.grid.erode(&candidate, half);
+        let core = &core.words[span.clone()];
+        grown(&self.grid, &sparse, core, half + s.margin)
     }
 
     /// Sample `k`'s infill rows (whole rows of words) and its small islands
