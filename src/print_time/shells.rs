@@ -528,73 +528,71 @@ impl Rasters {
         let grid = &self.grid;
         let cell = grid.px * grid.px;
         let last = self.sections.len().saturating_sub(1);
-        {
-            let mut a = StackAreas::default();
-            let k = samples[i].min(last);
-            let all = &self.fills[k].words;
-            let Some((span, small)) = self.islands(k) else {
-                return a;
-            };
-            let m = span.len();
-            let fill = &all[span.clone()];
-            let section = |l: usize| &self.sections[samples[l].min(last)].words[span.clone()];
-            // Cells covered by every layer `i + dir·j` for j = 1, 2, … while
-            // j is within `layers` or the layers so far are thinner than `min`.
-            let covered = |i: usize, dir: isize, layers: f64, min: f64| -> Vec<u64> {
-                let mut acc = vec![u64::MAX; m];
-                let mut j = 1usize;
-                loop {
-                    let thick = match dir {
-                        1 => bounds[(i + j - 1).min(n - 1)].1 - bounds[i].1,
-                        _ => bounds[i].0 - bounds[i.saturating_sub(j - 1)].0,
-                    };
-                    if j as f64 > layers + 1e-9 && thick >= min - 1e-9 {
-                        return acc;
-                    }
-                    let l = i as isize + dir * j as isize;
-                    if l < 0 || l >= n as isize {
-                        return vec![0; m];
-                    }
-                    let r = section(l as usize);
-                    acc.iter_mut().zip(r).for_each(|(w, r)| *w &= r);
-                    j += 1;
+        let mut a = StackAreas::default();
+        let k = samples[i].min(last);
+        let all = &self.fills[k].words;
+        let Some((span, small)) = self.islands(k) else {
+            return a;
+        };
+        let m = span.len();
+        let fill = &all[span.clone()];
+        let section = |l: usize| &self.sections[samples[l].min(last)].words[span.clone()];
+        // Cells covered by every layer `i + dir·j` for j = 1, 2, … while
+        // j is within `layers` or the layers so far are thinner than `min`.
+        let covered = |i: usize, dir: isize, layers: f64, min: f64| -> Vec<u64> {
+            let mut acc = vec![u64::MAX; m];
+            let mut j = 1usize;
+            loop {
+                let thick = match dir {
+                    1 => bounds[(i + j - 1).min(n - 1)].1 - bounds[i].1,
+                    _ => bounds[i].0 - bounds[i.saturating_sub(j - 1)].0,
+                };
+                if j as f64 > layers + 1e-9 && thick >= min - 1e-9 {
+                    return acc;
                 }
-            };
-            let up = covered(i, 1, s.top_layers, s.top_min);
-            let down = covered(i, -1, s.bottom_layers, s.bottom_min);
-            let shell: Vec<u64> = (0..m)
-                .map(|w| fill[w] & !(up[w] & down[w]) & !small[w])
-                .collect();
-            let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
-            a.fill = count(fill.iter().copied()) * cell;
-            let shell = opened(grid, &shell);
-            a.solid = (grown(grid, fill, &shell, s.margin) + small_area).min(a.fill);
-            if i > 0 {
-                a.internal_bridge = self.internal_bridge(
-                    span,
-                    fill,
-                    samples[i - 1].min(last),
-                    &shell,
-                    |dir, layers, min| covered(i - 1, dir, layers, min),
-                );
-            }
-            let exposed = |l: Option<usize>| -> Vec<u64> {
-                match l {
-                    Some(l) => {
-                        let r = section(l);
-                        (0..m).map(|w| fill[w] & !r[w]).collect()
-                    }
-                    None => fill.to_vec(),
+                let l = i as isize + dir * j as isize;
+                if l < 0 || l >= n as isize {
+                    return vec![0; m];
                 }
-            };
-            let top = exposed((i + 1 < n).then_some(i + 1));
-            a.top = grown(grid, fill, &opened(grid, &top), s.margin);
-            if i > 0 {
-                let bottom = exposed(Some(i - 1));
-                a.bottom = grown(grid, fill, &opened(grid, &bottom), s.margin);
+                let r = section(l as usize);
+                acc.iter_mut().zip(r).for_each(|(w, r)| *w &= r);
+                j += 1;
             }
-            a
+        };
+        let up = covered(i, 1, s.top_layers, s.top_min);
+        let down = covered(i, -1, s.bottom_layers, s.bottom_min);
+        let shell: Vec<u64> = (0..m)
+            .map(|w| fill[w] & !(up[w] & down[w]) & !small[w])
+            .collect();
+        let small_area = count((0..m).map(|w| fill[w] & small[w])) * cell;
+        a.fill = count(fill.iter().copied()) * cell;
+        let shell = opened(grid, &shell);
+        a.solid = (grown(grid, fill, &shell, s.margin) + small_area).min(a.fill);
+        if i > 0 {
+            a.internal_bridge = self.internal_bridge(
+                span,
+                fill,
+                samples[i - 1].min(last),
+                &shell,
+                |dir, layers, min| covered(i - 1, dir, layers, min),
+            );
         }
+        let exposed = |l: Option<usize>| -> Vec<u64> {
+            match l {
+                Some(l) => {
+                    let r = section(l);
+                    (0..m).map(|w| fill[w] & !r[w]).collect()
+                }
+                None => fill.to_vec(),
+            }
+        };
+        let top = exposed((i + 1 < n).then_some(i + 1));
+        a.top = grown(grid, fill, &opened(grid, &top), s.margin);
+        if i > 0 {
+            let bottom = exposed(Some(i - 1));
+            a.bottom = grown(grid, fill, &opened(grid, &bottom), s.margin);
+        }
+        a
     }
 
     /// The part of a layer's solid infill (its shells before the margin,
