@@ -136,7 +136,7 @@ fn benchy_stl(dir: &Path) -> Option<PathBuf> {
 }
 
 /// For 6 meshes × 3 stacks and 3DBenchy at uniform 0.2 mm: varilayer's
-/// estimate within ±8 % of PrusaSlicer's (the model reaches ±5.3 %), and the
+/// estimate within ±8 % of PrusaSlicer's (the model reaches ±5.6 %), and the
 /// saving of each stack over uniform 0.2 mm within ±25 % of PrusaSlicer's
 /// saving or 5 % of the uniform time, whichever is larger (a saving is the
 /// difference of two estimates, so its error is theirs). Prints the whole
