@@ -379,6 +379,35 @@ pub struct Rasters {
     smalls: Vec<std::sync::OnceLock<SmallIslands>>,
 }
 
+/// How many layers `i + dir·j` (j = 1, 2, …) the shells of layer `i` look
+/// at: while j is within `layers` or the layers so far are thinner than
+/// `min`. `Err(j)` when layer `i + dir·j` is needed but off the stack (the
+/// part is thinner than its shells there).
+fn shell_window(
+    bounds: &[(f64, f64)],
+    i: usize,
+    dir: isize,
+    layers: f64,
+    min: f64,
+) -> Result<usize, usize> {
+    let n = bounds.len();
+    let mut j = 1usize;
+    loop {
+        let thick = match dir {
+            1 => bounds[(i + j - 1).min(n - 1)].1 - bounds[i].1,
+            _ => bounds[i].0 - bounds[i.saturating_sub(j - 1)].0,
+        };
+        if j as f64 > layers + 1e-9 && thick >= min - 1e-9 {
+            return Ok(j - 1);
+        }
+        let l = i as isize + dir * j as isize;
+        if l < 0 || l >= n as isize {
+            return Err(j);
+        }
+        j += 1;
+    }
+}
+
 /// Layers' areas already judged in one search, by what they depend on
 /// ([`Rasters::stack_areas`]).
 pub type AreasKept = std::sync::Mutex<std::collections::HashMap<Vec<u64>, StackAreas>>;
@@ -463,24 +492,10 @@ impl Rasters {
     ) -> Vec<StackAreas> {
         let n = samples.len().min(bounds.len());
         let s = &self.settings;
-        // The layers `i + dir·j` the shells of layer i look at (the loop
-        // of `covered` below, on the bounds alone): j up to this.
+        // The layers `i + dir·j` the shells of layer i look at, j up to
+        // this (one past the stack's end when they run off it).
         let reach = |i: usize, dir: isize, layers: f64, min: f64| -> usize {
-            let mut j = 1usize;
-            loop {
-                let thick = match dir {
-                    1 => bounds[(i + j - 1).min(n - 1)].1 - bounds[i].1,
-                    _ => bounds[i].0 - bounds[i.saturating_sub(j - 1)].0,
-                };
-                if j as f64 > layers + 1e-9 && thick >= min - 1e-9 {
-                    return j - 1;
-                }
-                let l = i as isize + dir * j as isize;
-                if l < 0 || l >= n as isize {
-                    return j;
-                }
-                j += 1;
-            }
+            shell_window(&bounds[..n], i, dir, layers, min).unwrap_or_else(|off| off)
         };
         let key = |i: usize| -> Vec<u64> {
             let mut up = reach(i, 1, s.top_layers, s.top_min).max(1);
@@ -540,24 +555,15 @@ impl Rasters {
         // Cells covered by every layer `i + dir·j` for j = 1, 2, … while
         // j is within `layers` or the layers so far are thinner than `min`.
         let covered = |i: usize, dir: isize, layers: f64, min: f64| -> Vec<u64> {
+            let Ok(count) = shell_window(&bounds[..n], i, dir, layers, min) else {
+                return vec![0; m];
+            };
             let mut acc = vec![u64::MAX; m];
-            let mut j = 1usize;
-            loop {
-                let thick = match dir {
-                    1 => bounds[(i + j - 1).min(n - 1)].1 - bounds[i].1,
-                    _ => bounds[i].0 - bounds[i.saturating_sub(j - 1)].0,
-                };
-                if j as f64 > layers + 1e-9 && thick >= min - 1e-9 {
-                    return acc;
-                }
-                let l = i as isize + dir * j as isize;
-                if l < 0 || l >= n as isize {
-                    return vec![0; m];
-                }
-                let r = section(l as usize);
+            for j in 1..=count {
+                let r = section((i as isize + dir * j as isize) as usize);
                 acc.iter_mut().zip(r).for_each(|(w, r)| *w &= r);
-                j += 1;
             }
+            acc
         };
         let up = covered(i, 1, s.top_layers, s.top_min);
         let down = covered(i, -1, s.bottom_layers, s.bottom_min);
