@@ -15,7 +15,7 @@
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, sync_channel, Receiver, Sender};
-use std::sync::OnceLock;
+use std::sync::{Mutex, OnceLock};
 
 /// A job for a pooled thread, its borrows erased (see [`join`]).
 type Job = Box<dyn FnOnce() + Send + 'static>;
@@ -85,22 +85,30 @@ pub(crate) fn join<RA, RB: Send>(
         let ra = a();
         return (ra, b());
     };
-    let (tx, rx) = sync_channel::<std::thread::Result<RB>>(1);
+    // The result waits in a slot of this frame and only the signal goes
+    // through a channel, whose type is then the same for every join: a
+    // channel of each result type made the channel's code a quarter of
+    // the library's compiled functions (4,617 of 19,099 in the test
+    // build, `-Z print-mono-items`).
+    let slot: Mutex<Option<std::thread::Result<RB>>> = Mutex::new(None);
+    let (tx, rx) = sync_channel::<()>(1);
+    let slot_ref = &slot;
     let job: Box<dyn FnOnce() + Send + '_> = Box::new(move || {
         let rb = catch_unwind(AssertUnwindSafe(b));
+        *slot_ref.lock().unwrap_or_else(|e| e.into_inner()) = Some(rb);
         // Free before the result is out, so a join right after this one
         // finds the thread idle.
         worker.idle.store(true, Ordering::Release);
-        let _ = tx.send(rb);
+        let _ = tx.send(());
     });
     // SAFETY: the job borrows from this call's caller (`b`'s captures and
     // the result type's lifetimes), which the 'static bound hides from the
     // compiler. It is sound because this function returns (or unwinds)
     // only after `rx.recv()` below has returned, and that happens only once
-    // the job has sent its result or has been dropped (the sender inside it
-    // gone): after either, the job touches nothing borrowed again (what is
-    // left is dropping its own sender). `a`'s panic is caught so it cannot
-    // unwind past the wait.
+    // the job has put its result in the slot and sent the signal, or has
+    // been dropped (the sender inside it gone): after either, the job
+    // touches nothing borrowed again (what is left is dropping its own
+    // sender). `a`'s panic is caught so it cannot unwind past the wait.
     let job: Job = unsafe { std::mem::transmute::<Box<dyn FnOnce() + Send + '_>, Job>(job) };
     if let Err(unsent) = worker.jobs.send(job) {
         // The pooled thread is gone (it never is in practice): run the job
@@ -108,7 +116,10 @@ pub(crate) fn join<RA, RB: Send>(
         (unsent.0)();
     }
     let ra = catch_unwind(AssertUnwindSafe(a));
-    let rb = rx.recv();
+    let rb = rx.recv().map(|()| {
+        let rb = slot.into_inner().unwrap_or_else(|e| e.into_inner());
+        rb.expect("the job fills the slot before it signals")
+    });
     match (ra, rb) {
         (Ok(ra), Ok(Ok(rb))) => (ra, rb),
         (Err(p), _) | (_, Ok(Err(p))) => resume_unwind(p),
