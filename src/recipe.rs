@@ -21,7 +21,7 @@ use crate::curve::edit::Edit;
 use crate::curve::grade::grade_through;
 use crate::curve::{layers_from_curve_through, BoundCap, HeightCurve};
 use crate::stack::metric::Metric;
-use crate::stack::slicing::{adaptive_stack_through, uniform_stack, SliceParams};
+use crate::stack::slicing::{adaptive_stack_proved, uniform_stack, SliceParams};
 use crate::stack::surface::Surface;
 use crate::stack::LayerStack;
 
@@ -126,6 +126,22 @@ pub struct Build {
     pub ungraded: LayerStack,
     /// The final stack: `ungraded` on the Z grid when the recipe has a step.
     pub stack: LayerStack,
+    /// Whether the final stack is proved to keep the metric's bound: it is
+    /// the sweep's own (no smoothing, edit or step) and the sweep proved
+    /// every layer ([`crate::stack::slicing::adaptive_stack_proved`]), so
+    /// [`crate::stack::violations`] would count none.
+    pub within_bound: bool,
+}
+
+/// A recipe's final stack on a mesh ([`build_for_mesh`]).
+#[derive(Clone, Debug)]
+pub struct Built {
+    /// The final stack.
+    pub stack: LayerStack,
+    /// As [`Build::within_bound`]; false for a budget's stack.
+    pub within_bound: bool,
+    /// The mesh's surface the stack was built on, for the bound check.
+    pub surface: Surface,
 }
 
 impl Recipe {
@@ -209,11 +225,12 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
         Some(_) => recipe.targets_of(&flats, surface.height, recipe.z_step),
         None => targets.clone(),
     };
-    let raw = match (recipe.uniform, &recipe.metric) {
-        (Some(h), _) => uniform_stack(surface.height, h, params),
-        (None, Some(m)) => adaptive_stack_through(surface, m, params, &targets),
+    let (raw, raw_proved) = match (recipe.uniform, &recipe.metric) {
+        (Some(h), _) => (uniform_stack(surface.height, h, params), false),
+        (None, Some(m)) => adaptive_stack_proved(surface, m, params, &targets),
         (None, None) => return Err(RecipeError::NoBase),
     };
+    let plain = recipe.smoothing == 0.0 && recipe.edits.is_empty() && recipe.z_step.is_none();
     let curve = HeightCurve::from_stack(&raw)?
         .smoothed(recipe.smoothing)?
         .with_edits(&recipe.edits);
@@ -242,6 +259,7 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
         curve,
         ungraded,
         stack,
+        within_bound: plain && raw_proved,
     })
 }
 
@@ -259,9 +277,20 @@ pub fn build_stack_for_mesh(
     mesh: &crate::mesh::Mesh,
     recipe: &Recipe,
 ) -> Result<LayerStack, RecipeError> {
+    build_for_mesh(mesh, recipe).map(|b| b.stack)
+}
+
+/// [`build_stack_for_mesh`], with whether the stack is proved to keep the
+/// bound ([`Build::within_bound`]).
+pub fn build_for_mesh(mesh: &crate::mesh::Mesh, recipe: &Recipe) -> Result<Built, RecipeError> {
     let surface = Surface::new(mesh);
     let Some(budget) = recipe.budget else {
-        return build_stack(&surface, recipe);
+        let b = build(&surface, recipe)?;
+        return Ok(Built {
+            stack: b.stack,
+            within_bound: b.within_bound,
+            surface,
+        });
     };
     let metric = recipe.metric.ok_or(RecipeError::KeepBoundNeedsMetric)?;
     let fixed = if recipe.edits.is_empty() {
@@ -284,7 +313,7 @@ pub fn build_stack_for_mesh(
     );
     let errors = crate::report::ErrorSurface::new(mesh);
     let lattice = crate::budget::Lattice::from_z_step(recipe.z_step);
-    Ok(match budget {
+    let stack = match budget {
         Budget::FewestLayers => {
             crate::budget::fewest_layers_stack(&errors, &recipe.params, &metric, lattice, &fixed)?
         }
@@ -310,6 +339,11 @@ pub fn build_stack_for_mesh(
                 &fixed,
             )?
         }
+    };
+    Ok(Built {
+        stack,
+        within_bound: false,
+        surface,
     })
 }
 

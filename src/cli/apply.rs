@@ -14,7 +14,7 @@ use varilayer::threemf::{
 use varilayer::{read_project, LayerStack};
 
 use super::batch::{errln, outln, Batch, BatchArgs, CsvLayout, Format, Sink};
-use super::stack_args::{stack, warn_about, StackArgs, Stored};
+use super::stack_args::{built, stack, warn_about_surface, StackArgs, Stored};
 
 /// Which slicer's profile file to write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -232,9 +232,16 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
             );
         }
         let params = recipe.params;
-        let stack = stack(&obj.mesh, &recipe)
+        let built = built(&obj.mesh, &recipe)
             .with_context(|| format!("{}: computing the stack", context()))?;
-        warn_about(&context(), &obj.mesh, &stack, &recipe);
+        warn_about_surface(
+            &context(),
+            || &built.surface,
+            &built.stack,
+            &recipe,
+            built.within_bound,
+        );
+        let stack = built.stack;
         let points = profile_from_stack(&stack);
         for w in slicer_warnings(&project, obj, &stack) {
             errln!(sink, "varilayer: warning: {w}");

@@ -56,12 +56,20 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         None => (&no_mesh, Stored::default()),
     };
     let recipe = a.stack.recipe(mesh, st)?;
-    let stack = match recipe.budget {
-        Some(_) => stack(mesh, &recipe),
-        None => varilayer::recipe::build_stack(&surface, &recipe).map_err(anyhow::Error::from),
+    let (stack, within_bound) = match recipe.budget {
+        Some(_) => stack(mesh, &recipe).map(|s| (s, false)),
+        None => varilayer::recipe::build(&surface, &recipe)
+            .map(|b| (b.stack, b.within_bound))
+            .map_err(anyhow::Error::from),
     }
     .with_context(|| format!("{}: computing the stack", a.model.display()))?;
-    warn_about_surface(&a.model.display().to_string(), || &surface, &stack, &recipe);
+    warn_about_surface(
+        &a.model.display().to_string(),
+        || &surface,
+        &stack,
+        &recipe,
+        within_bound,
+    );
     let heights = stack.heights();
     let (lo, hi) = stack.min_max_height();
     let mut out = Output::new(a.output.as_deref());

@@ -10,7 +10,7 @@ use varilayer::plot::{plot_svg, silhouette, PlotInput};
 use varilayer::recipe::build;
 use varilayer::{build_stack_for_mesh, Surface};
 
-use super::stack_args::{load_model, stored, warn_about, StackArgs};
+use super::stack_args::{load_model, stored, warn_about_surface, StackArgs};
 
 /// Arguments of `plot`.
 #[derive(Debug, clap::Args)]
@@ -42,7 +42,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         b.stack = build_stack_for_mesh(mesh, &recipe).with_context(context)?;
         b.curve = varilayer::curve::HeightCurve::from_stack(&b.stack).with_context(context)?;
     }
-    warn_about(&a.model.display().to_string(), mesh, &b.stack, &recipe);
+    let within_bound = b.within_bound && recipe.budget.is_none();
+    warn_about_surface(
+        &a.model.display().to_string(),
+        || &surface,
+        &b.stack,
+        &recipe,
+        within_bound,
+    );
     let sil = silhouette(mesh, a.silhouette_samples);
     let name = a
         .model

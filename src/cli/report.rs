@@ -100,7 +100,7 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
     } else {
         let s = stack(mesh, &recipe)
             .with_context(|| format!("{}: computing the stack", a.input.display()))?;
-        warn_about(&a.input.display().to_string(), mesh, &s, &recipe);
+        warn_about(&a.input.display().to_string(), mesh, &s, &recipe, false);
         s
     };
     let errors = ErrorSurface::new(mesh);

@@ -308,6 +308,12 @@ pub fn stack(mesh: &Mesh, recipe: &Recipe) -> anyhow::Result<LayerStack> {
     Ok(build_stack_for_mesh(mesh, recipe)?)
 }
 
+/// [`stack`], with the surface it was built on and whether it is proved to
+/// keep the bound.
+pub fn built(mesh: &Mesh, recipe: &Recipe) -> anyhow::Result<varilayer::recipe::Built> {
+    Ok(varilayer::recipe::build_for_mesh(mesh, recipe)?)
+}
+
 /// A model file for the commands that take one object: STL, OBJ, or a 3MF
 /// project with one object, with that object's stored recipe and the
 /// project's printer settings.
@@ -326,9 +332,22 @@ pub fn stored(m: &ModelFile) -> Stored<'_> {
 
 /// Prints a one-line warning for each thing a stack could not keep: layers
 /// outside the printer's limits (only where the object's height leaves no
-/// other way), and the metric's bound where the recipe is meant to keep it.
-pub fn warn_about(label: &str, mesh: &Mesh, stack: &LayerStack, recipe: &Recipe) {
-    warn_about_surface(label, || varilayer::Surface::new(mesh), stack, recipe);
+/// other way), and the metric's bound where the recipe is meant to keep it
+/// (checked unless `within_bound`: the sweep proved it while building).
+pub fn warn_about(
+    label: &str,
+    mesh: &Mesh,
+    stack: &LayerStack,
+    recipe: &Recipe,
+    within_bound: bool,
+) {
+    warn_about_surface(
+        label,
+        || varilayer::Surface::new(mesh),
+        stack,
+        recipe,
+        within_bound,
+    );
 }
 
 /// [`warn_about`] for a caller that has the mesh's surface (or makes it only
@@ -338,6 +357,7 @@ pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
     surface: impl FnOnce() -> S,
     stack: &LayerStack,
     recipe: &Recipe,
+    within_bound: bool,
 ) {
     let limits = recipe.params.limits;
     let b = varilayer::stack::limit_breaks(stack, &limits);
@@ -362,7 +382,9 @@ pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
             && recipe.edits.is_empty()
             && recipe.z_step.is_none()
             && recipe.budget.is_none());
-    if !keeps {
+    // The check finds nothing in a stack the sweep proved (1.4 ms of
+    // `layers` on 3DBenchy's 225k facets).
+    if !keeps || within_bound {
         return;
     }
     let surface = surface();

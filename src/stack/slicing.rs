@@ -65,6 +65,21 @@ pub fn adaptive_stack_through(
     params: &SliceParams,
     targets: &[f64],
 ) -> LayerStack {
+    adaptive_stack_proved(surface, metric, params, targets).0
+}
+
+/// [`adaptive_stack_through`], and whether the sweep proved every layer
+/// (but the exempt first) within every facet's allowed height, so that
+/// [`crate::stack::violations`] counts none: true unless a layer had to be
+/// thickened past what the sweep checked (the spread over the last layers
+/// at Q 0, a run's last layer stretched to its end). A caller that would
+/// run that check only for its warning can skip it then.
+pub fn adaptive_stack_proved(
+    surface: &Surface,
+    metric: &Metric,
+    params: &SliceParams,
+    targets: &[f64],
+) -> (LayerStack, bool) {
     // Each facet's allowed height is worked out where the sweep looks at the
     // facet (its record is in cache then) rather than kept in an array: on
     // 10M facets that array was 80 MB of fresh memory and a pass of its own.
@@ -84,24 +99,26 @@ pub fn uniform_stack(object_height: f64, layer_height: f64, params: &SliceParams
         },
         first_layer: params.first_layer,
     };
-    sweep(object_height, &[], |_| f64::INFINITY, &p, &[])
+    sweep(object_height, &[], |_| f64::INFINITY, &p, &[]).0
 }
 
 /// The allowed height of a facet (the metric's limit, clamped).
 trait Allowed: Fn(&Facet) -> f64 + Copy {}
 impl<F: Fn(&Facet) -> f64 + Copy> Allowed for F {}
 
+/// The stack, and whether every layer is proved within the bound (see
+/// [`adaptive_stack_proved`]).
 fn sweep(
     height: f64,
     facets: &[Facet],
     allowed: impl Allowed + Sync,
     params: &SliceParams,
     targets: &[f64],
-) -> LayerStack {
+) -> (LayerStack, bool) {
     // An object no taller than the first layer plus one printable layer is a
     // single (exempt) layer.
     if height <= params.first_layer + params.limits.min - TOUCH_EPS {
-        return LayerStack::from_tops(vec![height]);
+        return (LayerStack::from_tops(vec![height]), true);
     }
     let ends: Vec<f64> = targets
         .iter()
@@ -118,24 +135,27 @@ fn sweep(
         .then(|| middle_end(facets, &ends))
         .flatten();
     let Some(k) = split else {
-        return LayerStack::from_tops(runs(params.first_layer, &ends));
+        let (tops, proved) = runs(params.first_layer, &ends);
+        return (LayerStack::from_tops(tops), proved);
     };
     let (below, above) = ends.split_at(k + 1);
     let at = ends[k];
-    let (mut tops, high) =
+    let ((mut tops, low_proved), (high, high_proved)) =
         crate::cores::join(|| runs(params.first_layer, below), || runs(at, above));
     // The last top is where the lower runs stopped: `at` unless the run
     // ending there could not end there.
-    if tops.last() == Some(&at) {
+    let proved = if tops.last() == Some(&at) {
         tops.extend_from_slice(&high[1..]);
+        low_proved && high_proved
     } else {
         // Sweep on from where the lower runs stopped: the tops so far stay.
         let last = tops.len() - 1;
-        let rest = runs(tops[last], above);
+        let (rest, rest_proved) = runs(tops[last], above);
         tops.truncate(last);
         tops.extend(rest);
-    }
-    LayerStack::from_tops(tops)
+        low_proved && rest_proved
+    };
+    (LayerStack::from_tops(tops), proved)
 }
 
 thread_local! {
@@ -163,6 +183,11 @@ fn middle_end(facets: &[Facet], ends: &[f64]) -> Option<usize> {
 /// the facets crossing `t` active either way (a set: only their least
 /// allowed height is read), and the layers above read nothing else of what
 /// came before.
+///
+/// Also returns whether every layer is proved within the bound: each layer
+/// the two passes make is no thicker than any facet it overlaps allows, and
+/// so is each of `finish_at_top`'s but its last resort (the spread); a
+/// layer made thicker than what was checked clears the proof.
 fn sweep_runs(
     height: f64,
     facets: &[Facet],
@@ -170,12 +195,13 @@ fn sweep_runs(
     params: &SliceParams,
     from: f64,
     ends: &[f64],
-) -> Vec<f64> {
+) -> (Vec<f64>, bool) {
     let HeightLimits {
         min: h_min,
         max: h_max,
     } = params.limits;
     let mut tops = vec![from];
+    let mut proved = true;
     let mut z = from;
     let mut active: Vec<usize> = Vec::new();
     let mut next = 0;
@@ -206,6 +232,11 @@ fn sweep_runs(
                 }
                 j += 1;
             }
+            // Allowed heights are clamped to h_min and up, so this moves
+            // nothing but a NaN limit's layer.
+            if h < h_min || h.is_nan() {
+                proved = false;
+            }
             h = h.max(h_min);
 
             let remaining = end - z;
@@ -213,6 +244,7 @@ fn sweep_runs(
                 if remaining < h_min - TOUCH_EPS {
                     break;
                 }
+                proved &= remaining <= h;
                 tops.push(end);
                 finished = true;
                 break;
@@ -235,7 +267,10 @@ fn sweep_runs(
             let run = tops.split_off(anchor);
             let last_run = end >= height;
             match finish_at_top(run.clone(), end, &facets[..upto], allowed, params, last_run) {
-                Some(fitted) => tops.extend(fitted.tops),
+                Some((fitted, checked)) => {
+                    proved &= checked;
+                    tops.extend(fitted.tops)
+                }
                 None => {
                     // No run of printable layers that keeps the bound ends at
                     // this flat: leave it inside a layer and sweep on.
@@ -246,11 +281,12 @@ fn sweep_runs(
         }
         // The loop stops within 10 nm of the run's end; the run ends exactly there.
         if let Some(last) = tops.last_mut() {
+            proved &= *last >= end;
             *last = end;
         }
         z = end;
     }
-    tops
+    (tops, proved)
 }
 
 /// Ends a stack whose uncovered remainder `[z, top]` (z = the last top) is not
@@ -277,7 +313,7 @@ fn finish_at_top(
     allowed: impl Allowed,
     params: &SliceParams,
     spread: bool,
-) -> Option<LayerStack> {
+) -> Option<(LayerStack, bool)> {
     let HeightLimits {
         min: h_min,
         max: h_max,
@@ -311,11 +347,11 @@ fn finish_at_top(
     let z = *tops.last().expect("the first layer is always there");
     if ok(z, height) {
         tops.push(height);
-        return Some(LayerStack::from_tops(tops));
+        return Some((LayerStack::from_tops(tops), true));
     }
     if tops.len() >= 2 && ok(tops[tops.len() - 2], height) {
         *tops.last_mut().unwrap() = height;
-        return Some(LayerStack::from_tops(tops));
+        return Some((LayerStack::from_tops(tops), true));
     }
     let steps_at_top = |tops: &mut Vec<f64>, p: f64, m: usize| {
         tops.push(p);
@@ -327,7 +363,7 @@ fn finish_at_top(
         if p >= z {
             if p - z >= h_min - TOUCH_EPS && ok(z, p) {
                 steps_at_top(&mut tops, p, m);
-                return Some(LayerStack::from_tops(tops));
+                return Some((LayerStack::from_tops(tops), true));
             }
             continue;
         }
@@ -337,13 +373,15 @@ fn finish_at_top(
             break;
         }
         if p - tops[j - 1] >= h_min - TOUCH_EPS {
+            // A part of an old layer overlaps a subset of its facets, and
+            // the h_min layers above are allowed everywhere.
             tops.truncate(j);
             steps_at_top(&mut tops, p, m);
-            return Some(LayerStack::from_tops(tops));
+            return Some((LayerStack::from_tops(tops), true));
         }
     }
     if let Some(t) = lattice_tail(&tops, height, facets, allowed, params) {
-        return Some(LayerStack::from_tops(t));
+        return Some((LayerStack::from_tops(t), true));
     }
     if !spread {
         return None;
@@ -360,7 +398,7 @@ fn finish_at_top(
     let h = span / m as f64;
     tops.extend((1..m).map(|i| base + h * i as f64));
     tops.push(height);
-    Some(LayerStack::from_tops(tops))
+    Some((LayerStack::from_tops(tops), false))
 }
 
 /// Finds the fewest layers from one of the last old tops (below the layers
@@ -489,6 +527,58 @@ mod tests {
     }
     use crate::shapes;
     use crate::stack::violations;
+
+    /// What the sweep proves, the bound check finds: no pair where it proved
+    /// every layer, on shapes, metrics, targets and heights that take each
+    /// way to the top, the split sweep included; and the spread at Q 0,
+    /// which breaks the bound, is never proved.
+    #[test]
+    fn a_proved_stack_has_no_violations() {
+        let meshes = [
+            shapes::sphere(10.0, 300, 400),
+            shapes::sphere(7.33, 40, 60),
+            shapes::cone(30.0, 9.87, 48),
+            shapes::cone(75.0, 4.03, 48),
+            shapes::fig6_tower(3.3, 0.05, 32),
+            shapes::merge(&[
+                shapes::cuboid(10.0, 10.0, 5.05),
+                shapes::cone(60.0, 7.77, 40),
+            ]),
+        ];
+        let metrics = [
+            Metric::Volumetric { quality: 0.0 },
+            Metric::Volumetric { quality: 0.3 },
+            Q5,
+            Metric::Volumetric { quality: 1.0 },
+            Metric::Cusp { c_max: 0.02 },
+            Metric::Cusp { c_max: 0.1 },
+        ];
+        let (mut proved, mut not) = (0, 0);
+        for mesh in &meshes {
+            let s = Surface::new(mesh);
+            let mid = 0.5 * s.height;
+            for m in &metrics {
+                for targets in [vec![], vec![mid], vec![0.61, mid + 0.137]] {
+                    let (stack, ok) = adaptive_stack_proved(&s, m, &P, &targets);
+                    assert_eq!(stack.tops, adaptive_stack_through(&s, m, &P, &targets).tops);
+                    let v = violations(&s, &stack, m, &P.limits);
+                    if ok {
+                        proved += 1;
+                        assert_eq!(v.pairs, 0, "{m:?}, targets {targets:?}: proved, yet {v:?}");
+                    } else {
+                        not += 1;
+                    }
+                }
+            }
+        }
+        // Both outcomes occur (Q 0 on heights off the h_min grid spreads).
+        assert!(proved > 50 && not > 0, "proved {proved}, not {not}");
+        let s = Surface::new(&shapes::cone(45.0, 5.05, 32));
+        let q0 = Metric::Volumetric { quality: 0.0 };
+        let (stack, ok) = adaptive_stack_proved(&s, &q0, &P, &[]);
+        assert!(violations(&s, &stack, &q0, &P.limits).pairs > 0);
+        assert!(!ok);
+    }
 
     const P: SliceParams = SliceParams {
         limits: HeightLimits { min: 0.1, max: 0.3 },
