@@ -283,7 +283,17 @@ pub fn build_stack_for_mesh(
 /// [`build_stack_for_mesh`], with whether the stack is proved to keep the
 /// bound ([`Build::within_bound`]).
 pub fn build_for_mesh(mesh: &crate::mesh::Mesh, recipe: &Recipe) -> Result<Built, RecipeError> {
-    let surface = Surface::new(mesh);
+    build_on(mesh, Surface::new(mesh), recipe)
+}
+
+/// [`build_for_mesh`] on the mesh's surface made by the caller (who may
+/// have read it straight from a file; without a budget the mesh itself is
+/// not read).
+pub fn build_on(
+    mesh: &crate::mesh::Mesh,
+    surface: Surface,
+    recipe: &Recipe,
+) -> Result<Built, RecipeError> {
     let Some(budget) = recipe.budget else {
         let b = build(&surface, recipe)?;
         return Ok(Built {

@@ -9,7 +9,7 @@ use clap::ValueEnum;
 use varilayer::numbers::fixed;
 
 use super::output::Output;
-use super::stack_args::{load_model, stack, stored, warn_about_surface, StackArgs, Stored};
+use super::stack_args::{load_model, stored, warn_about_surface, StackArgs, Stored};
 
 /// Output format of `layers`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -56,20 +56,17 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         None => (&no_mesh, Stored::default()),
     };
     let recipe = a.stack.recipe(mesh, st)?;
-    let (stack, within_bound) = match recipe.budget {
-        Some(_) => stack(mesh, &recipe).map(|s| (s, false)),
-        None => varilayer::recipe::build(&surface, &recipe)
-            .map(|b| (b.stack, b.within_bound))
-            .map_err(anyhow::Error::from),
-    }
-    .with_context(|| format!("{}: computing the stack", a.model.display()))?;
+    // One surface serves the stack (a budget's too) and the bound check.
+    let built = varilayer::recipe::build_on(mesh, surface, &recipe)
+        .with_context(|| format!("{}: computing the stack", a.model.display()))?;
     warn_about_surface(
         &a.model.display().to_string(),
-        || &surface,
-        &stack,
+        || &built.surface,
+        &built.stack,
         &recipe,
-        within_bound,
+        built.within_bound,
     );
+    let stack = built.stack;
     let heights = stack.heights();
     let (lo, hi) = stack.min_max_height();
     let mut out = Output::new(a.output.as_deref());

@@ -41,14 +41,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if recipe.budget.is_some() {
         b.stack = build_stack_for_mesh(mesh, &recipe).with_context(context)?;
         b.curve = varilayer::curve::HeightCurve::from_stack(&b.stack).with_context(context)?;
+        b.within_bound = false;
     }
-    let within_bound = b.within_bound && recipe.budget.is_none();
     warn_about_surface(
         &a.model.display().to_string(),
         || &surface,
         &b.stack,
         &recipe,
-        within_bound,
+        b.within_bound,
     );
     let sil = silhouette(mesh, a.silhouette_samples);
     let name = a

@@ -232,11 +232,9 @@ fn sweep_runs(
                 }
                 j += 1;
             }
-            // Allowed heights are clamped to h_min and up, so this moves
-            // nothing but a NaN limit's layer.
-            if h < h_min || h.is_nan() {
-                proved = false;
-            }
+            // Allowed heights are clamped to h_min and up, so this raises no
+            // layer past what its facets allow unless a limit is below it.
+            proved &= h >= h_min;
             h = h.max(h_min);
 
             let remaining = end - z;
