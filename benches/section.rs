@@ -35,6 +35,7 @@ fn main() {
             limit,
             StackTimes {
                 layer_time: &|lo, hi| profile.layer_time(lo, hi),
+                other_layer_times: &[&|lo, hi| profile.layer_time_without_shells(lo, hi)],
                 stack_time: &|s| profile.stack_time(s),
             },
             Lattice::default(),
@@ -76,14 +77,28 @@ fn time_profile_benchy(bencher: divan::Bencher) {
 
 /// The time-budget DP, facets analysed and the time table made: the edge
 /// times, the multiplier search and the paths, and each candidate stack's
-/// time with its own shells (the limit's check).
+/// time with its own shells (the limit's check), for the layer time with
+/// shells and the one without, and by count.
 #[divan::bench]
 fn time_budget_benchy_solve(bencher: divan::Bencher) {
+    solve(bencher, true);
+}
+
+/// [`time_budget_benchy_solve`] with only the layer time with shells and
+/// the count searched: the baseline of the second layer time's cost.
+#[divan::bench]
+fn time_budget_benchy_solve_one_layer_time(bencher: divan::Bencher) {
+    solve(bencher, false);
+}
+
+fn solve(bencher: divan::Bencher, both: bool) {
     let Some(mesh) = benchy() else { return };
     let es = ErrorSurface::new(mesh);
     let profile = TimeProfile::new(mesh, PrintModel::default(), PARAMS.first_layer);
     let b = budget_stack(&es, &PARAMS, 257, Lattice::default(), None, &[]).unwrap();
     let limit = profile.stack_time(&b);
+    let without = |lo: f64, hi: f64| profile.layer_time_without_shells(lo, hi);
+    let others: &[&(dyn Fn(f64, f64) -> f64 + Sync)] = if both { &[&without] } else { &[] };
     bencher.bench(|| {
         // One search's kept shells, as `apply --time` makes them.
         let kept = varilayer::print_time::ShellsKept::default();
@@ -93,6 +108,7 @@ fn time_budget_benchy_solve(bencher: divan::Bencher) {
             limit,
             StackTimes {
                 layer_time: &|lo, hi| profile.layer_time(lo, hi),
+                other_layer_times: others,
                 stack_time: &|s| profile.stack_time_kept(s, &kept),
             },
             Lattice::default(),

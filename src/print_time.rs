@@ -962,6 +962,30 @@ impl TimeProfile {
         self.parts_with(bottom, top, self.shell_areas(z, top - bottom), false)
     }
 
+    /// Estimated time of the layer `[bottom, top]` without its top, bottom
+    /// and over-the-bed shells, s: only small islands are solid. A slicer
+    /// prints a fixed count of shell layers at each surface whatever their
+    /// heights, so the shells' total barely depends on the stack, and a
+    /// layer's share of it, which [`TimeProfile::layer_time`] judges from
+    /// the layer's own height, is what the DP gets wrong most where it puts
+    /// thin layers next to a thick one at a surface. The second layer time
+    /// the time-budget search optimises (its stacks checked by
+    /// [`TimeProfile::stack_time`] like the others).
+    pub fn layer_time_without_shells(&self, bottom: f64, top: f64) -> f64 {
+        let z = 0.5 * (bottom + top);
+        let fill = self
+            .shells
+            .get(self.shell_sample(z))
+            .map_or(0.0, |s| s.fill);
+        let small = self.contour_at(z, self.length_at(z)).small_island_infill;
+        let shell = shells::StackAreas {
+            fill,
+            solid: small.min(fill),
+            ..shells::StackAreas::default()
+        };
+        self.parts_with(bottom, top, shell, true).total()
+    }
+
     /// The sample of the shell table nearest to `z`.
     fn shell_sample(&self, z: f64) -> usize {
         ((z / shells::STEP).round() as usize).min(self.shells.len().saturating_sub(1))
@@ -1002,6 +1026,35 @@ impl TimeProfile {
             .collect()
     }
 
+    /// The contour sample for a layer at mid-height `z` whose section is `l`
+    /// long.
+    fn contour_at(&self, z: f64, l: f64) -> ContourSample {
+        // Of the two samples around the layer's middle, the one whose
+        // contours are as long as its section: across a flat face the
+        // nearer one may lie beyond it (a thin layer under a top took the
+        // small loops of the part above for its own).
+        let last = self.contours.len().saturating_sub(1);
+        let below = ((z / LOOP_STEP).floor().max(0.0) as usize).min(last);
+        let above = (below + 1).min(last);
+        let k = match (self.contours.get(below), self.contours.get(above)) {
+            (Some(lo), Some(hi)) => {
+                let (dl, dh) = ((lo.length - l).abs(), (hi.length - l).abs());
+                let nearer_above = z - below as f64 * LOOP_STEP > 0.5 * LOOP_STEP;
+                if dh < dl || (dh == dl && nearer_above) {
+                    above
+                } else {
+                    below
+                }
+            }
+            _ => below,
+        };
+        self.contours.get(k).copied().unwrap_or(ContourSample {
+            loops: 1.0,
+            islands: 1.0,
+            ..ContourSample::default()
+        })
+    }
+
     /// The layer `[bottom, top]` by feature with the infill areas `shell`;
     /// `counted`: the shells over the bed are already counted in `shell`.
     fn parts_with(
@@ -1023,30 +1076,7 @@ impl TimeProfile {
         if a <= 0.0 && l <= 0.0 {
             return parts;
         }
-        // Of the two samples around the layer's middle, the one whose
-        // contours are as long as its section: across a flat face the
-        // nearer one may lie beyond it (a thin layer under a top took the
-        // small loops of the part above for its own).
-        let last = self.contours.len().saturating_sub(1);
-        let below = ((z / LOOP_STEP).floor().max(0.0) as usize).min(last);
-        let above = (below + 1).min(last);
-        let k = match (self.contours.get(below), self.contours.get(above)) {
-            (Some(lo), Some(hi)) => {
-                let (dl, dh) = ((lo.length - l).abs(), (hi.length - l).abs());
-                let nearer_above = z - below as f64 * LOOP_STEP > 0.5 * LOOP_STEP;
-                if dh < dl || (dh == dl && nearer_above) {
-                    above
-                } else {
-                    below
-                }
-            }
-            _ => below,
-        };
-        let c = self.contours.get(k).copied().unwrap_or(ContourSample {
-            loops: 1.0,
-            islands: 1.0,
-            ..ContourSample::default()
-        });
+        let c = self.contour_at(z, l);
         let w = m.extrusion_width;
         // The loops' length, or the section's area in beads where a thin
         // wall is all perimeters.

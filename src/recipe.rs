@@ -342,6 +342,7 @@ pub fn build_on(
                 seconds,
                 crate::budget::StackTimes {
                     layer_time: &|b, t| profile.layer_time(b, t),
+                    other_layer_times: &[&|b, t| profile.layer_time_without_shells(b, t)],
                     stack_time: &|s| profile.stack_time_kept(s, &kept),
                 },
                 lattice,

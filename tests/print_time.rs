@@ -427,13 +427,14 @@ fn time_budget_at_equal_real_time() {
             100.0 * (t / l - 1.0)
         );
     }
-    // What was measured (docs/print-time.md), with a margin: at equal real
-    // time the time budget is at most 0.1 % worse than the layer budget
-    // (the cone) and 4.4 % better on Benchy.
+    // The goals: at equal real time the time budget is no worse than the
+    // layer budget beyond PrusaSlicer's second-to-second jitter (0.5 %; it
+    // was at most 0.1 % worse, testModel's slices bracketing the layer
+    // budget's own stack) and at least 5 % better on Benchy (5.4 %).
     for (q, t, l) in &rows {
-        assert!(t <= &(l * 1.02), "{}: {t} against {l}", q.mesh);
+        assert!(t <= &(l * 1.005), "{}: {t} against {l}", q.mesh);
         if q.mesh == "benchy" {
-            assert!(t < &(l * 0.98), "benchy: {t} against {l}");
+            assert!(t <= &(l * 0.95), "benchy: {t} against {l}");
         }
     }
 }

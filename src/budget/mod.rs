@@ -339,13 +339,28 @@ pub fn greedy_lattice_stack(
     Ok(g.stack(&path))
 }
 
-/// The time of every allowed layer of a graph, in the order
-/// [`Graph::incoming`] yields them: the edge weights of the time budget.
-struct EdgeTimes {
+/// Every allowed layer of a graph, in the order [`Graph::incoming`] yields
+/// them, with its error cost: the edges each solve of the time budget
+/// walks, listed once (a solve then reads three arrays instead of working
+/// out each layer's limits and cost again).
+struct Edges {
     /// `offsets[j]..offsets[j + 1]` index the layers ending at node `j`.
     offsets: Vec<usize>,
+    /// The node each layer starts at.
+    from: Vec<u32>,
+    /// Each layer's error cost.
+    costs: Vec<f64>,
+}
+
+/// The time of every layer of [`Edges`], in its order: the edge weights of
+/// the time budget for one layer time.
+struct EdgeTimes<'a> {
+    edges: &'a Edges,
     times: Vec<f64>,
 }
+
+/// A layer's time from its bottom and top, s.
+type LayerTime<'a> = &'a (dyn Fn(f64, f64) -> f64 + Sync);
 
 /// A path ranked by `α·cost + β·time`, ties to the lower cost.
 #[derive(Clone, Debug)]
@@ -355,29 +370,52 @@ struct TimedPath {
 }
 
 impl Graph {
-    fn edge_times(&self, layer_time: &(dyn Fn(f64, f64) -> f64 + Sync)) -> EdgeTimes {
-        // Each node's layers are timed on their own: on every core.
+    /// The graph's edges and their times under each of `layer_times`, in
+    /// one pass over the nodes on every core.
+    fn timed_edges(&self, layer_times: &[LayerTime<'_>]) -> (Edges, Vec<Vec<f64>>) {
         let per_node = crate::cores::in_order(self.nodes.len(), |j| {
-            let mut times = Vec::new();
+            let mut from = Vec::new();
+            let mut costs = Vec::new();
             // Nodes 0 and 1 (the bed and the first layer's top) have no layers ending there.
             if j >= 2 {
-                let pj = self.pos(j);
-                self.incoming(j, |i, _| times.push(layer_time(self.pos(i), pj)));
+                self.incoming(j, |i, c| {
+                    from.push(i as u32);
+                    costs.push(c);
+                });
             }
-            times
+            let pj = self.pos(j);
+            let times: Vec<Vec<f64>> = layer_times
+                .iter()
+                .map(|f| from.iter().map(|&i| f(self.pos(i as usize), pj)).collect())
+                .collect();
+            (from, costs, times)
         });
-        let mut offsets = vec![0; self.nodes.len() + 1];
-        let mut times = Vec::with_capacity(per_node.iter().map(Vec::len).sum());
-        for (j, t) in per_node.into_iter().enumerate() {
-            times.extend(t);
-            offsets[j + 1] = times.len();
+        let total = per_node.iter().map(|(f, _, _)| f.len()).sum();
+        let mut edges = Edges {
+            offsets: vec![0; self.nodes.len() + 1],
+            from: Vec::with_capacity(total),
+            costs: Vec::with_capacity(total),
+        };
+        let mut times = vec![Vec::with_capacity(total); layer_times.len()];
+        for (j, (f, c, t)) in per_node.into_iter().enumerate() {
+            edges.from.extend(f);
+            edges.costs.extend(c);
+            edges.offsets[j + 1] = edges.from.len();
+            for (all, t) in times.iter_mut().zip(t) {
+                all.extend(t);
+            }
         }
-        EdgeTimes { offsets, times }
+        (edges, times)
     }
 
     /// The best path under `α·cost + β·time` (ties to lower cost).
-    fn solve_timed(&self, et: &EdgeTimes, alpha: f64, beta: f64) -> Option<TimedPath> {
+    fn solve_timed(&self, et: &EdgeTimes<'_>, alpha: f64, beta: f64) -> Option<TimedPath> {
         let n = self.nodes.len();
+        let Edges {
+            offsets,
+            from,
+            costs,
+        } = et.edges;
         let mut prim = vec![f64::INFINITY; n];
         let mut cost = vec![0.0; n];
         let mut time = vec![0.0; n];
@@ -385,19 +423,22 @@ impl Graph {
         prim[1] = 0.0;
         for j in 2..n {
             let (mut bp, mut bc, mut bt, mut bi) = (f64::INFINITY, f64::INFINITY, 0.0, usize::MAX);
-            let mut e = et.offsets[j];
-            self.incoming(j, |i, c| {
-                let t = et.times[e];
-                e += 1;
+            let range = offsets[j]..offsets[j + 1];
+            for ((&i, &c), &t) in from[range.clone()]
+                .iter()
+                .zip(&costs[range.clone()])
+                .zip(&et.times[range])
+            {
+                let i = i as usize;
                 if prim[i] == f64::INFINITY {
-                    return;
+                    continue;
                 }
                 let p = prim[i] + alpha * c + beta * t;
                 let total = cost[i] + c;
                 if p < bp || (p == bp && total < bc) {
                     (bp, bc, bt, bi) = (p, total, time[i] + t, i);
                 }
-            });
+            }
             if bi != usize::MAX {
                 prim[j] = bp;
                 cost[j] = bc;
@@ -446,7 +487,11 @@ pub fn time_budget_stack(
     if g.nodes.len() == 2 {
         return Ok(LayerStack::from_tops(vec![g.pos(1)]));
     }
-    let et = g.edge_times(layer_time);
+    let (edges, mut times) = g.timed_edges(&[layer_time]);
+    let et = EdgeTimes {
+        edges: &edges,
+        times: times.pop().expect("one layer time"),
+    };
     let mut hull = Hull::new(&g, &et, lattice.step)?;
     match hull.within(seconds - first) {
         Some(p) => Ok(g.stack(&p.path)),
@@ -462,6 +507,9 @@ pub fn time_budget_stack(
 pub struct StackTimes<'a> {
     /// A layer's time from its bottom and top alone: what the DP optimises.
     pub layer_time: &'a (dyn Fn(f64, f64) -> f64 + Sync),
+    /// More layer times, each searched as `layer_time` is: their DP's
+    /// stacks are candidates too, checked by `stack_time` the same way.
+    pub other_layer_times: &'a [&'a (dyn Fn(f64, f64) -> f64 + Sync)],
     /// A whole stack's time: what the limit is checked against.
     pub stack_time: &'a (dyn Fn(&LayerStack) -> f64 + Sync),
 }
@@ -477,8 +525,12 @@ pub struct StackTimes<'a> {
 /// error for a count, [`budget_stack`]'s) are searched the same way, side by
 /// side, from the least-error stack's count scaled to the limit by its
 /// additive time, and the one with less error is returned: where the
-/// additive time errs, the DP's stacks are the ones it errs on. An error
-/// if even the fastest stack is over `seconds` under `stack_time`.
+/// additive time errs, the DP's stacks are the ones it errs on. Each of
+/// `other_layer_times` is searched as `layer_time` is, from the limit
+/// scaled by its time of the least-error stack, and its stack is returned
+/// instead only with less error by 1 % (`OTHER_MARGIN`). The searches run side
+/// by side on every core, over edges listed once. An error if even the
+/// fastest stack is over `seconds` under `stack_time`.
 pub fn time_budget_stack_checked(
     surface: &ErrorSurface,
     params: &SliceParams,
@@ -490,6 +542,7 @@ pub fn time_budget_stack_checked(
 ) -> Result<LayerStack, BudgetError> {
     let StackTimes {
         layer_time,
+        other_layer_times,
         stack_time,
     } = times;
     let g = Graph::build(surface, params, lattice, keep_bound.as_ref(), fixed)?;
@@ -497,15 +550,25 @@ pub fn time_budget_stack_checked(
         return Ok(LayerStack::from_tops(vec![g.pos(1)]));
     }
     let first = layer_time(0.0, g.pos(1));
-    let et = g.edge_times(layer_time);
+    let all: Vec<LayerTime<'_>> = [layer_time]
+        .into_iter()
+        .chain(other_layer_times.iter().copied())
+        .collect();
+    let (edges, times) = g.timed_edges(&all);
+    let mut times = times.into_iter().map(|times| EdgeTimes {
+        edges: &edges,
+        times,
+    });
+    let et = times.next().expect("the first layer time");
+    let others: Vec<EdgeTimes> = times.collect();
     // The layer budget's stacks (every layer costs 1) are checked the same
     // way: the DP's layer time cannot see what the stack's own shells
     // cost, and where it errs the least error for a count may be the
-    // better stack within the limit. The two searches are independent, so
-    // they run side by side; the count search starts from the least-error
-    // path's count scaled to the limit by its additive time.
+    // better stack within the limit. The searches are independent; the
+    // count search starts from the least-error path's count scaled to the
+    // limit by its additive time.
     let ones = EdgeTimes {
-        offsets: et.offsets.clone(),
+        edges: &edges,
         times: vec![1.0; et.times.len()],
     };
     let least = g
@@ -513,51 +576,78 @@ pub fn time_budget_stack_checked(
         .ok_or_else(|| g.no_stack(lattice.step))?;
     let layers = g.stack(&least.path).len().saturating_sub(1) as f64;
     let least_time = least.time;
-    let (timed, counted) = crate::cores::join(
-        || {
-            Hull::with_least_error(&g, &et, least, lattice.step).map(|hull| {
-                checked_within(
-                    &g,
-                    hull,
-                    seconds - first,
-                    seconds,
-                    stack_time,
-                    CHECK_TOLERANCE * seconds,
-                )
-            })
-        },
-        || {
-            Hull::new(&g, &ones, lattice.step).map(|hull| {
-                // The count whose additive time is the limit, between the
-                // fewest layers' path and the least-error one (a stack's
-                // time is about linear in its count, not proportional).
-                let fewest = hull.fastest();
-                let n = fewest.time;
-                let t = g
-                    .stack(&fewest.path)
-                    .layers()
-                    .skip(1)
-                    .map(|(b, t)| layer_time(b, t))
-                    .sum::<f64>();
-                let start = if least_time > t + 1e-9 && layers > n {
-                    n + (layers - n) * (seconds - first - t) / (least_time - t)
-                } else {
-                    layers * (seconds - first) / least_time.max(1e-9)
-                };
-                let start = start.clamp(n.max(1.0), layers.max(1.0)).round();
-                checked_within(&g, hull, start, seconds, stack_time, 1.0)
-            })
-        },
-    );
-    let (timed, counted) = (timed?, counted?);
-    let best = [timed.0, counted.0]
-        .into_iter()
-        .flatten()
-        .min_by(|a, b| a.1.total_cmp(&b.1));
+    // One search per layer time and one by count, side by side.
+    let timed_search = |k: usize| {
+        let hull = match k {
+            0 => Hull::with_least_error(&g, &et, least.clone(), lattice.step),
+            k => Hull::new(&g, &others[k - 1], lattice.step),
+        };
+        hull.map(|hull| {
+            // Another layer time's scale: its time of the least-error
+            // path against the first one's (the shells left out, it is
+            // far below the checked time).
+            let scale = match k {
+                0 => 1.0,
+                _ if least_time > 0.0 => hull.slowest().time / least_time,
+                _ => 1.0,
+            };
+            checked_within(
+                &g,
+                hull,
+                (seconds - first) * scale,
+                seconds,
+                stack_time,
+                CHECK_TOLERANCE * seconds * scale,
+            )
+        })
+    };
+    let counted_search = || {
+        Hull::new(&g, &ones, lattice.step).map(|hull| {
+            // The count whose additive time is the limit, between the
+            // fewest layers' path and the least-error one (a stack's
+            // time is about linear in its count, not proportional).
+            let fewest = hull.fastest();
+            let n = fewest.time;
+            let t = g
+                .stack(&fewest.path)
+                .layers()
+                .skip(1)
+                .map(|(b, t)| layer_time(b, t))
+                .sum::<f64>();
+            let start = if least_time > t + 1e-9 && layers > n {
+                n + (layers - n) * (seconds - first - t) / (least_time - t)
+            } else {
+                layers * (seconds - first) / least_time.max(1e-9)
+            };
+            let start = start.clamp(n.max(1.0), layers.max(1.0)).round();
+            checked_within(&g, hull, start, seconds, stack_time, 1.0)
+        })
+    };
+    let found = crate::cores::in_order(others.len() + 2, |k| match k {
+        0 => counted_search(),
+        k => timed_search(k - 1),
+    });
+    // The first layer time's stack wins a tie with the count's; another
+    // layer time's stack is taken only if it has less error by a margin.
+    let mut found: Vec<_> = found.into_iter().map(Some).collect();
+    let mut fastest_timed = None;
+    let mut best: Option<(LayerStack, f64)> = None;
+    for k in [1, 0].into_iter().chain(2..found.len()) {
+        let (within, fastest) = found[k].take().expect("each search once")?;
+        if k == 1 {
+            fastest_timed = Some(fastest);
+        }
+        let margin = if k >= 2 { OTHER_MARGIN } else { 0.0 };
+        if let Some((stack, cost)) = within {
+            if best.as_ref().is_none_or(|b| cost < b.1 * (1.0 - margin)) {
+                best = Some((stack, cost));
+            }
+        }
+    }
     match best {
         Some((stack, _)) => Ok(stack),
         None => {
-            let fastest = timed.1;
+            let fastest = fastest_timed.expect("the first layer time's search ran");
             match stack_time(&fastest) {
                 t if t <= seconds => Ok(fastest),
                 t => Err(BudgetError::Time {
@@ -653,6 +743,16 @@ fn checked_within(
 /// second-to-second spread).
 const CHECK_TOLERANCE: f64 = 1e-3;
 
+/// How much less error, as a share, a stack of another layer time than
+/// the first ([`StackTimes::other_layer_times`]) must have to be taken over
+/// the first one's and the count's. Their stacks differ most where the
+/// model's shells are least sure (thin layers next to a thick one at a
+/// surface), and there the model's time of two stacks of one mesh can be
+/// 0.3 % apart where PrusaSlicer's is the same (testModel: 1455 and 1460 s
+/// in the model, both 1545 s sliced), worth 0.7 % of error at that limit;
+/// 3DBenchy's stacks without shells gain 1.4–1.5 %.
+const OTHER_MARGIN: f64 = 0.01;
+
 /// The checks of [`time_budget_stack_checked`]: each a stack of the DP
 /// timed by the non-additive model.
 const MAX_CHECKS: usize = 12;
@@ -662,12 +762,12 @@ const MAX_CHECKS: usize = 12;
 /// for a limit starts from the two found nearest to it.
 struct Hull<'a> {
     g: &'a Graph,
-    et: &'a EdgeTimes,
+    et: &'a EdgeTimes<'a>,
     points: Vec<TimedPath>,
 }
 
 impl<'a> Hull<'a> {
-    fn new(g: &'a Graph, et: &'a EdgeTimes, step: f64) -> Result<Hull<'a>, BudgetError> {
+    fn new(g: &'a Graph, et: &'a EdgeTimes<'a>, step: f64) -> Result<Hull<'a>, BudgetError> {
         let least_error = g
             .solve_timed(et, 1.0, 0.0)
             .ok_or_else(|| g.no_stack(step))?;
@@ -677,7 +777,7 @@ impl<'a> Hull<'a> {
     /// [`Hull::new`] from the least-error path over `et`, already solved.
     fn with_least_error(
         g: &'a Graph,
-        et: &'a EdgeTimes,
+        et: &'a EdgeTimes<'a>,
         least_error: TimedPath,
         step: f64,
     ) -> Result<Hull<'a>, BudgetError> {
@@ -1127,6 +1227,7 @@ mod tests {
             for limit in [1.1, 1.5, 3.0].map(|f| f * fastest) {
                 let times = StackTimes {
                     layer_time: &toy_time,
+                    other_layer_times: &[],
                     stack_time: &checked,
                 };
                 let Ok(s) = time_budget_stack_checked(&es, &PARAMS, limit, times, LAT, None, &[])
@@ -1135,9 +1236,22 @@ mod tests {
                 };
                 assert!(checked(&s) <= limit + 1e-9, "{} > {limit}", checked(&s));
                 kept += 1;
+                // With a second layer time its stacks are candidates too:
+                // still within the limit, and never more error.
+                let alt = |b: f64, t: f64| 1.0 + 2.0 * (b + t) + 0.5 / (t - b);
+                let both = StackTimes {
+                    other_layer_times: &[&alt],
+                    ..times
+                };
+                let s2 = time_budget_stack_checked(&es, &PARAMS, limit, both, LAT, None, &[])
+                    .expect("the first layer time's stack is still there");
+                assert!(checked(&s2) <= limit + 1e-9);
+                let (e1, e2) = (es.mean_error(&s).unwrap(), es.mean_error(&s2).unwrap());
+                assert!(e2 <= e1 + 1e-12, "{e2} > {e1}");
                 // Checked by the additive time itself, it is the plain time budget.
                 let same = StackTimes {
                     layer_time: &toy_time,
+                    other_layer_times: &[],
                     stack_time: &additive,
                 };
                 let a =
@@ -1157,11 +1271,66 @@ mod tests {
             // Below the fastest stack's checked time: an error, not a stack.
             let times = StackTimes {
                 layer_time: &toy_time,
+                other_layer_times: &[],
                 stack_time: &checked,
             };
             let none = time_budget_stack_checked(&es, &PARAMS, 0.5, times, LAT, None, &[]);
             assert!(matches!(none, Err(BudgetError::Time { .. })), "{none:?}");
         }
+    }
+
+    #[test]
+    fn a_second_layer_time_adds_its_stacks() {
+        // Checked by the second layer time's own sum, the search finds that
+        // time's plain time-budget stack (or one as good), which the first
+        // layer time's and the count's searches miss at some limits.
+        let alt = |b: f64, t: f64| 1.0 + 2.0 * (b + t) + 0.5 / (t - b);
+        let alt_sum = |s: &LayerStack| s.layers().map(|(b, t)| alt(b, t)).sum::<f64>();
+        let with = StackTimes {
+            layer_time: &toy_time,
+            other_layer_times: &[&alt],
+            stack_time: &alt_sum,
+        };
+        let without = StackTimes {
+            other_layer_times: &[],
+            ..with
+        };
+        let mut better = 0;
+        for mesh in [
+            shapes::fig6_tower(4.0, 1.5, 24),
+            shapes::sphere(4.0, 12, 12),
+        ] {
+            let es = ErrorSurface::new(&mesh);
+            let fastest = fewest_layers_stack(&es, &PARAMS, &Q, LAT, &[])
+                .map(|s| alt_sum(&s))
+                .unwrap();
+            for f in [1.2, 1.5, 2.0, 3.0] {
+                let limit = f * fastest;
+                let plain = time_budget_stack(&es, &PARAMS, limit, &alt, LAT, None, &[]).unwrap();
+                let a =
+                    time_budget_stack_checked(&es, &PARAMS, limit, with, LAT, None, &[]).unwrap();
+                let b = time_budget_stack_checked(&es, &PARAMS, limit, without, LAT, None, &[])
+                    .unwrap();
+                let (ea, eb, ep) = (
+                    es.mean_error(&a).unwrap(),
+                    es.mean_error(&b).unwrap(),
+                    es.mean_error(&plain).unwrap(),
+                );
+                assert!(alt_sum(&a) <= limit + 1e-9 && alt_sum(&b) <= limit + 1e-9);
+                assert!(
+                    ea <= ep + 1e-12 || alt_sum(&a) >= limit * (1.0 - CHECK_TOLERANCE),
+                    "{ea} > {ep}"
+                );
+                assert!(ea <= eb + 1e-12, "{ea} > {eb}");
+                if ea < eb - 1e-9 {
+                    better += 1;
+                }
+            }
+        }
+        assert!(
+            better > 0,
+            "the second layer time never found a better stack"
+        );
     }
 
     #[test]
