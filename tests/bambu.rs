@@ -288,10 +288,47 @@ fn projects() -> Option<(PathBuf, &'static [PathBuf])> {
             .map(|m| dir.join(format!("{m}.3mf")))
             .collect();
         let pairs: Vec<(&PathBuf, &PathBuf)> = meshes.iter().zip(&outs).collect();
-        two_at_a_time(&pairs, |(mesh, out)| from_mesh(&script, mesh, out));
+        two_at_a_time(&pairs, |(mesh, out)| {
+            from_mesh(&script, mesh, out);
+            std::fs::copy(out, full_settings(out)).unwrap();
+            lean(out);
+        });
         outs
     });
     Some((script, made))
+}
+
+/// The client's project with its full settings, beside the lean one.
+fn full_settings(project: &Path) -> PathBuf {
+    project.with_extension("full.3mf")
+}
+
+/// What [`lean`] sets in a project's settings.
+const LEAN: [(&str, &str); 4] = [
+    ("wall_loops", "1"),
+    ("sparse_infill_density", "0%"),
+    ("top_shell_layers", "0"),
+    ("bottom_shell_layers", "0"),
+];
+
+/// Settings that make the engine's slices cheap without moving a layer
+/// ([`LEAN`]): the layers come from the height profile and the object
+/// alone, and walls, infill and shells were most of each slice (the cone's
+/// 125 layers the same either way, 0.29 s a slice instead of 1.24 s).
+/// `engine_slices_varilayer_layers_for_every_mesh_and_stack` checks a mesh
+/// both ways.
+fn lean(project: &Path) {
+    let mut entries = zip_entries(project);
+    for (name, data) in &mut entries {
+        if name == "Metadata/project_settings.config" {
+            let mut v: serde_json::Value = serde_json::from_slice(data).unwrap();
+            for (key, value) in LEAN {
+                v[key] = value.into();
+            }
+            *data = serde_json::to_vec_pretty(&v).unwrap();
+        }
+    }
+    write_zip(project, &entries);
 }
 
 fn copy_to(src: &Path, dir: &Path, name: &str) -> PathBuf {
@@ -555,6 +592,20 @@ fn engine_slices_varilayer_layers_for_every_mesh_and_stack() {
         started.elapsed().as_secs_f64()
     );
     assert!(failures.is_empty(), "{failures:#?}");
+    // The lean settings leave the layers where the client's own put them.
+    let (lean_p, full_p) = (
+        copy_to(&projects[0], tmp.path(), "lean.3mf"),
+        copy_to(&full_settings(&projects[0]), tmp.path(), "full.3mf"),
+    );
+    let name = object_name(MESHES[0]);
+    let tops: Vec<Vec<f64>> = [lean_p, full_p]
+        .iter()
+        .map(|p| {
+            apply(p, &stack_args("adaptive", 0.0));
+            slice(&script, p, None).tops(&name).to_vec()
+        })
+        .collect();
+    assert!(tops[0].len() > 100 && tops[0] == tops[1], "{tops:?}");
 }
 
 /// Three objects whose build order differs from their resource order: the

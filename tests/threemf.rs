@@ -131,8 +131,12 @@ fn gcode_z(path: &Path) -> Vec<f64> {
         .collect()
 }
 
-/// Slices a project with PrusaSlicer's CLI; custom G-code is blanked because
-/// 2.8 projects use macros 2.5 cannot parse.
+/// Slices a project with PrusaSlicer's CLI and returns its layers' `;Z:`;
+/// custom G-code is blanked because 2.8 projects use macros 2.5 cannot
+/// parse. Seams go to the rear: the layers are the same (the chess piece's
+/// 227 `;Z:` lines alike with every seam position), but the aligned and
+/// nearest seams' visibility ray casting was two thirds of each slice
+/// (chess piece 4.4 s, rear 1.3 s).
 pub(crate) fn prusa_slice(slicer: &Path, project: &Path, extra: &[&str]) -> Vec<f64> {
     let blanks = [
         "--before-layer-gcode",
@@ -144,6 +148,8 @@ pub(crate) fn prusa_slice(slicer: &Path, project: &Path, extra: &[&str]) -> Vec<
         "",
         "--end-gcode",
         "",
+        "--seam-position",
+        "rear",
     ];
     let args: Vec<&std::ffi::OsStr> = blanks
         .iter()

@@ -765,6 +765,9 @@ mod tests {
     /// Both passes at chunk sizes from one byte up: the same bytes, plan
     /// and summary as the sequential passes (the seeds in two tests, which
     /// run side by side).
+    /// The bytes of [`splits_match`]'s files split at every byte.
+    const ONE_BYTE_PREFIX: usize = 12 * 1024;
+
     fn splits_match(seeds: std::ops::Range<u64>) {
         for seed in seeds {
             let g = varied(seed, seed % 4 == 1);
@@ -774,7 +777,15 @@ mod tests {
             };
             let (_, s) = regrade_bytes_with(&g, &o, Parallelism::sequential()).unwrap();
             assert!(s.layers_changed > 5 && s.moves_scaled > 100, "{s:?}");
-            agree(&g, &o, &[1, 50, 777, 4096, 65536, 1 << 20]);
+            agree(&g, &o, &[50, 777, 4096, 65536, 1 << 20]);
+            // A split at every byte, over the first few layers (each kind
+            // of line is there; the whole file at one byte a piece was two
+            // thirds of the library's test time).
+            let cut = g[ONE_BYTE_PREFIX.min(g.len())..]
+                .iter()
+                .position(|&b| b == b'\n')
+                .map_or(g.len(), |i| ONE_BYTE_PREFIX + i + 1);
+            agree(&g[..cut], &o, &[1]);
         }
     }
 
