@@ -18,6 +18,24 @@ pub(crate) fn with_capacity<T>(n: usize) -> Vec<T> {
     v
 }
 
+/// Asks the CPU to start loading `r`'s cache line, for a read a few steps
+/// later in a loop whose reads jump about memory (a gather through a
+/// permutation), so the loads overlap instead of waiting one by one.
+#[inline(always)]
+pub(crate) fn prefetch<T>(r: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint: it never faults and changes nothing
+    // visible, whatever the address (here a valid reference). SSE, which
+    // has it, is part of every x86-64.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+            (r as *const T).cast::<i8>(),
+        );
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = r;
+}
+
 /// One huge page (x86-64 and arm64 with 4 KiB pages).
 const HUGE: usize = 2 << 20;
 

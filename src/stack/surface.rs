@@ -89,12 +89,16 @@ impl Surface {
             d != DEGENERATE
         });
         drop((ka, kb));
-        let facets = gather_sorted(&perm, |i| {
-            let mut f = facet_of(tris[i as usize]).0;
-            f.z_min -= bottom;
-            f.z_max -= bottom;
-            f
-        });
+        let facets = gather_sorted(
+            &perm,
+            |i| crate::memory::prefetch(&tris[i as usize]),
+            |i| {
+                let mut f = facet_of(tris[i as usize]).0;
+                f.z_min -= bottom;
+                f.z_max -= bottom;
+                f
+            },
+        );
         Surface {
             facets,
             height: span,
@@ -306,9 +310,13 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
         while offsets[li] > i {
             li -= 1;
         }
-        shifted(&lists[li][i - offsets[li]])
+        &lists[li][i - offsets[li]]
     };
-    let out = gather_sorted(&perm, |i| at(i as usize));
+    let out = gather_sorted(
+        &perm,
+        |i| crate::memory::prefetch(at(i as usize)),
+        |i| shifted(at(i as usize)),
+    );
     drop(parts);
     out
 }
@@ -365,13 +373,20 @@ fn counting_perm(
 /// memory and note whether it came out in `z_min` order. Where it did not,
 /// [`finish_sort`] puts the facets that share a bucket with a different
 /// `z_min` in exact, stable order.
-fn gather_sorted(perm: &[u32], at: impl Fn(u32) -> Facet + Sync) -> Vec<Facet> {
+fn gather_sorted(
+    perm: &[u32],
+    ahead: impl Fn(u32) + Sync,
+    at: impl Fn(u32) -> Facet + Sync,
+) -> Vec<Facet> {
     let n = perm.len();
     // Writes `dst[k] = at(idx[k])`; true when the run is in order.
     let fill = |dst: &mut [std::mem::MaybeUninit<Facet>], idx: &[u32]| {
         let mut last = f64::NEG_INFINITY;
         let mut sorted = true;
-        for (d, &i) in dst.iter_mut().zip(idx) {
+        for (k, (d, &i)) in dst.iter_mut().zip(idx).enumerate() {
+            if let Some(&next) = idx.get(k + GATHER_AHEAD) {
+                ahead(next);
+            }
             let f = at(i);
             sorted &= last <= f.z_min;
             last = f.z_min;
@@ -405,6 +420,9 @@ fn gather_sorted(perm: &[u32], at: impl Fn(u32) -> Facet + Sync) -> Vec<Facet> {
     }
     out
 }
+
+/// How many items ahead [`gather_sorted`] asks for the memory it will read.
+const GATHER_AHEAD: usize = 16;
 
 /// Puts the facets that share a bucket with a different `z_min` in exact,
 /// stable order: an insertion pass, since the buckets leave few of them,
@@ -552,7 +570,7 @@ mod tests {
         let mut swapped = want.clone();
         swapped.swap(half - 1, half);
         assert!(swapped[half - 1].z_min > swapped[half].z_min);
-        assert_eq!(gather_sorted(&perm, |i| swapped[i as usize]), want);
+        assert_eq!(gather_sorted(&perm, |_| {}, |i| swapped[i as usize]), want);
     }
 
     #[test]
