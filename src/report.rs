@@ -164,10 +164,21 @@ impl ErrorSurface {
                     through[find.first_at_or_above(z - HORIZONTAL_EPS)] += mass;
                     continue;
                 }
-                let first = find.first_above(f.z[0]);
-                let mut k = first;
-                while k < m && positions[k] < f.z[2] {
-                    partial[k] += w * f.area_below(positions[k]);
+                // `area_below`'s two pieces in loops of their own (the same
+                // arithmetic, so the same sums to the bit): no branch per
+                // position between them.
+                let [z0, z1, z2] = f.z;
+                let a = f.area;
+                let mut k = find.first_above(z0);
+                let (lower, upper) = ((z2 - z0) * (z1 - z0), (z2 - z0) * (z2 - z1));
+                while k < m && positions[k] < z2 && positions[k] <= z1 {
+                    let z = positions[k];
+                    partial[k] += w * (a * (z - z0) * (z - z0) / lower);
+                    k += 1;
+                }
+                while k < m && positions[k] < z2 {
+                    let z = positions[k];
+                    partial[k] += w * (a - a * (z2 - z) * (z2 - z) / upper);
                     k += 1;
                 }
                 // From the first position at or above the facet's top it is all below.
