@@ -903,7 +903,7 @@ impl TimeProfile {
 
     fn sample(v: &[f64], z: f64) -> f64 {
         let x = (z / PROFILE_STEP).clamp(0.0, (v.len() - 1) as f64);
-        let k = (x.floor() as usize).min(v.len().saturating_sub(2));
+        let k = (x as usize).min(v.len().saturating_sub(2));
         let f = x - k as f64;
         if v.len() < 2 {
             return v.first().copied().unwrap_or(0.0);
@@ -929,7 +929,7 @@ impl TimeProfile {
         };
         let at = |v: &[f64; shells::MAX_STEPS], reach: f64| {
             let x = (reach / shells::STEP).clamp(1.0, shells::MAX_STEPS as f64);
-            let i = (x.floor() as usize).clamp(1, shells::MAX_STEPS - 1);
+            let i = (x as usize).clamp(1, shells::MAX_STEPS - 1);
             let f = (x - i as f64).clamp(0.0, 1.0);
             v[i - 1] * (1.0 - f) + v[i] * f
         };
@@ -988,7 +988,7 @@ impl TimeProfile {
 
     /// The sample of the shell table nearest to `z`.
     fn shell_sample(&self, z: f64) -> usize {
-        ((z / shells::STEP).round() as usize).min(self.shells.len().saturating_sub(1))
+        round_index(z / shells::STEP).min(self.shells.len().saturating_sub(1))
     }
 
     /// Each layer's time by feature, its shells judged from the stack's own
@@ -1034,7 +1034,7 @@ impl TimeProfile {
         // nearer one may lie beyond it (a thin layer under a top took the
         // small loops of the part above for its own).
         let last = self.contours.len().saturating_sub(1);
-        let below = ((z / LOOP_STEP).floor().max(0.0) as usize).min(last);
+        let below = ((z / LOOP_STEP) as usize).min(last);
         let above = (below + 1).min(last);
         let k = match (self.contours.get(below), self.contours.get(above)) {
             (Some(lo), Some(hi)) => {
@@ -1080,7 +1080,7 @@ impl TimeProfile {
         let w = m.extrusion_width;
         // The loops' length, or the section's area in beads where a thin
         // wall is all perimeters.
-        let inner_passes = (m.perimeters.round() - 1.0).max(0.0);
+        let inner_passes = (round_index(m.perimeters) as f64 - 1.0).max(0.0);
         let loops_len = l * (c.outer + c.outer_small + inner_passes * (c.inner + c.inner_small));
         let perim_len = loops_len.min(a / w);
         let outer_len = (l * (c.outer + c.outer_small)).min(perim_len);
@@ -1246,6 +1246,21 @@ impl TimeProfile {
     /// time-budget DP optimises.
     pub fn additive_time(&self, stack: &LayerStack) -> f64 {
         stack.layers().map(|(b, t)| self.layer_time(b, t)).sum()
+    }
+}
+
+/// `x.round() as usize` without the library call `round` is on x86-64's
+/// baseline (no rounding instruction there; with `floor` it was 2 % of the
+/// time-budget DP). The same for every `x`: a cast truncates toward zero and
+/// saturates (negatives and NaN give 0, as they do after `round`), and
+/// `x − trunc(x)` is exact. (`x.floor() as usize` is plain `x as usize`.)
+#[inline(always)]
+fn round_index(x: f64) -> usize {
+    let t = x as usize;
+    if x - t as f64 >= 0.5 {
+        t.saturating_add(1)
+    } else {
+        t
     }
 }
 
@@ -1508,6 +1523,20 @@ mod tests {
         assert!(floor < t, "{floor} vs {t}");
         let uniform = crate::stack::uniform_stack(10.0, 0.2, &crate::stack::SliceParams::default());
         assert!(p.stack_time(&uniform) >= uniform.len() as f64 * m.min_layer_time);
+    }
+
+    #[test]
+    fn round_index_is_round_then_cast() {
+        let mut xs = vec![f64::NAN, f64::INFINITY, -f64::INFINITY, -0.0, 0.0];
+        for k in -40..4000 {
+            let x = k as f64 * 0.25;
+            xs.extend([x, x + 1e-12, x - 1e-12, f64::from_bits(x.to_bits() + 1)]);
+        }
+        xs.extend([0.49999999999999994, 2.5, 1e15 + 0.5, 4503599627370495.5]);
+        for x in xs {
+            assert_eq!(round_index(x), x.round() as usize, "{x}");
+            assert_eq!(x as usize, x.floor() as usize, "{x}");
+        }
     }
 
     #[test]
