@@ -472,6 +472,12 @@ fn run_ok(cmd: &mut Command) {
     );
 }
 
+/// PrusaSlicer's seams at the rear for the slices whose layers and
+/// extrusion ratios are checked: the aligned seam's visibility ray casting
+/// is most of a slice, and the layers and their heights do not depend on
+/// where a loop starts (`prusa_slice` in `threemf.rs`).
+const REAR_SEAMS: [&str; 2] = ["--seam-position", "rear"];
+
 /// Regrades a file a slicer made in this run. Its snapshot holds only what
 /// the slicer repeats exactly (PrusaSlicer's CLI varies fan lines between
 /// runs): the layer table old top → new top and stated heights, and the ratio range.
@@ -561,6 +567,7 @@ fn prusa_slicer_generated_variants() {
                 .arg("--load")
                 .arg(cfg)
                 .args(extra)
+                .args(REAR_SEAMS)
                 .args(["--center", "125,105", "--export-gcode", "-o"])
                 .arg(&out)
                 .arg(model),
@@ -1007,6 +1014,7 @@ fn prusa_slicer_post_process_hook_end_to_end() {
         Command::new(&ps)
             .arg("--load")
             .arg(&cfg_path)
+            .args(REAR_SEAMS)
             .args(["--center", "125,105", "--export-gcode", "-o"])
             .arg(&graded)
             .arg(&vlh),
@@ -1028,6 +1036,7 @@ fn prusa_slicer_post_process_hook_end_to_end() {
         Command::new(&ps)
             .arg("--load")
             .arg(&ini)
+            .args(REAR_SEAMS)
             .args(["--center", "125,105", "--export-gcode", "-o"])
             .arg(&plain)
             .arg(&vlh),
