@@ -102,7 +102,14 @@ fn fixtures() -> Option<Fixtures> {
     let gcode = prusa_gcode(
         &ps,
         &d.join("part.stl"),
-        &["--layer-height".as_ref(), "0.15".as_ref()],
+        // Rear seams: the aligned seam's ray casting is most of a slice,
+        // and the docs show the G-code's layers, not where loops start.
+        &[
+            "--layer-height".as_ref(),
+            "0.15".as_ref(),
+            "--seam-position".as_ref(),
+            "rear".as_ref(),
+        ],
         &d.join("print.gcode"),
     );
     for sub in ["prints", "prints/old"] {
