@@ -362,6 +362,20 @@ struct EdgeTimes<'a> {
 /// A layer's time from its bottom and top, s.
 type LayerTime<'a> = &'a (dyn Fn(f64, f64) -> f64 + Sync);
 
+/// A path's time under `et`, summed along it from the first layer's top as
+/// [`Graph::solve_timed`] sums it (the same figure, to the bit, as a solve
+/// that found the path).
+fn et_path_time(et: &EdgeTimes<'_>, nodes: &[usize]) -> f64 {
+    let Edges { offsets, from, .. } = et.edges;
+    nodes.windows(2).fold(0.0, |time, w| {
+        let (i, j) = (w[0], w[1]);
+        let e = (offsets[j]..offsets[j + 1])
+            .find(|&e| from[e] as usize == i)
+            .expect("each layer of a path is an edge of its graph");
+        time + et.times[e]
+    })
+}
+
 /// A path ranked by `α·cost + β·time`, ties to the lower cost.
 #[derive(Clone, Debug)]
 struct TimedPath {
@@ -576,20 +590,25 @@ pub fn time_budget_stack_checked(
         .ok_or_else(|| g.no_stack(lattice.step))?;
     let layers = g.stack(&least.path).len().saturating_sub(1) as f64;
     let least_time = least.time;
-    // One search per layer time and one by count, side by side.
-    let timed_search = |k: usize| {
-        let hull = match k {
-            0 => Hull::with_least_error(&g, &et, least.clone(), lattice.step),
-            k => Hull::new(&g, &others[k - 1], lattice.step),
+    // Every search starts from the same least-error path (its ties are
+    // broken by cost alone), timed by its own edge times.
+    let from_least = |et| {
+        let least = TimedPath {
+            time: et_path_time(et, &least.path.nodes),
+            path: least.path.clone(),
         };
-        hull.map(|hull| {
-            // Another layer time's scale: its time of the least-error
-            // path against the first one's (the shells left out, it is
-            // far below the checked time).
-            let scale = match k {
-                0 => 1.0,
-                _ if least_time > 0.0 => hull.slowest().time / least_time,
-                _ => 1.0,
+        Hull::with_least_error(&g, et, least, lattice.step)
+    };
+    // A search over a layer time's DP: the first one's (`scale` 1) or
+    // another's, from the limit scaled by its time of the least-error
+    // path against the first one's (the shells left out, it is far below
+    // the checked time).
+    let timed_search = |et| {
+        from_least(et).map(|hull| {
+            let scale = if least_time > 0.0 {
+                hull.slowest().time / least_time
+            } else {
+                1.0
             };
             checked_within(
                 &g,
@@ -602,7 +621,7 @@ pub fn time_budget_stack_checked(
         })
     };
     let counted_search = || {
-        Hull::new(&g, &ones, lattice.step).map(|hull| {
+        from_least(&ones).map(|hull| {
             // The count whose additive time is the limit, between the
             // fewest layers' path and the least-error one (a stack's
             // time is about linear in its count, not proportional).
@@ -623,18 +642,21 @@ pub fn time_budget_stack_checked(
             checked_within(&g, hull, start, seconds, stack_time, 1.0)
         })
     };
+    // Side by side, in this order: the first layer time's search, the
+    // count's, then the other layer times' (so on two cores the first two
+    // share one and the third has the other). The first layer time's
+    // stack wins a tie with the count's; another layer time's stack is
+    // taken only if it has less error by a margin.
     let found = crate::cores::in_order(others.len() + 2, |k| match k {
-        0 => counted_search(),
-        k => timed_search(k - 1),
+        0 => timed_search(&et),
+        1 => counted_search(),
+        k => timed_search(&others[k - 2]),
     });
-    // The first layer time's stack wins a tie with the count's; another
-    // layer time's stack is taken only if it has less error by a margin.
-    let mut found: Vec<_> = found.into_iter().map(Some).collect();
     let mut fastest_timed = None;
     let mut best: Option<(LayerStack, f64)> = None;
-    for k in [1, 0].into_iter().chain(2..found.len()) {
-        let (within, fastest) = found[k].take().expect("each search once")?;
-        if k == 1 {
+    for (k, r) in found.into_iter().enumerate() {
+        let (within, fastest) = r?;
+        if k == 0 {
             fastest_timed = Some(fastest);
         }
         let margin = if k >= 2 { OTHER_MARGIN } else { 0.0 };
