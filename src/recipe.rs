@@ -127,7 +127,7 @@ pub struct Build {
     /// The final stack: `ungraded` on the Z grid when the recipe has a step.
     pub stack: LayerStack,
     /// Whether the final stack is proved to keep the metric's bound: it is
-    /// the sweep's own (no smoothing, edit or step) and the sweep proved
+    /// the sweep's own ([`Recipe::base_stack_only`]) and the sweep proved
     /// every layer ([`crate::stack::slicing::adaptive_stack_proved`]), so
     /// [`crate::stack::violations`] would count none.
     pub within_bound: bool,
@@ -159,6 +159,16 @@ impl Recipe {
             budget: None,
             match_flats: true,
         }
+    }
+
+    /// Whether the final stack is the base stack itself: no smoothing,
+    /// edit, Z step or budget changes it (so the paper's stack keeps its
+    /// metric's bound as the sweep made it).
+    pub fn base_stack_only(&self) -> bool {
+        self.smoothing == 0.0
+            && self.edits.is_empty()
+            && self.z_step.is_none()
+            && self.budget.is_none()
     }
 
     /// The layer tops this recipe's stack must have for the surface's flat
@@ -230,7 +240,6 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
         (None, Some(m)) => adaptive_stack_proved(surface, m, params, &targets),
         (None, None) => return Err(RecipeError::NoBase),
     };
-    let plain = recipe.smoothing == 0.0 && recipe.edits.is_empty() && recipe.z_step.is_none();
     let curve = HeightCurve::from_stack(&raw)?
         .smoothed(recipe.smoothing)?
         .with_edits(&recipe.edits);
@@ -259,7 +268,7 @@ pub fn build(surface: &Surface, recipe: &Recipe) -> Result<Build, RecipeError> {
         curve,
         ungraded,
         stack,
-        within_bound: plain && raw_proved,
+        within_bound: recipe.base_stack_only() && raw_proved,
     })
 }
 

@@ -14,7 +14,7 @@ use varilayer::threemf::{
 use varilayer::{read_project, LayerStack};
 
 use super::batch::{errln, outln, Batch, BatchArgs, CsvLayout, Format, Sink};
-use super::stack_args::{built, stack, warn_about_surface, StackArgs, Stored};
+use super::stack_args::{built, stack, warn_about, StackArgs, Stored};
 
 /// Which slicer's profile file to write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -234,9 +234,9 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
         let params = recipe.params;
         let built = built(&obj.mesh, &recipe)
             .with_context(|| format!("{}: computing the stack", context()))?;
-        warn_about_surface(
+        warn_about(
             &context(),
-            || &built.surface,
+            &built.surface,
             &built.stack,
             &recipe,
             built.within_bound,

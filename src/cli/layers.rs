@@ -9,7 +9,7 @@ use clap::ValueEnum;
 use varilayer::numbers::fixed;
 
 use super::output::Output;
-use super::stack_args::{load_model, stored, warn_about_surface, StackArgs, Stored};
+use super::stack_args::{load_model, stored, warn_about, StackArgs, Stored};
 
 /// Output format of `layers`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -59,9 +59,9 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     // One surface serves the stack (a budget's too) and the bound check.
     let built = varilayer::recipe::build_on(mesh, surface, &recipe)
         .with_context(|| format!("{}: computing the stack", a.model.display()))?;
-    warn_about_surface(
+    warn_about(
         &a.model.display().to_string(),
-        || &built.surface,
+        &built.surface,
         &built.stack,
         &recipe,
         built.within_bound,

@@ -10,7 +10,7 @@ use varilayer::plot::{plot_svg, silhouette, PlotInput};
 use varilayer::recipe::build;
 use varilayer::{build_stack_for_mesh, Surface};
 
-use super::stack_args::{load_model, stored, warn_about_surface, StackArgs};
+use super::stack_args::{load_model, stored, warn_about, StackArgs};
 
 /// Arguments of `plot`.
 #[derive(Debug, clap::Args)]
@@ -41,11 +41,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if recipe.budget.is_some() {
         b.stack = build_stack_for_mesh(mesh, &recipe).with_context(context)?;
         b.curve = varilayer::curve::HeightCurve::from_stack(&b.stack).with_context(context)?;
-        b.within_bound = false;
     }
-    warn_about_surface(
+    warn_about(
         &a.model.display().to_string(),
-        || &surface,
+        &surface,
         &b.stack,
         &recipe,
         b.within_bound,

@@ -14,7 +14,7 @@ use varilayer::report::{ErrorSurface, StackFigures, StackReport};
 use varilayer::{stack_report, LayerStack, Surface};
 
 use super::batch::{Batch, BatchArgs, Sink};
-use super::stack_args::{load_model, stack, stored, warn_about, StackArgs};
+use super::stack_args::{built, load_model, stored, warn_about, StackArgs};
 
 /// Output format of `report`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -93,18 +93,25 @@ fn run_one(a: Args, sink: &mut Sink) -> anyhow::Result<ExitCode> {
         .recipe_with_print(mesh, stored(&model), model.settings.as_ref())?;
     let params = recipe.params;
     let metric = a.stack.bound_metric(&recipe)?;
-    let stack = if let Some(g) = &a.gcode {
-        gcode_stack(g)?
+    // A stack varilayer builds brings the surface it was built on, which
+    // the bound warning and the report share.
+    let (stack, surface) = if let Some(g) = &a.gcode {
+        (gcode_stack(g)?, Surface::new(mesh))
     } else if a.from_profile {
-        profile_stack(&a.input, &params)?
+        (profile_stack(&a.input, &params)?, Surface::new(mesh))
     } else {
-        let s = stack(mesh, &recipe)
+        let b = built(mesh, &recipe)
             .with_context(|| format!("{}: computing the stack", a.input.display()))?;
-        warn_about(&a.input.display().to_string(), mesh, &s, &recipe, false);
-        s
+        warn_about(
+            &a.input.display().to_string(),
+            &b.surface,
+            &b.stack,
+            &recipe,
+            b.within_bound,
+        );
+        (b.stack, b.surface)
     };
     let errors = ErrorSurface::new(mesh);
-    let surface = Surface::new(mesh);
     let report = stack_report(&errors, &surface, &stack, &metric, &params)?;
     let flats = varilayer::flats::flat_figures(
         &varilayer::flats::find_flats(&surface),

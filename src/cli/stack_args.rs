@@ -333,28 +333,11 @@ pub fn stored(m: &ModelFile) -> Stored<'_> {
 /// Prints a one-line warning for each thing a stack could not keep: layers
 /// outside the printer's limits (only where the object's height leaves no
 /// other way), and the metric's bound where the recipe is meant to keep it
-/// (checked unless `within_bound`: the sweep proved it while building).
+/// (checked on `surface`, the mesh's, unless `within_bound`: the sweep
+/// proved it while building).
 pub fn warn_about(
     label: &str,
-    mesh: &Mesh,
-    stack: &LayerStack,
-    recipe: &Recipe,
-    within_bound: bool,
-) {
-    warn_about_surface(
-        label,
-        || varilayer::Surface::new(mesh),
-        stack,
-        recipe,
-        within_bound,
-    );
-}
-
-/// [`warn_about`] for a caller that has the mesh's surface (or makes it only
-/// when the bound check needs it).
-pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
-    label: &str,
-    surface: impl FnOnce() -> S,
+    surface: &varilayer::Surface,
     stack: &LayerStack,
     recipe: &Recipe,
     within_bound: bool,
@@ -378,17 +361,13 @@ pub fn warn_about_surface<S: std::borrow::Borrow<varilayer::Surface>>(
     };
     let keeps = recipe.keep_bound
         || recipe.budget == Some(Budget::FewestLayers)
-        || (recipe.smoothing == 0.0
-            && recipe.edits.is_empty()
-            && recipe.z_step.is_none()
-            && recipe.budget.is_none());
+        || recipe.base_stack_only();
     // The check finds nothing in a stack the sweep proved (1.4 ms of
     // `layers` on 3DBenchy's 225k facets).
     if !keeps || within_bound {
         return;
     }
-    let surface = surface();
-    let v = varilayer::stack::violations(surface.borrow(), stack, &metric, &limits);
+    let v = varilayer::stack::violations(surface, stack, &metric, &limits);
     if v.pairs > 0 {
         let why = match metric {
             Metric::Volumetric { quality: 0.0 } => {
