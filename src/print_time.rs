@@ -983,6 +983,7 @@ impl TimeProfile {
             solid: small.min(fill),
             ..shells::StackAreas::default()
         };
+        // `counted`: no layers over the bed made solid either.
         self.parts_with(bottom, top, shell, true).total()
     }
 

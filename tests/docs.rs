@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use crate::util::{benchy, copy_writable, prusa_gcode, slicer, tempdir, testdata};
+use crate::util::{benchy, copy_writable, prusa_gcode, slicer, tempdir, testdata, REAR_SEAMS};
 use varilayer::mesh::write_binary_stl;
 use varilayer::shapes;
 
@@ -102,13 +102,12 @@ fn fixtures() -> Option<Fixtures> {
     let gcode = prusa_gcode(
         &ps,
         &d.join("part.stl"),
-        // Rear seams: the aligned seam's ray casting is most of a slice,
-        // and the docs show the G-code's layers, not where loops start.
+        // The docs show the G-code's layers, not where loops start.
         &[
             "--layer-height".as_ref(),
             "0.15".as_ref(),
-            "--seam-position".as_ref(),
-            "rear".as_ref(),
+            REAR_SEAMS[0].as_ref(),
+            REAR_SEAMS[1].as_ref(),
         ],
         &d.join("print.gcode"),
     );

@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::util::{bin, slicer, tempdir, testdata};
+use crate::util::{bin, slicer, tempdir, testdata, REAR_SEAMS};
 use varilayer::gcode::{regrade_bytes, RegradeOptions};
 
 macro_rules! snap {
@@ -471,12 +471,6 @@ fn run_ok(cmd: &mut Command) {
         String::from_utf8_lossy(&o.stderr)
     );
 }
-
-/// PrusaSlicer's seams at the rear for the slices whose layers and
-/// extrusion ratios are checked: the aligned seam's visibility ray casting
-/// is most of a slice, and the layers and their heights do not depend on
-/// where a loop starts (`prusa_slice` in `threemf.rs`).
-const REAR_SEAMS: [&str; 2] = ["--seam-position", "rear"];
 
 /// Regrades a file a slicer made in this run. Its snapshot holds only what
 /// the slicer repeats exactly (PrusaSlicer's CLI varies fan lines between

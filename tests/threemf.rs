@@ -14,7 +14,7 @@ use varilayer::threemf::{
 };
 use varilayer::{read_project, shapes, LayerStack, Mesh};
 
-use crate::util::{bin, slicer, tempdir, testdata};
+use crate::util::{bin, slicer, tempdir, testdata, REAR_SEAMS};
 
 macro_rules! snap { ($name:expr, $v:expr) => {
     insta::with_settings!({ snapshot_path => concat!(env!("CARGO_MANIFEST_DIR"), "/snapshots"),
@@ -133,10 +133,7 @@ fn gcode_z(path: &Path) -> Vec<f64> {
 
 /// Slices a project with PrusaSlicer's CLI and returns its layers' `;Z:`;
 /// custom G-code is blanked because 2.8 projects use macros 2.5 cannot
-/// parse. Seams go to the rear: the layers are the same (the chess piece's
-/// 227 `;Z:` lines alike with every seam position), but the aligned and
-/// nearest seams' visibility ray casting was two thirds of each slice
-/// (chess piece 4.4 s, rear 1.3 s).
+/// parse. Seams go to the rear ([`REAR_SEAMS`]).
 pub(crate) fn prusa_slice(slicer: &Path, project: &Path, extra: &[&str]) -> Vec<f64> {
     let blanks = [
         "--before-layer-gcode",
@@ -148,11 +145,10 @@ pub(crate) fn prusa_slice(slicer: &Path, project: &Path, extra: &[&str]) -> Vec<
         "",
         "--end-gcode",
         "",
-        "--seam-position",
-        "rear",
     ];
     let args: Vec<&std::ffi::OsStr> = blanks
         .iter()
+        .chain(&REAR_SEAMS)
         .chain(extra)
         .map(std::ffi::OsStr::new)
         .collect();

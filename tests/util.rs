@@ -143,6 +143,13 @@ pub fn testdata_files(rel: &str, exts: &[&str]) -> Option<Vec<PathBuf>> {
 pub const INCH_GCODE: &[u8] =
     b"G20\nG90\nM83\n;LAYER:0\nG1 Z0.01\nG1 X1 Y1 E0.1\n;LAYER:1\nG1 Z0.02\nG1 X2 Y1 E0.1\n";
 
+/// PrusaSlicer's seams at the rear, for the tests that check a slice's
+/// layers and extrusion heights, not where each loop starts: the aligned
+/// and nearest seams' visibility ray casting is most of a slice (the chess
+/// piece 4.4 s, rear 1.3 s; its 227 `;Z:` lines the same with every seam
+/// position).
+pub const REAR_SEAMS: [&str; 2] = ["--seam-position", "rear"];
+
 /// Runs `prusa-slicer --export-gcode ARGS… -o OUT INPUT` and returns OUT,
 /// asserting that the slicer wrote it (its messages, without trace lines, in
 /// the panic).
