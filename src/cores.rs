@@ -34,9 +34,13 @@ fn pool() -> &'static [Worker] {
         let workers: Vec<Worker> = (0..extra)
             .filter_map(|k| {
                 let (tx, rx) = channel::<Job>();
+                let home = current_cpu();
                 std::thread::Builder::new()
                     .name(format!("varilayer-core-{}", k + 1))
-                    .spawn(move || serve(rx))
+                    .spawn(move || {
+                        leave(home);
+                        serve(rx)
+                    })
                     .ok()?;
                 Some(Worker {
                     idle: AtomicBool::new(true),
@@ -44,12 +48,60 @@ fn pool() -> &'static [Worker] {
                 })
             })
             .collect();
-        // Let each new thread run up to its first wait on this core, so the
-        // first job wakes a sleeping thread (placed on an idle core) rather
-        // than one still queued behind this thread.
-        std::thread::yield_now();
         workers
     })
+}
+
+/// The core this thread runs on, if the system says.
+fn current_cpu() -> Option<usize> {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: sched_getcpu reads no memory of ours.
+        let c = unsafe { libc::sched_getcpu() };
+        usize::try_from(c).ok()
+    }
+    #[cfg(not(target_os = "linux"))]
+    None
+}
+
+/// Moves this thread off core `home` (the spawner's) and lets it go
+/// anywhere again, so the core it last ran on is another one.
+///
+/// Why: a waking thread goes back to the core it last ran on unless the
+/// scheduler finds another idle, and on the 2-core virtual machines this
+/// project is measured on it often does not look (its scan of the shared
+/// cache's cores gives up while they were busy a moment ago). A pooled
+/// thread born on the spawner's core then woke behind the spawner and ran
+/// its share after the spawner's, one after the other: in half of 30
+/// `layers` runs on Benchy the second reader started 2–3.5 ms late.
+/// Having run once elsewhere, it wakes on that idle core. `layers` on
+/// Benchy: median 17.7 against 20.7 ms with the `yield_now` this replaced
+/// (150 rounds in turn); keeping the thread pinned there was no faster
+/// (17.4 against 16.8 ms).
+fn leave(home: Option<usize>) {
+    #[cfg(target_os = "linux")]
+    if let Some(home) = home {
+        // SAFETY: the set is a plain bit mask on this frame, read and
+        // written by the two calls with its own size.
+        unsafe {
+            let mut all: libc::cpu_set_t = std::mem::zeroed();
+            let size = std::mem::size_of::<libc::cpu_set_t>();
+            if libc::sched_getaffinity(0, size, &mut all) != 0
+                || home >= 8 * size
+                || !libc::CPU_ISSET(home, &all)
+                || libc::CPU_COUNT(&all) < 2
+            {
+                return;
+            }
+            let mut away = all;
+            libc::CPU_CLR(home, &mut away);
+            if libc::sched_setaffinity(0, size, &away) == 0 {
+                libc::sched_setaffinity(0, size, &all);
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = home;
 }
 
 /// A pooled thread's loop. It sleeps between jobs: spinning for the next
@@ -125,6 +177,22 @@ pub(crate) fn join<RA, RB: Send>(
         (Err(p), _) | (_, Ok(Err(p))) => resume_unwind(p),
         (Ok(_), Err(_)) => panic!("a pooled thread dropped its job unrun"),
     }
+}
+
+/// `f` of each item, in order: the halves of the list on two cores (and so
+/// on, down to one item each) when `parallel`, else one after the other here.
+pub(crate) fn each<T: Send, R: Send>(
+    mut items: Vec<T>,
+    parallel: bool,
+    f: &(impl Fn(T) -> R + Sync),
+) -> Vec<R> {
+    if !parallel || items.len() <= 1 {
+        return items.into_iter().map(f).collect();
+    }
+    let right = items.split_off(items.len() / 2);
+    let (mut a, b) = join(|| each(items, true, f), || each(right, true, f));
+    a.extend(b);
+    a
 }
 
 /// `f(0), f(1), …, f(n − 1)`, computed in contiguous runs on every core.
@@ -237,6 +305,17 @@ mod tests {
         assert!(r.is_err());
         // The pool still works after both.
         assert_eq!(join(|| 2, || 3), (2, 3));
+    }
+
+    #[test]
+    fn each_keeps_the_order_on_both_paths() {
+        for n in [0usize, 1, 2, 5, 64] {
+            let want: Vec<String> = (0..n).map(|i| format!("{i}")).collect();
+            for parallel in [false, true] {
+                let got = each((0..n).collect(), parallel, &|i: usize| format!("{i}"));
+                assert_eq!(got, want, "n {n}, parallel {parallel}");
+            }
+        }
     }
 
     #[test]

@@ -32,7 +32,7 @@ use std::path::{Path, PathBuf};
 
 use glam::DVec3;
 
-use crate::stack::surface::{Analysed, Surface};
+use crate::stack::surface::{RecordsError, Surface};
 
 /// A triangle soup with f64 coordinates in millimetres.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -193,7 +193,12 @@ pub fn read_mesh(path: &Path) -> Result<Mesh, MeshError> {
         path: path.to_path_buf(),
         source,
     })?;
-    let mut mesh = parse_mesh(&bytes, path)?;
+    mesh_of_bytes(&bytes, path)
+}
+
+/// [`read_mesh`] of bytes already read.
+fn mesh_of_bytes(bytes: &[u8], path: &Path) -> Result<Mesh, MeshError> {
+    let mut mesh = parse_mesh(bytes, path)?;
     mesh.validate().map_err(|problem| MeshError::Invalid {
         path: path.to_path_buf(),
         problem,
@@ -293,17 +298,21 @@ const STL_RECORD: usize = 50;
 /// `surface`.
 #[inline(always)]
 fn stl_facet(rec: &[u8]) -> Option<[DVec3; 3]> {
-    let rec: &[u8; 48] = rec[..48].try_into().ok()?;
+    let t = stl_vertices(rec);
+    t.iter().all(|v| v.is_finite()).then_some(t)
+}
+
+/// The three vertices of a binary STL record (at least 48 bytes), finite or not.
+#[inline(always)]
+fn stl_vertices(rec: &[u8]) -> [DVec3; 3] {
+    let rec: &[u8; 48] = rec[..48].try_into().expect("a record is 50 bytes");
     let mut c = [0f32; 9];
     for (k, slot) in c.iter_mut().enumerate() {
         let o = 12 + 4 * k;
         *slot = f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]);
     }
-    if !c.iter().all(|x| x.is_finite()) {
-        return None;
-    }
     let v = |k: usize| DVec3::new(c[3 * k] as f64, c[3 * k + 1] as f64, c[3 * k + 2] as f64);
-    Some([v(0), v(1), v(2)])
+    [v(0), v(1), v(2)]
 }
 
 fn non_finite_facet(i: usize) -> (String, String) {
@@ -314,17 +323,17 @@ fn non_finite_facet(i: usize) -> (String, String) {
 }
 
 /// Reads a mesh file straight into its [`Surface`], the same surface as
-/// `Surface::new(&read_mesh(path)?)` with the same errors, without holding
-/// the file or a triangle mesh in memory: a binary STL is read in
-/// `STL_CHUNK`-facet pieces by two threads (each its half of the file),
-/// each facet analysed as it is read. ASCII STL and OBJ go through
-/// [`read_mesh`].
+/// `Surface::new(&read_mesh(path)?)` with the same errors. A binary STL's
+/// facets are never held as a mesh or as records in file order: each
+/// record is read twice, a run at a time on two cores, once for its sort
+/// key and once into its sorted place (`Surface::from_records`). ASCII STL
+/// and OBJ go through [`read_mesh`].
 ///
 /// The surface is the same because every coordinate of a binary STL is an
 /// f32, so dropping the mesh to the bed (z − z_min in f64) is exact and the
 /// normals and areas come out bit for bit as from the dropped mesh.
 pub fn read_surface(path: &Path) -> Result<Surface, MeshError> {
-    use std::io::{Read, Seek, SeekFrom};
+    use std::io::Read;
     let io = |source| MeshError::Io {
         path: path.to_path_buf(),
         source,
@@ -338,50 +347,34 @@ pub fn read_surface(path: &Path) -> Result<Surface, MeshError> {
         u64::MAX
     };
     if n == u64::MAX || len != 84 + STL_RECORD as u64 * n || n == 0 {
-        let mesh = read_mesh(path)?;
-        return Ok(Surface::new(&mesh));
+        return Ok(Surface::new(&read_mesh(path)?));
     }
-    let n = n as usize;
-    // Facets [from, to) of the file, analysed in file order; the second
-    // thread opens its own handle (a shared one would share the offset).
-    let read =
-        |file: Option<std::fs::File>, from: usize, to: usize| -> Result<Analysed, MeshError> {
-            let mut file = match file {
-                Some(f) => f,
-                None => std::fs::File::open(path).map_err(io)?,
-            };
-            file.seek(SeekFrom::Start(84 + (STL_RECORD * from) as u64))
-                .map_err(io)?;
-            let mut out = Analysed::with_capacity(to - from);
-            let mut buf = vec![0u8; STL_CHUNK * STL_RECORD];
-            let mut i = from;
-            while i < to {
-                let m = STL_CHUNK.min(to - i);
-                let bytes = &mut buf[..m * STL_RECORD];
-                file.read_exact(bytes).map_err(io)?;
-                for (k, rec) in bytes.chunks_exact(STL_RECORD).enumerate() {
-                    let t = stl_facet(rec).ok_or_else(|| {
-                        let (place, message) = non_finite_facet(i + k);
-                        MeshError::Parse {
-                            path: path.to_path_buf(),
-                            place,
-                            message,
-                        }
-                    })?;
-                    out.push(t);
-                }
-                i += m;
-            }
-            Ok(out)
-        };
-    let parts = if n > 2 * STL_CHUNK {
-        let half = n / 2;
-        let (a, b) = crate::cores::join(|| read(Some(file), 0, half), || read(None, half, n));
-        vec![a?, b?]
-    } else {
-        vec![read(Some(file), 0, n)?]
+    let at = |facet: usize| 84 + (STL_RECORD * facet) as u64;
+    #[cfg(unix)]
+    let read = |facets: std::ops::Range<usize>, buf: &mut [u8]| {
+        std::os::unix::fs::FileExt::read_exact_at(&file, buf, at(facets.start))
     };
-    let surface = Surface::from_parts(parts);
+    #[cfg(not(unix))]
+    let read = {
+        let bytes = std::fs::read(path).map_err(io)?;
+        move |facets: std::ops::Range<usize>, buf: &mut [u8]| -> std::io::Result<()> {
+            let from = at(facets.start) as usize;
+            buf.copy_from_slice(&bytes[from..from + buf.len()]);
+            Ok(())
+        }
+    };
+    let surface =
+        Surface::from_records(n as usize, STL_RECORD, read, stl_vertices).map_err(|e| match e {
+            RecordsError::Read(source) => io(source),
+            RecordsError::NonFinite(i) => {
+                let (place, message) = non_finite_facet(i);
+                MeshError::Parse {
+                    path: path.to_path_buf(),
+                    place,
+                    message,
+                }
+            }
+        })?;
     if surface.height <= 1e-9 {
         return Err(MeshError::Invalid {
             path: path.to_path_buf(),
@@ -390,9 +383,6 @@ pub fn read_surface(path: &Path) -> Result<Surface, MeshError> {
     }
     Ok(surface)
 }
-
-/// Facets per read of [`read_surface`]: 250 kB, small enough to stay in cache.
-const STL_CHUNK: usize = 5000;
 
 /// The text of a mesh file, borrowed when it is valid UTF-8 (the usual
 /// case: checking is much cheaper than `from_utf8_lossy`'s walk, which
@@ -907,13 +897,13 @@ mod surface_reader_tests {
     fn read_surface_equals_the_surface_of_read_mesh() {
         // Above two chunks, so both reader threads run; lifted off the bed so
         // the drop to z = 0 is exercised.
-        let mut sphere = crate::shapes::sphere(7.5, 90, 120);
+        let mut sphere = crate::shapes::sphere(7.5, 300, 400);
         for t in &mut sphere.triangles {
             for v in t.iter_mut() {
                 v.z += 3.25;
             }
         }
-        assert!(sphere.len() > 2 * STL_CHUNK);
+        assert!(sphere.len() > 100_000);
         for (name, mesh) in [
             ("big.stl", sphere),
             ("small.stl", crate::shapes::cone(30.0, 4.0, 16)),

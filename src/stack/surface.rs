@@ -106,6 +106,117 @@ impl Surface {
         }
     }
 
+    /// The surface of `n` triangles stored as fixed-size records, each read
+    /// twice and never held in file order: first, on two cores for each
+    /// half, its sort key and the object's z range (4 bytes a triangle);
+    /// then, after the counts, analysed straight into its sorted slot.
+    /// `read(range, buf)` fills `buf` with records `range` (a run of
+    /// [`RECORD_RUN`] at most, into a buffer each thread reuses) and
+    /// `triangle(record)` gives a record's vertices. On 3DBenchy's binary STL
+    /// that holds 7 MB less fresh memory than analysed records first.
+    pub(crate) fn from_records<E: Send>(
+        n: usize,
+        size: usize,
+        read: impl Fn(std::ops::Range<usize>, &mut [u8]) -> Result<(), E> + Sync,
+        triangle: impl Fn(&[u8]) -> [DVec3; 3] + Sync,
+    ) -> Result<Surface, RecordsError<E>> {
+        let cut = if n > PARALLEL { n / 2 } else { n };
+        let halves: Vec<std::ops::Range<usize>> = [0..cut, cut..n]
+            .into_iter()
+            .filter(|r| !r.is_empty())
+            .collect();
+        let parallel = halves.len() > 1;
+        let keyed = crate::cores::each(halves, parallel, &|r: std::ops::Range<usize>| {
+            let mut buf = vec![0u8; size * RECORD_RUN.min(r.len())];
+            let mut keys = SortKeys::with_capacity(r.len());
+            for from in r.clone().step_by(RECORD_RUN) {
+                let to = (from + RECORD_RUN).min(r.end);
+                let bytes = &mut buf[..size * (to - from)];
+                read(from..to, bytes).map_err(RecordsError::Read)?;
+                for (k, rec) in bytes.chunks_exact(size).enumerate() {
+                    let t = triangle(rec);
+                    if !t.iter().all(|v| v.is_finite()) {
+                        return Err(RecordsError::NonFinite(from + k));
+                    }
+                    keys.push(t);
+                }
+            }
+            Ok(Half {
+                range: r,
+                keys,
+                buf: std::cell::RefCell::new(buf),
+                failed: std::cell::RefCell::new(None),
+            })
+        });
+        let keyed = keyed.into_iter().collect::<Result<Vec<_>, _>>()?;
+        let bottom = keyed.iter().map(|h| h.keys.bottom).fold(f64::INFINITY, lo);
+        let top = keyed.iter().map(|h| h.keys.top).fold(f64::NEG_INFINITY, hi);
+        let degenerate = keyed.iter().map(|h| h.keys.degenerate).sum();
+        let span = top - bottom;
+        if !bottom.is_finite() || span.is_nan() || span <= 0.0 {
+            // No triangles, or a flat mesh: nothing to slice.
+            return Ok(Surface {
+                facets: Vec::new(),
+                height: 0.0,
+                degenerate,
+            });
+        }
+        let kept = n - degenerate;
+        let bits = bucket_bits(kept);
+        let scale = (u32::MAX as f64) / span;
+        let failed = std::sync::Mutex::new(None);
+        let facets = counting_sort(
+            keyed,
+            kept,
+            bits,
+            parallel,
+            &Items {
+                len: |h: &Half<E>| h.range.len(),
+                // The key is z_min exactly (a record's coordinates are f32),
+                // so the buckets are those of the records in memory.
+                digit: |h: &Half<E>, j| {
+                    let key = h.keys.keys[j];
+                    (key != DEGENERATE).then(|| {
+                        (((f32::from_bits(key) as f64 - bottom) * scale) as u32) >> (32 - bits)
+                    })
+                },
+                // A run that fails to read again places its facets from
+                // whatever the buffer holds (every slot is written); the
+                // error is returned below.
+                load: |h: &Half<E>, js: std::ops::Range<usize>| {
+                    let mut buf = h.buf.borrow_mut();
+                    let at = h.range.start;
+                    if let Err(e) = read(at + js.start..at + js.end, &mut buf[..size * js.len()]) {
+                        h.failed.borrow_mut().get_or_insert(e);
+                    }
+                },
+                facet: |h: &Half<E>, j| {
+                    let k = j % RECORD_RUN;
+                    let mut f = facet_of(triangle(&h.buf.borrow()[size * k..size * (k + 1)])).0;
+                    f.z_min -= bottom;
+                    f.z_max -= bottom;
+                    f
+                },
+                finish: |h: Half<E>| {
+                    if let Some(e) = h.failed.into_inner() {
+                        failed
+                            .lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .get_or_insert(e);
+                    }
+                },
+            },
+        );
+        if let Some(e) = failed.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            return Err(RecordsError::Read(e));
+        }
+        Ok(Surface {
+            facets,
+            height: span,
+            degenerate,
+        })
+    }
+
     /// Joins runs of analysed facets, given in mesh order, into one sorted surface.
     pub(crate) fn from_parts(parts: Vec<Analysed>) -> Surface {
         let bottom = parts.iter().map(|p| p.bottom).fold(f64::INFINITY, f64::min);
@@ -222,24 +333,37 @@ struct SortKeys {
 /// The key of a zero-area triangle (a NaN's bits: no finite z has them).
 const DEGENERATE: u32 = u32::MAX;
 
-fn sort_keys(tris: &[[DVec3; 3]]) -> SortKeys {
-    let mut out = SortKeys {
-        keys: Vec::with_capacity(tris.len()),
-        bottom: f64::INFINITY,
-        top: f64::NEG_INFINITY,
-        degenerate: 0,
-    };
-    out.keys.extend(tris.iter().map(|&t| {
+impl SortKeys {
+    /// Room for `n` keys, no z range yet.
+    fn with_capacity(n: usize) -> SortKeys {
+        SortKeys {
+            keys: Vec::with_capacity(n),
+            bottom: f64::INFINITY,
+            top: f64::NEG_INFINITY,
+            degenerate: 0,
+        }
+    }
+
+    /// Adds one triangle's key; the z range covers degenerate facets too.
+    #[inline(always)]
+    fn push(&mut self, t: [DVec3; 3]) {
         let (f, degenerate) = facet_of(t);
-        out.bottom = lo(out.bottom, f.z_min);
-        out.top = hi(out.top, f.z_max);
-        if degenerate {
-            out.degenerate += 1;
+        self.bottom = lo(self.bottom, f.z_min);
+        self.top = hi(self.top, f.z_max);
+        self.keys.push(if degenerate {
+            self.degenerate += 1;
             DEGENERATE
         } else {
             (f.z_min as f32).to_bits()
-        }
-    }));
+        });
+    }
+}
+
+fn sort_keys(tris: &[[DVec3; 3]]) -> SortKeys {
+    let mut out = SortKeys::with_capacity(tris.len());
+    for &t in tris {
+        out.push(t);
+    }
     out
 }
 
@@ -257,9 +381,14 @@ fn analyse(tris: &[[DVec3; 3]]) -> Analysed {
 /// bits of `z_min` quantised to 32 bits over the object's height (monotone in
 /// `z_min`), then an insertion pass that puts the few facets sharing a
 /// bucket with a different `z_min` in exact order. Measured on 3DBenchy: 3× faster than a bucket sort with comparison
-/// sorts inside the buckets, 10× faster than a comparison sort. Above
-/// [`PARALLEL`] facets the bucket digits and the gather run on two threads
-/// (each writes its own half, so the result is the same).
+/// sorts inside the buckets, 10× faster than a comparison sort.
+///
+/// Each part (a run of the mesh, in mesh order) is counted and then placed
+/// by a core of its own: within a bucket the parts take their slots in
+/// mesh order, so the result is that of one pass. Placing the records
+/// straight into their slots, where a permutation used to be built on one
+/// core and gathered through, took Benchy's sort from 4.5 to 2.5 ms
+/// (timed inside `layers`).
 fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     let shifted = |f: &Facet| Facet {
         z_min: f.z_min - bottom,
@@ -272,7 +401,6 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
         f.sort_by(order);
         return f;
     }
-    let lists: Vec<&[Facet]> = parts.iter().map(|p| p.facets.as_slice()).collect();
     let scale = (u32::MAX as f64) / span;
     // One counting pass on the key's top bits, about one bucket per two to
     // four facets; inside a bucket (a band of z under a micron on a 50 mm
@@ -280,46 +408,155 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     // the distinct ones.
     let bits = bucket_bits(n);
     let digit = |f: &Facet| (((f.z_min - bottom) * scale) as u32) >> (32 - bits);
-    let digits: Vec<u32> = if n > PARALLEL {
-        let (first, rest) = lists.split_at(1);
-        let (mut d, tail) = crate::cores::join(
-            || first[0].iter().map(digit).collect::<Vec<u32>>(),
-            || {
-                rest.iter()
-                    .flat_map(|l| l.iter())
-                    .map(digit)
-                    .collect::<Vec<u32>>()
-            },
-        );
-        d.extend_from_slice(&tail);
-        d
-    } else {
-        lists.iter().flat_map(|l| l.iter()).map(digit).collect()
-    };
-    let perm = counting_perm(digits.iter().copied(), bits, n, |_| true);
-    drop(digits);
-    // Indices run over the lists back to back.
-    let mut offsets = Vec::with_capacity(lists.len());
-    let mut o = 0;
-    for l in &lists {
-        offsets.push(o);
-        o += l.len();
-    }
-    let at = |i: usize| {
-        let mut li = offsets.len() - 1;
-        while offsets[li] > i {
-            li -= 1;
+    let parallel = n > PARALLEL && parts.len() > 1;
+    counting_sort(
+        parts,
+        n,
+        bits,
+        parallel,
+        &Items {
+            len: |p: &Analysed| p.facets.len(),
+            digit: |p: &Analysed, j| Some(digit(&p.facets[j])),
+            load: |_: &Analysed, _| {},
+            facet: |p: &Analysed, j| shifted(&p.facets[j]),
+            finish: drop,
+        },
+    )
+}
+
+/// How [`counting_sort`] sees the items of one part: how many, the bucket
+/// of item `j` (`None`: it takes no slot), a call before the place pass
+/// takes items `[from, to)` (a run of at most [`RECORD_RUN`], starting at a
+/// multiple of it), the facet of item `j`, and what becomes of the part
+/// once placed.
+struct Items<L, D, G, F, H> {
+    len: L,
+    digit: D,
+    load: G,
+    facet: F,
+    finish: H,
+}
+
+/// A stable counting sort of facets from parts given in mesh order, each
+/// counted and then placed by a core of its own (when `parallel`): within
+/// a bucket the parts take their slots in mesh order, so the result is that
+/// of one pass. The counts and the places come from the same `digit` of
+/// the same items, so every slot of the result is written once. Then the
+/// insertion pass ([`finish_sort`]), split at a bucket start.
+fn counting_sort<P: Send, L, D, G, F, H>(
+    parts: Vec<P>,
+    n: usize,
+    bits: u32,
+    parallel: bool,
+    items: &Items<L, D, G, F, H>,
+) -> Vec<Facet>
+where
+    L: Fn(&P) -> usize + Sync,
+    D: Fn(&P, usize) -> Option<u32> + Sync,
+    G: Fn(&P, std::ops::Range<usize>) + Sync,
+    F: Fn(&P, usize) -> Facet + Sync,
+    H: Fn(P) + Sync,
+{
+    let mut out: Vec<Facet> = crate::memory::with_capacity(n);
+    let mut counted = crate::cores::each(parts, parallel, &|p: P| {
+        let mut count = vec![0u32; 1 << bits];
+        for j in 0..(items.len)(&p) {
+            if let Some(d) = (items.digit)(&p, j) {
+                count[d as usize] += 1;
+            }
         }
-        &lists[li][i - offsets[li]]
-    };
-    let out = gather_sorted(
-        &perm,
-        |i| crate::memory::prefetch(at(i as usize)),
-        |i| shifted(at(i as usize)),
-    );
-    drop(parts);
+        (p, count)
+    });
+    // Each part's first slot in each bucket: the buckets in order, and
+    // within one the parts in mesh order. `mid` is the first bucket start
+    // at or after the middle, where the insertion pass splits.
+    let (mut sum, mut mid) = (0usize, n);
+    for d in 0..1usize << bits {
+        if mid == n && sum >= n / 2 {
+            mid = sum;
+        }
+        for (_, count) in counted.iter_mut() {
+            let here = count[d];
+            count[d] = sum as u32;
+            sum += here as usize;
+        }
+    }
+    assert_eq!(sum, n, "the parts hold the items counted");
+    let slots = Slots(out.spare_capacity_mut()[..n].as_mut_ptr());
+    let slots = &slots;
+    crate::cores::each(counted, parallel, &|(p, mut next): (P, Vec<u32>)| {
+        let len = (items.len)(&p);
+        for from in (0..len).step_by(RECORD_RUN) {
+            let to = (from + RECORD_RUN).min(len);
+            (items.load)(&p, from..to);
+            for j in from..to {
+                if let Some(d) = (items.digit)(&p, j) {
+                    let slot = &mut next[d as usize];
+                    assert!((*slot as usize) < n);
+                    // SAFETY: in bounds (checked above). `next[d]` runs over
+                    // this part's share of bucket d, which the count above
+                    // sized to the part's items of digit d; the shares of all
+                    // parts and buckets are disjoint and cover 0..n, so each
+                    // slot is written once, by one thread.
+                    unsafe {
+                        slots
+                            .0
+                            .add(*slot as usize)
+                            .write(std::mem::MaybeUninit::new((items.facet)(&p, j)))
+                    };
+                    *slot += 1;
+                }
+            }
+        }
+        // The part's memory goes back on the core that used it.
+        drop(next);
+        (items.finish)(p);
+    });
+    // SAFETY: both passes have returned, so every one of the first `n`
+    // slots was written (see above).
+    unsafe { out.set_len(n) };
+    // No facet is ever out of order with one of another bucket (the digit
+    // is monotone in z_min), so the insertion pass splits at a bucket start.
+    let (lo, hi) = out.split_at_mut(mid);
+    if parallel {
+        crate::cores::join(|| finish_sort(lo), || finish_sort(hi));
+    } else {
+        finish_sort(lo);
+        finish_sort(hi);
+    }
     out
 }
+
+/// Records read at a time by [`Surface::from_records`] (250 kB of binary
+/// STL, which stays in cache), and the runs [`counting_sort`] places.
+pub(crate) const RECORD_RUN: usize = 5000;
+
+/// One half of [`Surface::from_records`]' triangles: their keys, the
+/// buffer their records are read into, and the first read that failed.
+struct Half<E> {
+    range: std::ops::Range<usize>,
+    keys: SortKeys,
+    buf: std::cell::RefCell<Vec<u8>>,
+    failed: std::cell::RefCell<Option<E>>,
+}
+
+/// Why [`Surface::from_records`] made no surface.
+#[derive(Debug)]
+pub(crate) enum RecordsError<E> {
+    /// A read failed.
+    Read(E),
+    /// A vertex of this triangle (0-based) is NaN or infinite, the first
+    /// such in record order.
+    NonFinite(usize),
+}
+
+/// The sorted array's slots, written by the placing threads at disjoint
+/// places (see [`counting_sort`]).
+struct Slots(*mut std::mem::MaybeUninit<Facet>);
+
+// SAFETY: the threads that share `Slots` write disjoint slots and read none;
+// the owner reads them only after every writer has returned.
+unsafe impl Sync for Slots {}
 
 /// Bits of the bucket index: about one bucket per two to four facets, at
 /// most 2²² (16 MB of counters). On 10M facets 2²⁴ buckets made the
@@ -522,31 +759,7 @@ mod tests {
     /// come out of order only where they meet.
     #[test]
     fn radix_and_bucket_sorts_equal_a_stable_sort() {
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 33) as f64 / (1u64 << 31) as f64
-        };
-        let tris: Vec<[DVec3; 3]> = (0..150_000)
-            .map(|i| {
-                let z = match i % 4 {
-                    0 => (next() * 40.0).floor() * 0.25,
-                    1 => 3.0 + 1e-12 * (next() * 8.0).floor(),
-                    _ => next() * 30.0 - 5.0,
-                };
-                let (x, y) = (next() * 10.0, next() * 10.0);
-                let a = DVec3::new(x, y, z);
-                let b = DVec3::new(x + 1.0, y, z + next());
-                let c = if i % 997 == 0 {
-                    a
-                } else {
-                    DVec3::new(x, y + 1.0, z + next())
-                };
-                [a, b, c]
-            })
-            .collect();
+        let tris = soup(150_000, 1e-12, |x| x);
         let one = analyse(&tris);
         let mut want: Vec<Facet> = one
             .facets
@@ -571,6 +784,115 @@ mod tests {
         swapped.swap(half - 1, half);
         assert!(swapped[half - 1].z_min > swapped[half].z_min);
         assert_eq!(gather_sorted(&perm, |_| {}, |i| swapped[i as usize]), want);
+    }
+
+    /// A scrambled soup of `n` triangles: a quarter on a 0.25 mm grid of
+    /// z, a quarter within eight `tie` steps of z = 3 (one crowded
+    /// bucket), one in 997 of zero area; each coordinate passed through
+    /// `round`.
+    fn soup(n: usize, tie: f64, round: impl Fn(f64) -> f64) -> Vec<[DVec3; 3]> {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) as f64 / (1u64 << 31) as f64
+        };
+        let v = |x: f64, y: f64, z: f64| DVec3::new(round(x), round(y), round(z));
+        (0..n)
+            .map(|i| {
+                let z = match i % 4 {
+                    0 => (next() * 40.0).floor() * 0.25,
+                    1 => 3.0 + tie * (next() * 8.0).floor(),
+                    _ => next() * 30.0 - 5.0,
+                };
+                let (x, y) = (next() * 10.0, next() * 10.0);
+                let a = v(x, y, z);
+                let b = v(x + 1.0, y, z + next());
+                let c = if i % 997 == 0 {
+                    a
+                } else {
+                    v(x, y + 1.0, z + next())
+                };
+                [a, b, c]
+            })
+            .collect()
+    }
+
+    /// f32 triangles (as in a binary STL) as 36-byte records, read back
+    /// through [`Surface::from_records`] by [`triangle`].
+    fn f32_soup(n: usize) -> Vec<[DVec3; 3]> {
+        soup(n, 1e-6, |x| x as f32 as f64)
+    }
+
+    fn records(tris: &[[DVec3; 3]]) -> Vec<u8> {
+        tris.iter()
+            .flat_map(|t| t.iter().flat_map(|v| v.to_array()))
+            .flat_map(|c| (c as f32).to_le_bytes())
+            .collect()
+    }
+
+    fn triangle(rec: &[u8]) -> [DVec3; 3] {
+        let c = |k: usize| f32::from_le_bytes(rec[4 * k..4 * k + 4].try_into().unwrap()) as f64;
+        [0, 1, 2].map(|v| DVec3::new(c(3 * v), c(3 * v + 1), c(3 * v + 2)))
+    }
+
+    #[test]
+    fn records_read_twice_equal_the_sorted_mesh() {
+        for n in [1000, 150_000] {
+            let tris = f32_soup(n);
+            let bytes = records(&tris);
+            let read = |r: std::ops::Range<usize>, buf: &mut [u8]| -> Result<(), ()> {
+                buf.copy_from_slice(&bytes[36 * r.start..36 * r.end]);
+                Ok(())
+            };
+            let got = Surface::from_records(n, 36, read, triangle).unwrap();
+            let mesh = Mesh {
+                triangles: tris.clone(),
+            };
+            let want = Surface::new(&mesh);
+            assert!(got.degenerate > 0);
+            assert_eq!(got.facets, want.facets, "{n}");
+            assert_eq!((got.height, got.degenerate), (want.height, want.degenerate));
+            // The same with the records sorted in one part.
+            let one = Surface::from_parts(vec![analyse(&tris)]);
+            assert_eq!(got.facets, one.facets, "{n}");
+        }
+    }
+
+    #[test]
+    fn records_report_the_first_bad_triangle_and_a_failed_read() {
+        let n = 150_000;
+        let mut tris = f32_soup(n);
+        for k in [n - 10, n * 3 / 4] {
+            tris[k][1].y = f64::NAN;
+        }
+        let bytes = records(&tris);
+        let read = |r: std::ops::Range<usize>, buf: &mut [u8]| -> Result<(), ()> {
+            buf.copy_from_slice(&bytes[36 * r.start..36 * r.end]);
+            Ok(())
+        };
+        match Surface::from_records(n, 36, read, triangle) {
+            Err(RecordsError::NonFinite(k)) => assert_eq!(k, n * 3 / 4),
+            other => panic!("{other:?}"),
+        }
+        // A read that fails only in the second pass: the error, not a surface.
+        let good = records(&f32_soup(n));
+        let runs = n.div_ceil(RECORD_RUN);
+        let calls = std::sync::atomic::AtomicUsize::new(0);
+        let read = |r: std::ops::Range<usize>, buf: &mut [u8]| -> Result<(), &str> {
+            buf.copy_from_slice(&good[36 * r.start..36 * r.end]);
+            let c = calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            if c == runs + 3 {
+                Err("gone")
+            } else {
+                Ok(())
+            }
+        };
+        match Surface::from_records(n, 36, read, triangle) {
+            Err(RecordsError::Read(e)) => assert_eq!(e, "gone"),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]
