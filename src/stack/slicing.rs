@@ -204,12 +204,23 @@ fn sweep_runs(
     let mut proved = true;
     let mut z = from;
     let mut active: Vec<usize> = Vec::new();
+    let mut near: Vec<usize> = Vec::new();
+    let mut near_at = (f64::NAN, 0);
     let mut next = 0;
     for &end in ends {
         // The run [anchor, end]: its first top is never moved.
         let anchor = tops.len() - 1;
         let mut finished = false;
         while end - z > TOUCH_EPS {
+            // Near the run's end, where this layer may be the last the
+            // sweep makes, note the facets still active from the layer below
+            // and where the unseen ones start: with those above, they are
+            // all that can reach above that layer's bottom (`finish_at_top`).
+            if end - z < 2.0 * h_min + TOUCH_EPS {
+                near.clear();
+                near.extend_from_slice(&active);
+                near_at = (z, next);
+            }
             // Pass 1: facets crossing the layer bottom.
             while next < facets.len() && facets[next].z_min <= z {
                 let f = &facets[next];
@@ -264,7 +275,20 @@ fn sweep_runs(
             let upto = facets.partition_point(|f| f.z_min < end);
             let run = tops.split_off(anchor);
             let last_run = end >= height;
-            match finish_at_top(run.clone(), end, &facets[..upto], allowed, params, last_run) {
+            // Every facet below the run's end that reaches above the bottom
+            // of the layer below the last: those noted at the last layer's
+            // bottom and those starting above it (else, if the note is not
+            // from there, all of them).
+            let (noted, from) = if near_at.0 == z {
+                (&near[..], near_at.1)
+            } else {
+                (&[][..], 0)
+            };
+            let ends = FinishAt {
+                facets: &facets[..upto],
+                near: noted.iter().copied().chain(from..upto),
+            };
+            match finish_at_top(run.clone(), end, ends, allowed, params, last_run) {
                 Some((fitted, checked)) => {
                     proved &= checked;
                     tops.extend(fitted.tops)
@@ -287,6 +311,14 @@ fn sweep_runs(
     (tops, proved)
 }
 
+/// The facets [`finish_at_top`] works with: all that start below the run's
+/// end, and among them (by index) every one that reaches above the run's
+/// second-to-last top, with perhaps some that do not.
+struct FinishAt<'a, I> {
+    facets: &'a [Facet],
+    near: I,
+}
+
 /// Ends a stack whose uncovered remainder `[z, top]` (z = the last top) is not
 /// one printable layer the bound allows. In order of preference:
 /// 1. the remainder as one layer, if it is at least `h_min` and allowed;
@@ -307,7 +339,7 @@ fn sweep_runs(
 fn finish_at_top(
     mut tops: Vec<f64>,
     height: f64,
-    facets: &[Facet],
+    at: FinishAt<'_, impl Iterator<Item = usize>>,
     allowed: impl Allowed,
     params: &SliceParams,
     spread: bool,
@@ -316,15 +348,33 @@ fn finish_at_top(
         min: h_min,
         max: h_max,
     } = params.limits;
+    let facets = at.facets;
     // Every layer tried below starts at or above the first layer's top; only
     // facets reaching above the second-to-last top can overlap the first
     // candidates, and the walk back extends that set only when it has to.
+    // The sweep names the few that can (`FinishAt::near`); the order does
+    // not matter, every check below is over all of them.
     let reach = tops.len().saturating_sub(2);
-    let tail: Vec<(f64, f64, f64)> = facets
-        .iter()
+    let tail: Vec<(f64, f64, f64)> = at
+        .near
+        .map(|k| &facets[k])
         .filter(|f| f.z_max > tops[reach] + TOUCH_EPS)
         .map(|f| (f.z_min, f.z_max, allowed(f)))
         .collect();
+    #[cfg(test)]
+    {
+        // The facets the sweep named are all that reach that high.
+        let key = |t: &(f64, f64, f64)| (t.0.to_bits(), t.1.to_bits(), t.2.to_bits());
+        let mut want: Vec<_> = facets
+            .iter()
+            .filter(|f| f.z_max > tops[reach] + TOUCH_EPS)
+            .map(|f| key(&(f.z_min, f.z_max, allowed(f))))
+            .collect();
+        let mut got: Vec<_> = tail.iter().map(key).collect();
+        want.sort_unstable();
+        got.sort_unstable();
+        assert_eq!(got, want, "the tail near the top");
+    }
     let ok = |a: f64, b: f64| -> bool {
         let h = b - a;
         let fits = |&(lo, hi, c): &(f64, f64, f64)| {
