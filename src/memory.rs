@@ -18,6 +18,20 @@ pub(crate) fn with_capacity<T>(n: usize) -> Vec<T> {
     v
 }
 
+/// [`with_capacity`] rounded up to whole huge pages, for an array written
+/// all over at once by several threads: the program's allocator then gives
+/// it huge pages only, which the writers fault in side by side, where the
+/// part after the last whole huge page of an exact-size block is populated
+/// in small pages by the allocating thread alone (1.2 MB of Benchy's 7.2 MB
+/// sorted facets: 0.4 ms before the sort could start).
+pub(crate) fn with_capacity_in_huge_pages<T>(n: usize) -> Vec<T> {
+    let size = std::mem::size_of::<T>().max(1);
+    if !(HUGE..=LARGEST).contains(&(n * size)) || HUGE % size != 0 {
+        return with_capacity(n);
+    }
+    with_capacity((n * size).next_multiple_of(HUGE) / size)
+}
+
 /// Asks the CPU to start loading `r`'s cache line, for a read a few steps
 /// later in a loop whose reads jump about memory (a gather through a
 /// permutation), so the loads overlap instead of waiting one by one.

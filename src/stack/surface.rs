@@ -457,7 +457,7 @@ where
     F: Fn(&P, usize) -> Facet + Sync,
     H: Fn(P) + Sync,
 {
-    let mut out: Vec<Facet> = crate::memory::with_capacity(n);
+    let mut out: Vec<Facet> = crate::memory::with_capacity_in_huge_pages(n);
     let mut counted = crate::cores::each(parts, parallel, &|p: P| {
         let mut count = vec![0u32; 1 << bits];
         for j in 0..(items.len)(&p) {
