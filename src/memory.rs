@@ -26,7 +26,7 @@ pub(crate) fn with_capacity<T>(n: usize) -> Vec<T> {
 /// sorted facets: 0.4 ms before the sort could start).
 pub(crate) fn with_capacity_in_huge_pages<T>(n: usize) -> Vec<T> {
     let size = std::mem::size_of::<T>().max(1);
-    if !(HUGE..=LARGEST).contains(&(n * size)) || HUGE % size != 0 {
+    if !(HUGE..=LARGEST).contains(&(n * size)) || !HUGE.is_multiple_of(size) {
         return with_capacity(n);
     }
     with_capacity((n * size).next_multiple_of(HUGE) / size)
