@@ -179,6 +179,78 @@ pub(crate) fn join<RA, RB: Send>(
     }
 }
 
+/// Runs `work` here and, if the pooled thread starts it before this thread
+/// is through with it, there too; returns once neither runs it. For work
+/// that both threads take from a common store (runs of records pulled in
+/// turn), where a late second thread should take less, not make the first
+/// wait: a pooled thread on a 2-core virtual machine's idle core can start
+/// milliseconds late (its core must be woken: 2.5–4.5 ms in 12 of 25
+/// `layers` runs on Benchy, the thread's first job).
+pub(crate) fn share(work: &(dyn Fn() + Sync)) {
+    let Some(worker) = claim() else {
+        return work();
+    };
+    // Who runs the pooled side: it is either taken by the pooled thread or
+    // called off by this one, never both. It lives on the heap because the
+    // pooled thread may come to it after this call has returned.
+    struct Side {
+        state: std::sync::atomic::AtomicU8,
+        panic: Mutex<Option<Box<dyn std::any::Any + Send>>>,
+    }
+    const WAITING: u8 = 0;
+    const TAKEN: u8 = 1;
+    const CALLED_OFF: u8 = 2;
+    let side = std::sync::Arc::new(Side {
+        state: std::sync::atomic::AtomicU8::new(WAITING),
+        panic: Mutex::new(None),
+    });
+    let (tx, rx) = sync_channel::<()>(1);
+    let theirs = std::sync::Arc::clone(&side);
+    // SAFETY: `work` borrows from this call's caller, which the 'static
+    // bound hides. The pooled thread calls it only after taking the state
+    // from WAITING to TAKEN, and this call returns only after calling it off
+    // (then the pooled thread never touches `work`) or, once it was taken,
+    // after the signal sent when the call has returned (or the job was
+    // dropped unrun, which drops the sender).
+    let work_ref: &'static (dyn Fn() + Sync) =
+        unsafe { std::mem::transmute::<&(dyn Fn() + Sync), &'static (dyn Fn() + Sync)>(work) };
+    let job: Job = Box::new(move || {
+        let taken = theirs
+            .state
+            .compare_exchange(WAITING, TAKEN, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok();
+        if taken {
+            if let Err(p) = catch_unwind(AssertUnwindSafe(work_ref)) {
+                *theirs.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(p);
+            }
+        }
+        worker.idle.store(true, Ordering::Release);
+        if taken {
+            let _ = tx.send(());
+        }
+    });
+    if let Err(unsent) = worker.jobs.send(job) {
+        drop(unsent);
+        worker.idle.store(true, Ordering::Release);
+        return work();
+    }
+    let mine = catch_unwind(AssertUnwindSafe(work));
+    let called_off = side
+        .state
+        .compare_exchange(WAITING, CALLED_OFF, Ordering::AcqRel, Ordering::Acquire)
+        .is_ok();
+    if !called_off {
+        let _ = rx.recv();
+    }
+    if let Err(p) = mine {
+        resume_unwind(p);
+    }
+    let theirs = side.panic.lock().unwrap_or_else(|e| e.into_inner()).take();
+    if let Some(p) = theirs {
+        resume_unwind(p);
+    }
+}
+
 /// `f` of each item, in order: the halves of the list on two cores (and so
 /// on, down to one item each) when `parallel`, else one after the other here.
 pub(crate) fn each<T: Send, R: Send>(
@@ -316,6 +388,42 @@ mod tests {
                 assert_eq!(got, want, "n {n}, parallel {parallel}");
             }
         }
+    }
+
+    #[test]
+    fn shared_work_takes_every_item_once() {
+        let items: Vec<std::sync::atomic::AtomicUsize> = (0..2000)
+            .map(|_| std::sync::atomic::AtomicUsize::new(0))
+            .collect();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        for round in 1..=50 {
+            next.store(0, Ordering::SeqCst);
+            share(&|| loop {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some(item) = items.get(i) else { break };
+                item.fetch_add(1, Ordering::SeqCst);
+            });
+            // Every item taken once more this round, and nothing runs on.
+            assert!(items.iter().all(|c| c.load(Ordering::SeqCst) == round));
+        }
+    }
+
+    #[test]
+    fn a_panic_in_shared_work_reaches_the_caller() {
+        let calls = std::sync::atomic::AtomicUsize::new(0);
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            share(&|| {
+                if calls.fetch_add(1, Ordering::SeqCst) == 0 {
+                    panic!("the first call")
+                }
+            })
+        }));
+        assert!(r.is_err());
+        let n = std::sync::atomic::AtomicUsize::new(0);
+        share(&|| {
+            n.fetch_add(1, Ordering::SeqCst);
+        });
+        assert!((1..=2).contains(&n.load(Ordering::SeqCst)));
     }
 
     #[test]

@@ -60,8 +60,11 @@ impl Surface {
     fn by_keys(tris: &[[DVec3; 3]]) -> Surface {
         let (a, b) = tris.split_at(tris.len() / 2);
         let (mut ka, mut kb) = crate::cores::join(|| sort_keys(a), || sort_keys(b));
-        let (bottom, top) = (ka.bottom.min(kb.bottom), ka.top.max(kb.top));
-        let degenerate = ka.degenerate + kb.degenerate;
+        let ZRange {
+            bottom,
+            top,
+            degenerate,
+        } = ka.range.and(kb.range);
         if !bottom.is_finite() {
             return Surface::default();
         }
@@ -107,9 +110,11 @@ impl Surface {
     }
 
     /// The surface of `n` triangles stored as fixed-size records, each read
-    /// twice and never held in file order: first, on two cores for each
-    /// half, its sort key and the object's z range (4 bytes a triangle);
-    /// then, after the counts, analysed straight into its sorted slot.
+    /// twice and never held in file order: first its sort key and the
+    /// object's z range (4 bytes a triangle), in runs that both cores pull
+    /// in turn ([`crate::cores::share`]: a second core that starts late
+    /// takes fewer); then, after the counts, analysed straight into its
+    /// sorted slot, a half on each core.
     /// `read(range, buf)` fills `buf` with records `range` (a run of
     /// [`RECORD_RUN`] at most, into a buffer each thread reuses) and
     /// `triangle(record)` gives a record's vertices. On 3DBenchy's binary STL
@@ -120,38 +125,62 @@ impl Surface {
         read: impl Fn(std::ops::Range<usize>, &mut [u8]) -> Result<(), E> + Sync,
         triangle: impl Fn(&[u8]) -> [DVec3; 3] + Sync,
     ) -> Result<Surface, RecordsError<E>> {
-        let cut = if n > PARALLEL { n / 2 } else { n };
-        let halves: Vec<std::ops::Range<usize>> = [0..cut, cut..n]
-            .into_iter()
-            .filter(|r| !r.is_empty())
-            .collect();
-        let parallel = halves.len() > 1;
-        let keyed = crate::cores::each(halves, parallel, &|r: std::ops::Range<usize>| {
-            let mut buf = vec![0u8; size * RECORD_RUN.min(r.len())];
-            let mut keys = SortKeys::with_capacity(r.len());
-            for from in r.clone().step_by(RECORD_RUN) {
-                let to = (from + RECORD_RUN).min(r.end);
-                let bytes = &mut buf[..size * (to - from)];
-                read(from..to, bytes).map_err(RecordsError::Read)?;
-                for (k, rec) in bytes.chunks_exact(size).enumerate() {
+        // The keys: runs of records pulled in turn by both threads (the
+        // second may start late), each run's keys into its own place.
+        let mut keys = vec![0u32; n];
+        let runs = std::sync::Mutex::new(keys.chunks_mut(RECORD_RUN).enumerate());
+        let first_bad = std::sync::atomic::AtomicUsize::new(usize::MAX);
+        type Found<E> = (ZRange, Option<(usize, RecordsError<E>)>);
+        let found: std::sync::Mutex<Found<E>> = std::sync::Mutex::new((ZRange::EMPTY, None));
+        crate::cores::share(&|| {
+            let mut buf = vec![0u8; size * RECORD_RUN.min(n)];
+            let mut range = ZRange::EMPTY;
+            let mut error = None;
+            loop {
+                let next = runs.lock().unwrap_or_else(|e| e.into_inner()).next();
+                let Some((c, run)) = next else { break };
+                let from = c * RECORD_RUN;
+                if from > first_bad.load(std::sync::atomic::Ordering::Relaxed) {
+                    break;
+                }
+                let bytes = &mut buf[..size * run.len()];
+                if let Err(e) = read(from..from + run.len(), bytes) {
+                    error = Some((from, RecordsError::Read(e)));
+                    break;
+                }
+                for (k, (rec, key)) in bytes.chunks_exact(size).zip(run.iter_mut()).enumerate() {
                     let t = triangle(rec);
                     if !t.iter().all(|v| v.is_finite()) {
-                        return Err(RecordsError::NonFinite(from + k));
+                        error = Some((from + k, RecordsError::NonFinite(from + k)));
+                        break;
                     }
-                    keys.push(t);
+                    *key = range.key(t);
+                }
+                if error.is_some() {
+                    break;
                 }
             }
-            Ok(Half {
-                range: r,
-                keys,
-                buf: std::cell::RefCell::new(buf),
-                failed: std::cell::RefCell::new(None),
-            })
+            let mut f = found.lock().unwrap_or_else(|e| e.into_inner());
+            f.0 = f.0.and(range);
+            if let Some((at, e)) = error {
+                first_bad.fetch_min(at, std::sync::atomic::Ordering::Relaxed);
+                // Runs are pulled in order, so every run before a thread's
+                // first bad record was read to its end by one of the two:
+                // the first bad record of both is the file's first.
+                if f.1.as_ref().is_none_or(|(other, _)| at < *other) {
+                    f.1 = Some((at, e));
+                }
+            }
         });
-        let keyed = keyed.into_iter().collect::<Result<Vec<_>, _>>()?;
-        let bottom = keyed.iter().map(|h| h.keys.bottom).fold(f64::INFINITY, lo);
-        let top = keyed.iter().map(|h| h.keys.top).fold(f64::NEG_INFINITY, hi);
-        let degenerate = keyed.iter().map(|h| h.keys.degenerate).sum();
+        let (range, error) = found.into_inner().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, e)) = error {
+            return Err(e);
+        }
+        let ZRange {
+            bottom,
+            top,
+            degenerate,
+        } = range;
         let span = top - bottom;
         if !bottom.is_finite() || span.is_nan() || span <= 0.0 {
             // No triangles, or a flat mesh: nothing to slice.
@@ -161,12 +190,23 @@ impl Surface {
                 degenerate,
             });
         }
+        let cut = if n > PARALLEL { n / 2 } else { n };
+        let halves: Vec<Half<E>> = [0..cut, cut..n]
+            .into_iter()
+            .filter(|r| !r.is_empty())
+            .map(|range| Half {
+                buf: std::cell::RefCell::new(vec![0u8; size * RECORD_RUN.min(range.len())]),
+                range,
+                failed: std::cell::RefCell::new(None),
+            })
+            .collect();
+        let parallel = halves.len() > 1;
         let kept = n - degenerate;
         let bits = bucket_bits(kept);
         let scale = (u32::MAX as f64) / span;
         let failed = std::sync::Mutex::new(None);
         let facets = counting_sort(
-            keyed,
+            halves,
             kept,
             bits,
             parallel,
@@ -175,7 +215,7 @@ impl Surface {
                 // The key is z_min exactly (a record's coordinates are f32),
                 // so the buckets are those of the records in memory.
                 digit: |h: &Half<E>, j| {
-                    let key = h.keys.keys[j];
+                    let key = keys[h.range.start + j];
                     (key != DEGENERATE).then(|| {
                         (((f32::from_bits(key) as f64 - bottom) * scale) as u32) >> (32 - bits)
                     })
@@ -321,50 +361,61 @@ fn facet_of([a, b, c]: [DVec3; 3]) -> (Facet, bool) {
     (f, degenerate)
 }
 
-/// The sort key of each triangle (its `z_min` as f32 bits, [`DEGENERATE`]
-/// for a zero-area one) and the z range of a run of triangles.
-struct SortKeys {
-    keys: Vec<u32>,
+/// The z range of a run of triangles (degenerate ones too: they still
+/// bound the object) and how many have zero area.
+#[derive(Clone, Copy, Debug)]
+struct ZRange {
     bottom: f64,
     top: f64,
     degenerate: usize,
 }
 
-/// The key of a zero-area triangle (a NaN's bits: no finite z has them).
-const DEGENERATE: u32 = u32::MAX;
+impl ZRange {
+    /// No triangles yet.
+    const EMPTY: ZRange = ZRange {
+        bottom: f64::INFINITY,
+        top: f64::NEG_INFINITY,
+        degenerate: 0,
+    };
 
-impl SortKeys {
-    /// Room for `n` keys, no z range yet.
-    fn with_capacity(n: usize) -> SortKeys {
-        SortKeys {
-            keys: Vec::with_capacity(n),
-            bottom: f64::INFINITY,
-            top: f64::NEG_INFINITY,
-            degenerate: 0,
-        }
-    }
-
-    /// Adds one triangle's key; the z range covers degenerate facets too.
+    /// One triangle's sort key (its `z_min` as f32 bits, [`DEGENERATE`] for
+    /// a zero-area one), its z span taken into the range.
     #[inline(always)]
-    fn push(&mut self, t: [DVec3; 3]) {
+    fn key(&mut self, t: [DVec3; 3]) -> u32 {
         let (f, degenerate) = facet_of(t);
         self.bottom = lo(self.bottom, f.z_min);
         self.top = hi(self.top, f.z_max);
-        self.keys.push(if degenerate {
+        if degenerate {
             self.degenerate += 1;
             DEGENERATE
         } else {
             (f.z_min as f32).to_bits()
-        });
+        }
+    }
+
+    /// The range of both runs.
+    fn and(self, o: ZRange) -> ZRange {
+        ZRange {
+            bottom: lo(self.bottom, o.bottom),
+            top: hi(self.top, o.top),
+            degenerate: self.degenerate + o.degenerate,
+        }
     }
 }
 
+/// The sort keys of a run of triangles (see [`ZRange::key`]) and its range.
+struct SortKeys {
+    keys: Vec<u32>,
+    range: ZRange,
+}
+
+/// The key of a zero-area triangle (a NaN's bits: no finite z has them).
+const DEGENERATE: u32 = u32::MAX;
+
 fn sort_keys(tris: &[[DVec3; 3]]) -> SortKeys {
-    let mut out = SortKeys::with_capacity(tris.len());
-    for &t in tris {
-        out.push(t);
-    }
-    out
+    let mut range = ZRange::EMPTY;
+    let keys = tris.iter().map(|&t| range.key(t)).collect();
+    SortKeys { keys, range }
 }
 
 /// One pass over a run of triangles (see [`Analysed::push`]).
@@ -531,11 +582,10 @@ where
 /// STL, which stays in cache), and the runs [`counting_sort`] places.
 pub(crate) const RECORD_RUN: usize = 5000;
 
-/// One half of [`Surface::from_records`]' triangles: their keys, the
-/// buffer their records are read into, and the first read that failed.
+/// One half of [`Surface::from_records`]' triangles: the buffer their
+/// records are read into again, and the first read that failed.
 struct Half<E> {
     range: std::ops::Range<usize>,
-    keys: SortKeys,
     buf: std::cell::RefCell<Vec<u8>>,
     failed: std::cell::RefCell<Option<E>>,
 }
