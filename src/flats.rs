@@ -48,20 +48,27 @@ pub struct Flat {
     pub area: f64,
 }
 
+/// A facet's level, its mid z and its area, when it is flat (see the
+/// module's comment).
+#[inline]
+pub(crate) fn level(f: &crate::stack::Facet) -> Option<(f64, f64)> {
+    (f.n_z >= 1.0 - FLAT_EPS && f.z_max - f.z_min <= FLAT_SPAN)
+        .then_some((0.5 * (f.z_min + f.z_max), f.area))
+}
+
 /// The flat faces strictly inside the object (above its bottom, below its
 /// top), ascending.
 pub fn find_flats(surface: &Surface) -> Vec<Flat> {
     let level_of = |facets: &[crate::stack::Facet]| -> Vec<(f64, f64)> {
-        facets
-            .iter()
-            .filter(|f| f.n_z >= 1.0 - FLAT_EPS && f.z_max - f.z_min <= FLAT_SPAN)
-            .map(|f| (0.5 * (f.z_min + f.z_max), f.area))
-            .collect()
+        facets.iter().filter_map(level).collect()
     };
-    // The scan is a pass over every facet record (7 MB for 3DBenchy): halves
-    // on two threads, joined in order, give the same levels.
+    // The scan is a pass over every facet record (7 MB for 3DBenchy): the
+    // sort noted the levels on its last pass, else halves on two threads,
+    // joined in order, give the same levels.
     let facets = &surface.facets;
-    let mut levels = if facets.len() > crate::stack::PARALLEL_FACETS {
+    let mut levels = if let Some(noted) = surface.flat_levels() {
+        noted.to_vec()
+    } else if facets.len() > crate::stack::PARALLEL_FACETS {
         let (lo, hi) = facets.split_at(facets.len() / 2);
         let halves = [lo, hi];
         crate::cores::in_order(2, |k| level_of(halves[k])).concat()

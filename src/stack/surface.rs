@@ -29,6 +29,17 @@ pub struct Surface {
     pub height: f64,
     /// Number of zero-area facets that were dropped.
     pub degenerate: usize,
+    /// The flat facets' levels, noted by the sort's last pass over every
+    /// facet (see [`Surface::flat_levels`]).
+    flat_levels: Option<FlatLevels>,
+}
+
+/// The levels of a surface's flat facets in facet order (see
+/// [`crate::flats::level`]), and the facet array they were noted from.
+#[derive(Clone, Debug)]
+struct FlatLevels {
+    of: (usize, usize),
+    levels: Vec<(f64, f64)>,
 }
 
 impl Surface {
@@ -106,6 +117,7 @@ impl Surface {
             facets,
             height: span,
             degenerate,
+            flat_levels: None,
         }
     }
 
@@ -185,9 +197,9 @@ impl Surface {
         if !bottom.is_finite() || span.is_nan() || span <= 0.0 {
             // No triangles, or a flat mesh: nothing to slice.
             return Ok(Surface {
-                facets: Vec::new(),
                 height: 0.0,
                 degenerate,
+                ..Surface::default()
             });
         }
         let cut = if n > PARALLEL { n / 2 } else { n };
@@ -250,11 +262,7 @@ impl Surface {
         if let Some(e) = failed.into_inner().unwrap_or_else(|e| e.into_inner()) {
             return Err(RecordsError::Read(e));
         }
-        Ok(Surface {
-            facets,
-            height: span,
-            degenerate,
-        })
+        Ok(Surface::sorted(facets, span, degenerate))
     }
 
     /// Joins runs of analysed facets, given in mesh order, into one sorted surface.
@@ -268,10 +276,36 @@ impl Surface {
             return Surface::default();
         }
         let degenerate = parts.iter().map(|p| p.degenerate).sum();
-        Surface {
-            facets: bucket_sort(parts, bottom, top - bottom),
-            height: top - bottom,
+        Surface::sorted(
+            bucket_sort(parts, bottom, top - bottom),
+            top - bottom,
             degenerate,
+        )
+    }
+
+    /// The flat facets' levels (mid z and area) in facet order, as the
+    /// sort noted them, while `facets` is still the array it made (else
+    /// `None`, and [`crate::flats::find_flats`] reads every facet again:
+    /// half a millisecond of `layers` on 3DBenchy).
+    pub(crate) fn flat_levels(&self) -> Option<&[(f64, f64)]> {
+        let of = (self.facets.as_ptr() as usize, self.facets.len());
+        self.flat_levels
+            .as_ref()
+            .filter(|l| l.of == of)
+            .map(|l| &l.levels[..])
+    }
+
+    /// A surface of sorted facets, with the flat levels noted on the way.
+    fn sorted(sorted: Sorted, height: f64, degenerate: usize) -> Surface {
+        let flat_levels = sorted.levels.map(|levels| FlatLevels {
+            of: (sorted.facets.as_ptr() as usize, sorted.facets.len()),
+            levels,
+        });
+        Surface {
+            facets: sorted.facets,
+            height,
+            degenerate,
+            flat_levels,
         }
     }
 
@@ -440,7 +474,7 @@ fn analyse(tris: &[[DVec3; 3]]) -> Analysed {
 /// straight into their slots, where a permutation used to be built on one
 /// core and gathered through, took Benchy's sort from 4.5 to 2.5 ms
 /// (timed inside `layers`).
-fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
+fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Sorted {
     let shifted = |f: &Facet| Facet {
         z_min: f.z_min - bottom,
         z_max: f.z_max - bottom,
@@ -450,7 +484,10 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Vec<Facet> {
     if n < 64 || span.is_nan() || span <= 0.0 {
         let mut f: Vec<Facet> = parts.iter().flat_map(|p| &p.facets).map(shifted).collect();
         f.sort_by(order);
-        return f;
+        return Sorted {
+            facets: f,
+            levels: None,
+        };
     }
     let scale = (u32::MAX as f64) / span;
     // One counting pass on the key's top bits, about one bucket per two to
@@ -500,7 +537,7 @@ fn counting_sort<P: Send, L, D, G, F, H>(
     bits: u32,
     parallel: bool,
     items: &Items<L, D, G, F, H>,
-) -> Vec<Facet>
+) -> Sorted
 where
     L: Fn(&P) -> usize + Sync,
     D: Fn(&P, usize) -> Option<u32> + Sync,
@@ -568,14 +605,31 @@ where
     unsafe { out.set_len(n) };
     // No facet is ever out of order with one of another bucket (the digit
     // is monotone in z_min), so the insertion pass splits at a bucket start.
+    // The insertion pass is the last to read every facet: it notes the flat
+    // facets' levels in their final order (`Surface::flat_levels`).
     let (lo, hi) = out.split_at_mut(mid);
-    if parallel {
-        crate::cores::join(|| finish_sort(lo), || finish_sort(hi));
+    let finish = |part: &mut [Facet]| -> Vec<(f64, f64)> {
+        let mut levels = Vec::new();
+        finish_sort(part, Some(&mut levels));
+        levels.into_iter().map(|(z, a, _)| (z, a)).collect()
+    };
+    let (mut levels, high) = if parallel {
+        crate::cores::join(|| finish(lo), || finish(hi))
     } else {
-        finish_sort(lo);
-        finish_sort(hi);
+        (finish(lo), finish(hi))
+    };
+    levels.extend(high);
+    Sorted {
+        facets: out,
+        levels: Some(levels),
     }
-    out
+}
+
+/// Sorted facets, and the flat levels noted on the way (see
+/// [`Surface::flat_levels`]).
+struct Sorted {
+    facets: Vec<Facet>,
+    levels: Option<Vec<(f64, f64)>>,
 }
 
 /// Records read at a time by [`Surface::from_records`] (250 kB of binary
@@ -703,7 +757,7 @@ fn gather_sorted(
     // Only the two-thread path has a junction (n > PARALLEL, so n / 2 ≥ 1).
     let junction = n <= PARALLEL || out[n / 2 - 1].z_min <= out[n / 2].z_min;
     if !(sorted && junction) {
-        finish_sort(&mut out);
+        finish_sort(&mut out, None);
     }
     out
 }
@@ -717,18 +771,44 @@ const GATHER_AHEAD: usize = 16;
 /// quadratic (thousands of facets a few picometres apart in scrambled
 /// order). Both only move a facet past a strictly larger `z_min`, so ties
 /// keep mesh order either way.
-fn finish_sort(out: &mut [Facet]) {
+///
+/// With `levels`, also the flat facets' levels (mid z, area and place) in
+/// the final order: each facet's level goes in where the facet lands, the
+/// levels it passes moving up a place with it (few: facets move only within
+/// a bucket).
+fn finish_sort(out: &mut [Facet], mut levels: Option<&mut Vec<(f64, f64, usize)>>) {
     let mut budget = 8 * out.len();
-    for i in 1..out.len() {
+    for i in 0..out.len() {
         let mut j = i;
         while j > 0 && out[j - 1].z_min > out[j].z_min {
             if budget == 0 {
                 out.sort_by(order);
+                if let Some(l) = levels {
+                    *l = out
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(k, f)| crate::flats::level(f).map(|(z, a)| (z, a, k)))
+                        .collect();
+                }
                 return;
             }
             budget -= 1;
             out.swap(j - 1, j);
             j -= 1;
+        }
+        if let Some(l) = levels.as_deref_mut() {
+            let flat = crate::flats::level(&out[j]);
+            if j < i || flat.is_some() {
+                // Levels at places j..i moved up one; this one goes before them.
+                let mut at = l.len();
+                while at > 0 && l[at - 1].2 >= j {
+                    l[at - 1].2 += 1;
+                    at -= 1;
+                }
+                if let Some((z, a)) = flat {
+                    l.insert(at, (z, a, j));
+                }
+            }
         }
     }
 }
@@ -942,6 +1022,41 @@ mod tests {
         match Surface::from_records(n, 36, read, triangle) {
             Err(RecordsError::Read(e)) => assert_eq!(e, "gone"),
             other => panic!("{other:?}"),
+        }
+    }
+
+    /// Flat facets a picometre apart in one bucket, in scrambled order, so
+    /// the insertion pass moves them: the levels the sort notes are the
+    /// levels of the sorted facets, in their order, on every path.
+    #[test]
+    fn noted_flat_levels_are_those_of_the_sorted_facets() {
+        let mut tris = soup(150_000, 1e-12, |x| x);
+        let mut seed = 7u64;
+        for (i, t) in tris.iter_mut().enumerate().filter(|(i, _)| i % 3 == 0) {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            let z = 3.0 + 1e-12 * ((seed >> 40) % 8) as f64 + if i % 2 == 0 { 0.0 } else { 1.5 };
+            for v in t.iter_mut() {
+                v.z = z;
+            }
+        }
+        let mesh = Mesh { triangles: tris };
+        for s in [
+            Surface::new(&mesh),
+            Surface::from_parts(vec![analyse(&mesh.triangles)]),
+        ] {
+            let want: Vec<(f64, f64)> = s.facets.iter().filter_map(crate::flats::level).collect();
+            assert!(want.len() > 40_000);
+            let bits = |l: &[(f64, f64)]| -> Vec<(u64, u64)> {
+                l.iter().map(|(z, a)| (z.to_bits(), a.to_bits())).collect()
+            };
+            assert_eq!(bits(s.flat_levels().unwrap()), bits(&want));
+            // A copy has other memory: its levels are read again, the same.
+            let copy = s.clone();
+            assert!(copy.flat_levels().is_none());
+            assert_eq!(
+                crate::flats::find_flats(&copy),
+                crate::flats::find_flats(&s)
+            );
         }
     }
 
