@@ -266,7 +266,7 @@ impl Surface {
     }
 
     /// Joins runs of analysed facets, given in mesh order, into one sorted surface.
-    pub(crate) fn from_parts(parts: Vec<Analysed>) -> Surface {
+    fn from_parts(parts: Vec<Analysed>) -> Surface {
         let bottom = parts.iter().map(|p| p.bottom).fold(f64::INFINITY, f64::min);
         let top = parts
             .iter()
@@ -317,16 +317,16 @@ impl Surface {
 
 /// Facets of a run of triangles in the file's z (unsorted), and that run's z range.
 #[derive(Debug)]
-pub(crate) struct Analysed {
-    pub(crate) facets: Vec<Facet>,
-    pub(crate) bottom: f64,
-    pub(crate) top: f64,
-    pub(crate) degenerate: usize,
+struct Analysed {
+    facets: Vec<Facet>,
+    bottom: f64,
+    top: f64,
+    degenerate: usize,
 }
 
 impl Analysed {
     /// An empty run with room for `n` facets.
-    pub(crate) fn with_capacity(n: usize) -> Analysed {
+    fn with_capacity(n: usize) -> Analysed {
         Analysed {
             facets: crate::memory::with_capacity(n),
             bottom: f64::INFINITY,
@@ -338,7 +338,7 @@ impl Analysed {
     /// Adds one triangle (see [`facet_of`]); the z range covers degenerate
     /// facets too (they still bound the object).
     #[inline(always)]
-    pub(crate) fn push(&mut self, t: [DVec3; 3]) {
+    fn push(&mut self, t: [DVec3; 3]) {
         let (f, degenerate) = facet_of(t);
         self.bottom = lo(self.bottom, f.z_min);
         self.top = hi(self.top, f.z_max);
@@ -634,7 +634,7 @@ struct Sorted {
 
 /// Records read at a time by [`Surface::from_records`] (250 kB of binary
 /// STL, which stays in cache), and the runs [`counting_sort`] places.
-pub(crate) const RECORD_RUN: usize = 5000;
+const RECORD_RUN: usize = 5000;
 
 /// One half of [`Surface::from_records`]' triangles: the buffer their
 /// records are read into again, and the first read that failed.
