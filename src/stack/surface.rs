@@ -85,33 +85,30 @@ impl Surface {
             // A flat mesh: every key is the same bucket.
             return Surface::from_parts(vec![analyse(tris)]);
         }
-        let bits = bucket_bits(n);
-        let scale = (u32::MAX as f64) / span;
+        let buckets = Buckets::new(bottom, span, n);
         // f32 rounding is monotone, so the buckets of the f32 keys are in
         // z_min order up to neighbouring buckets, which `finish_sort` puts
         // in exact order like any other tie.
         let digit = |k: &mut u32| {
             if *k != DEGENERATE {
-                *k = (((f32::from_bits(*k) as f64 - bottom) * scale) as u32) >> (32 - bits);
+                *k = buckets.of(f32::from_bits(*k) as f64);
             }
         };
         crate::cores::join(
             || ka.keys.iter_mut().for_each(digit),
             || kb.keys.iter_mut().for_each(digit),
         );
-        let perm = counting_perm(ka.keys.iter().chain(&kb.keys).copied(), bits, n, |d| {
-            d != DEGENERATE
-        });
+        let perm = counting_perm(
+            ka.keys.iter().chain(&kb.keys).copied(),
+            buckets.bits,
+            n,
+            |d| d != DEGENERATE,
+        );
         drop((ka, kb));
         let facets = gather_sorted(
             &perm,
             |i| crate::memory::prefetch(&tris[i as usize]),
-            |i| {
-                let mut f = facet_of(tris[i as usize]).0;
-                f.z_min -= bottom;
-                f.z_max -= bottom;
-                f
-            },
+            |i| facet_on_bed(tris[i as usize], bottom),
         );
         Surface {
             facets,
@@ -144,8 +141,11 @@ impl Surface {
         let first_bad = std::sync::atomic::AtomicUsize::new(usize::MAX);
         type Found<E> = (ZRange, Option<(usize, RecordsError<E>)>);
         let found: std::sync::Mutex<Found<E>> = std::sync::Mutex::new((ZRange::EMPTY, None));
+        // Each thread's read buffer, kept for the place pass.
+        let buffers = std::sync::Mutex::new(Vec::new());
+        let buffer = || vec![0u8; size * RECORD_RUN.min(n)];
         crate::cores::share(&|| {
-            let mut buf = vec![0u8; size * RECORD_RUN.min(n)];
+            let mut buf = buffer();
             let mut range = ZRange::EMPTY;
             let mut error = None;
             loop {
@@ -172,6 +172,7 @@ impl Surface {
                     break;
                 }
             }
+            buffers.lock().unwrap_or_else(|e| e.into_inner()).push(buf);
             let mut f = found.lock().unwrap_or_else(|e| e.into_inner());
             f.0 = f.0.and(range);
             if let Some((at, e)) = error {
@@ -203,24 +204,24 @@ impl Surface {
             });
         }
         let cut = if n > PARALLEL { n / 2 } else { n };
+        let mut buffers = buffers.into_inner().unwrap_or_else(|e| e.into_inner());
         let halves: Vec<Half<E>> = [0..cut, cut..n]
             .into_iter()
             .filter(|r| !r.is_empty())
             .map(|range| Half {
-                buf: std::cell::RefCell::new(vec![0u8; size * RECORD_RUN.min(range.len())]),
+                buf: std::cell::RefCell::new(buffers.pop().unwrap_or_else(buffer)),
                 range,
                 failed: std::cell::RefCell::new(None),
             })
             .collect();
         let parallel = halves.len() > 1;
         let kept = n - degenerate;
-        let bits = bucket_bits(kept);
-        let scale = (u32::MAX as f64) / span;
+        let buckets = Buckets::new(bottom, span, kept);
         let failed = std::sync::Mutex::new(None);
         let facets = counting_sort(
             halves,
             kept,
-            bits,
+            buckets.bits,
             parallel,
             &Items {
                 len: |h: &Half<E>| h.range.len(),
@@ -228,9 +229,7 @@ impl Surface {
                 // so the buckets are those of the records in memory.
                 digit: |h: &Half<E>, j| {
                     let key = keys[h.range.start + j];
-                    (key != DEGENERATE).then(|| {
-                        (((f32::from_bits(key) as f64 - bottom) * scale) as u32) >> (32 - bits)
-                    })
+                    (key != DEGENERATE).then(|| buckets.of(f32::from_bits(key) as f64))
                 },
                 // A run that fails to read again places its facets from
                 // whatever the buffer holds (every slot is written); the
@@ -244,10 +243,7 @@ impl Surface {
                 },
                 facet: |h: &Half<E>, j| {
                     let k = j % RECORD_RUN;
-                    let mut f = facet_of(triangle(&h.buf.borrow()[size * k..size * (k + 1)])).0;
-                    f.z_min -= bottom;
-                    f.z_max -= bottom;
-                    f
+                    facet_on_bed(triangle(&h.buf.borrow()[size * k..size * (k + 1)]), bottom)
                 },
                 finish: |h: Half<E>| {
                     if let Some(e) = h.failed.into_inner() {
@@ -489,22 +485,20 @@ fn bucket_sort(parts: Vec<Analysed>, bottom: f64, span: f64) -> Sorted {
             levels: None,
         };
     }
-    let scale = (u32::MAX as f64) / span;
     // One counting pass on the key's top bits, about one bucket per two to
     // four facets; inside a bucket (a band of z under a micron on a 50 mm
     // part) facets stay in mesh order and the insertion pass below orders
     // the distinct ones.
-    let bits = bucket_bits(n);
-    let digit = |f: &Facet| (((f.z_min - bottom) * scale) as u32) >> (32 - bits);
+    let buckets = Buckets::new(bottom, span, n);
     let parallel = n > PARALLEL && parts.len() > 1;
     counting_sort(
         parts,
         n,
-        bits,
+        buckets.bits,
         parallel,
         &Items {
             len: |p: &Analysed| p.facets.len(),
-            digit: |p: &Analysed, j| Some(digit(&p.facets[j])),
+            digit: |p: &Analysed, j: usize| Some(buckets.of(p.facets[j].z_min)),
             load: |_: &Analysed, _| {},
             facet: |p: &Analysed, j| shifted(&p.facets[j]),
             finish: drop,
@@ -661,6 +655,42 @@ struct Slots(*mut std::mem::MaybeUninit<Facet>);
 // SAFETY: the threads that share `Slots` write disjoint slots and read none;
 // the owner reads them only after every writer has returned.
 unsafe impl Sync for Slots {}
+
+/// The counting sort's buckets over `[bottom, bottom + span]`: the top
+/// `bits` bits of z quantised to 32 bits over the span, monotone in z. One
+/// formula for every path, so a key's bucket is its record's (an STL's
+/// f32 z_min is its f64 z_min exactly).
+struct Buckets {
+    bottom: f64,
+    scale: f64,
+    bits: u32,
+}
+
+impl Buckets {
+    /// Buckets for `n` facets (see [`bucket_bits`]).
+    fn new(bottom: f64, span: f64, n: usize) -> Buckets {
+        Buckets {
+            bottom,
+            scale: (u32::MAX as f64) / span,
+            bits: bucket_bits(n),
+        }
+    }
+
+    /// The bucket of a facet whose lowest z is `z`.
+    #[inline(always)]
+    fn of(&self, z: f64) -> u32 {
+        (((z - self.bottom) * self.scale) as u32) >> (32 - self.bits)
+    }
+}
+
+/// A triangle's facet, dropped to the bed (z − `bottom`).
+#[inline(always)]
+fn facet_on_bed(t: [DVec3; 3], bottom: f64) -> Facet {
+    let mut f = facet_of(t).0;
+    f.z_min -= bottom;
+    f.z_max -= bottom;
+    f
+}
 
 /// Bits of the bucket index: about one bucket per two to four facets, at
 /// most 2²² (16 MB of counters). On 10M facets 2²⁴ buckets made the
