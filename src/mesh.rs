@@ -193,12 +193,7 @@ pub fn read_mesh(path: &Path) -> Result<Mesh, MeshError> {
         path: path.to_path_buf(),
         source,
     })?;
-    mesh_of_bytes(&bytes, path)
-}
-
-/// [`read_mesh`] of bytes already read.
-fn mesh_of_bytes(bytes: &[u8], path: &Path) -> Result<Mesh, MeshError> {
-    let mut mesh = parse_mesh(bytes, path)?;
+    let mut mesh = parse_mesh(&bytes, path)?;
     mesh.validate().map_err(|problem| MeshError::Invalid {
         path: path.to_path_buf(),
         problem,
